@@ -1,0 +1,97 @@
+"""Causal discovery with the paper's two-phase procedure on random-policy data.
+
+    python benchmarks/causal_discovery.py --env cartpole --seeds 3
+
+Per seed: collect random-policy transitions, fit the fully wired contribution model f^C (the
+cartpole preset, the paper's training settings), estimate p from Integrated Gradients, and score
+p against the env's ground-truth graph. Prints p beside the truth, a table of scores, writes
+heatmap PNGs, and ends with one JSON line.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+import torch
+from torchrl.envs import GymEnv
+from tqdm.auto import tqdm
+
+import torchrl_cady.envs as envs
+from torchrl_cady.causal import CausalStructure, estimate_causal_structure
+from torchrl_cady.world_models import CADYWorldModel, fit_world_model
+
+TASKS = {
+    "cartpole": dict(
+        env_id=envs.CARTPOLE_ENV_ID, preset="cartpole", states=envs.CARTPOLE_STATE_NAMES,
+        actions=envs.CARTPOLE_ACTION_NAMES, truth=envs.cartpole_true_graph, weak=envs.CARTPOLE_WEAK_EDGES,
+    ),
+}
+
+
+def random_transitions(env_id: str, steps: int, seed: int):
+    """``steps`` random-action transitions, the env reset whenever an episode ends."""
+    env = GymEnv(env_id)
+    env.set_seed(seed)
+    torch.manual_seed(seed)
+    return env.rollout(steps, break_when_any_done=False)
+
+
+def run_seed(task: dict, seed: int, args) -> dict:
+    data = random_transitions(task["env_id"], args.transitions, seed)
+    names = dict(state_names=task["states"], action_names=task["actions"])
+    torch.manual_seed(seed)
+    f_c = CADYWorldModel.from_preset(task["preset"], task["states"], task["actions"], structure=CausalStructure.full(**names))
+    g = torch.Generator().manual_seed(seed)
+    fit = fit_world_model(f_c, data, epochs=args.epochs, batch_size=args.batch_size, generator=g, progress=False)
+    p = estimate_causal_structure(f_c, data["observation"], data["action"], generator=g)
+    truth = task["truth"]()
+    identifiable = torch.ones_like(truth)
+    for i, j in task["weak"]:
+        identifiable[i, j] = False
+    p.plot(Path(args.out) / f"{args.env}_seed{seed}.png", truth=truth, title=f"{args.env}, seed {seed}")
+    return {
+        "seed": seed, "structure": p, "epochs": fit.epochs,
+        "auroc": p.auroc(truth), "auroc_identifiable": p.auroc(truth, identifiable),
+        "weak_edges_p": [round(p.probs[i, j].item(), 4) for i, j in task["weak"]],
+        "shd": p.shd(truth),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", choices=sorted(TASKS), default="cartpole")
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--transitions", type=int, default=2000)
+    parser.add_argument("--epochs", type=int, default=64, help="f^C's maximum epochs (the paper's 64)")
+    parser.add_argument("--batch-size", type=int, default=8, help="the paper's 8")
+    parser.add_argument("--out", default="benchmarks/out")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    task = TASKS[args.env]
+    start = time.perf_counter()
+    rows = [run_seed(task, seed, args) for seed in tqdm(range(args.seeds), desc="seeds")]
+    seconds = time.perf_counter() - start
+
+    print(f"\nground truth ({args.env}), [input, output]:")
+    print(CausalStructure.from_adjacency(task["truth"](), state_names=task["states"], action_names=task["actions"]))
+    for row in rows:
+        print(f"\nseed {row['seed']} learned p:\n{row['structure']}")
+    print(f"\n{'seed':>4} {'AUROC':>7} {'AUROC(ident.)':>14} {'weak-edge p':>18} {'SHD':>4} {'epochs':>6}")
+    for row in rows:
+        print(f"{row['seed']:>4} {row['auroc']:>7.3f} {row['auroc_identifiable']:>14.3f} {str(row['weak_edges_p']):>18} {row['shd']:>4} {row['epochs']:>6}")
+    print(f"heatmaps in {args.out}/; {seconds:.1f} s in all")
+    print(json.dumps({
+        "env": args.env,
+        "auroc_median": statistics.median(r["auroc"] for r in rows),
+        "auroc_identifiable_min": min(r["auroc_identifiable"] for r in rows),
+        "weak_edges_p": [r["weak_edges_p"] for r in rows],
+        "shd_median": statistics.median(r["shd"] for r in rows),
+        "seconds": round(seconds, 1),
+    }))
+
+
+if __name__ == "__main__":
+    main()

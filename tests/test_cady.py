@@ -1,0 +1,109 @@
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_cady.causal import CausalStructure
+from torchrl_cady.world_models import CADYWorldModel
+
+CARTPOLE = (["x", "x_dot", "theta", "theta_dot"], ["force"])
+
+
+def test_parameter_counts_match_the_paper():
+    assert CADYWorldModel.from_preset("cartpole", *CARTPOLE).num_parameters() == 230
+    assert CADYWorldModel.from_preset("diff_drive", ["x", "y", "theta"], ["v", "omega"]).num_parameters() == 1638
+    # the log-variance bounds are buffers, not parameters
+    names = {n for n, _ in CADYWorldModel.from_preset("cartpole", *CARTPOLE).named_buffers()}
+    assert {"min_logvar", "max_logvar"} <= names
+
+
+def test_masks_resampled_every_call_and_explicit_mask_honoured():
+    torch.manual_seed(0)
+    model = CADYWorldModel.from_preset("cartpole", *CARTPOLE)  # p = 0.5 everywhere
+    obs, act = torch.randn(16, 4), torch.randn(16, 1)
+    _, loc1, _ = model.predict(obs, act)
+    _, loc2, _ = model.predict(obs, act)
+    assert not torch.allclose(loc1, loc2)
+    mask = torch.ones(16, 5, 4, dtype=torch.bool)
+    _, a, _ = model.predict(obs, act, mask)
+    _, b, _ = model.predict(obs, act, mask)
+    assert torch.equal(a, b)
+    # the mask from the tensordict wins over sampling
+    td = TensorDict({"observation": obs, "action": act, "causal_mask": mask}, [16])
+    assert torch.equal(model(td)["next", "observation_loc"], a)
+    # an all-zero mask makes every output independent of the inputs
+    zeros = torch.zeros(16, 5, 4)
+    _, z, _ = model.predict(obs, act, zeros)
+    delta = z - obs
+    assert torch.allclose(delta, delta[:1].expand_as(delta), atol=1e-6)
+
+
+def test_per_feature_encoder_masked_edge_has_zero_effect():
+    torch.manual_seed(0)
+    model = CADYWorldModel(*CARTPOLE, encoder="per_feature")
+    mask = torch.ones(5, 4)
+    mask[2, 1] = 0.0  # theta -> d x_dot removed
+    mask[4, 0] = 0.0  # force -> d x removed
+    x = torch.randn(5)
+    jac = torch.autograd.functional.jacobian(lambda z: model.normalized_forward(z, mask)[0], x)  # [out, in]
+    assert jac[1, 2] == 0.0 and jac[0, 4] == 0.0
+    assert (jac.T[mask.bool()].abs() > 0).all()
+    # the paper's dense encoder mixes inputs before the mask: no such guarantee
+    dense = CADYWorldModel(*CARTPOLE)
+    jac_dense = torch.autograd.functional.jacobian(lambda z: dense.normalized_forward(z, mask)[0], x)
+    assert jac_dense[1, 2] != 0.0
+
+
+def test_encoder_inputs_subset_still_predicts_all_states():
+    model = CADYWorldModel.from_preset("diff_drive", ["x", "y", "theta"], ["v", "omega"])
+    obs, act = torch.randn(4, 3), torch.randn(4, 2)
+    shifted = obs.clone()
+    shifted[:, :2] += 10.0
+    mask = torch.ones(4, 5, 3)
+    _, loc_a, _ = model.predict(obs, act, mask)
+    _, loc_b, _ = model.predict(shifted, act, mask)
+    assert loc_a.shape == (4, 3)
+    assert torch.allclose(loc_a - obs, loc_b - shifted, atol=1e-5)  # translation invariant
+
+
+def test_tensordict_boundary_and_root_keys_under_no_grad():
+    model = CADYWorldModel(*CARTPOLE, out_keys=["observation", "observation_loc", "observation_scale"])
+    td = TensorDict({"observation": torch.randn(2, 3, 4), "action": torch.randn(2, 3, 1)}, [2, 3])
+    with torch.no_grad():
+        out = model(td.clone())
+    assert out["observation"].shape == (2, 3, 4)
+    assert (out["observation_scale"] > 0).all()
+    assert not torch.equal(out["observation"], td["observation"])
+
+
+def test_normalizer_constant_feature_gives_no_nan():
+    model = CADYWorldModel(*CARTPOLE)
+    obs = torch.randn(50, 4)
+    obs[:, 0] = 3.0  # never moves
+    nxt = obs + 0.01
+    nxt[:, 0] = 3.0
+    model.fit_normalizers(obs, torch.randn(50, 1), nxt)
+    assert torch.isfinite(model.predict(obs, torch.randn(50, 1))[0]).all()
+    assert torch.isfinite(model.loss(obs, torch.randn(50, 1), nxt))
+
+
+def test_bad_inputs_raise_clear_errors():
+    model = CADYWorldModel(*CARTPOLE)
+    with pytest.raises(ValueError, match="observation must end in dimension 4"):
+        model.predict(torch.zeros(3, 5), torch.zeros(3, 1))
+    with pytest.raises(ValueError, match="action must end in dimension 1"):
+        model.predict(torch.zeros(3, 4), torch.zeros(3, 2))
+    with pytest.raises(ValueError, match="causal mask"):
+        model.predict(torch.zeros(3, 4), torch.zeros(3, 1), torch.ones(3, 4, 4))
+    with pytest.raises(ValueError, match="NaN or inf"):
+        model.fit_normalizers(torch.full((3, 4), float("nan")), torch.zeros(3, 1), torch.zeros(3, 4))
+    with pytest.raises(KeyError, match="action"):
+        model(TensorDict({"observation": torch.zeros(3, 4)}, [3]))
+    other = CausalStructure.uniform(state_names=4, action_names=1)
+    with pytest.raises(ValueError, match="do not match"):
+        CADYWorldModel(*CARTPOLE, structure=other)
+    with pytest.raises(ValueError, match="not one of the variables"):
+        CADYWorldModel(*CARTPOLE, encoder_inputs=["omega"])
+    with pytest.raises(ValueError, match="unknown preset"):
+        CADYWorldModel.from_preset("ant", *CARTPOLE)
+    with pytest.raises(ValueError, match="activation"):
+        CADYWorldModel(*CARTPOLE, activation="gelu6")

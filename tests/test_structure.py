@@ -1,0 +1,79 @@
+import pytest
+import torch
+
+from torchrl_cady.causal import CausalStructure, auroc
+
+NAMES = dict(state_names=["x", "v"], action_names=["u"])
+
+
+def test_sample_shape_and_frequency():
+    torch.manual_seed(0)
+    probs = torch.tensor([[0.0, 1.0], [0.25, 0.5], [0.75, 0.1]])
+    s = CausalStructure(probs, **NAMES)
+    masks = s.sample((20000,))
+    assert masks.shape == (20000, 3, 2) and masks.dtype == torch.bool
+    assert torch.allclose(masks.float().mean(0), probs, atol=0.015)
+    assert s.sample((5, 7)).shape == (5, 7, 3, 2)
+
+
+def test_constructors_and_most_likely():
+    assert CausalStructure.uniform(**NAMES).probs.eq(0.5).all()
+    assert CausalStructure.full(**NAMES).probs.eq(1.0).all()
+    truth = torch.tensor([[False, True], [True, False], [False, True]])
+    s = CausalStructure.from_adjacency(truth, **NAMES)
+    assert torch.equal(s.most_likely(), truth)
+    assert CausalStructure.uniform(**NAMES).most_likely().sum() == 0
+
+
+def test_metrics_against_truth():
+    truth = torch.tensor([[True, False], [False, True], [False, False]])
+    s = CausalStructure(torch.tensor([[0.9, 0.2], [0.6, 0.7], [0.1, 0.4]]), **NAMES)
+    # positives 0.9, 0.7; negatives 0.2, 0.6, 0.1, 0.4: 0.7 < 0.6 fails nowhere -> 8/8
+    assert s.auroc(truth) == 1.0
+    assert s.shd(truth) == 1  # the 0.6 edge is a false positive
+    assert s.precision_recall(truth) == (2 / 3, 1.0)
+    subset = torch.tensor([[True, False], [True, True], [False, False]])
+    assert s.auroc(truth, subset) == 1.0
+    assert auroc(torch.tensor([0.5, 0.5]), torch.tensor([True, False])) == 0.5
+    flipped = CausalStructure(1 - s.probs, **NAMES)
+    assert flipped.auroc(truth) == 0.0
+
+
+def test_state_dict_roundtrip_and_repr(tmp_path):
+    s = CausalStructure(torch.tensor([[0.9, 0.2], [0.6, 0.7], [0.1, 0.4]]), **NAMES)
+    t = CausalStructure.uniform(**NAMES)
+    t.load_state_dict(s.state_dict())
+    assert torch.equal(t.probs, s.probs)
+    other = CausalStructure.uniform(state_names=["a", "b"], action_names=["u"])
+    with pytest.raises(ValueError, match="names"):
+        other.load_state_dict(s.state_dict())
+    text = repr(s)
+    assert "x_dot" not in text and "dv" in text and "u " in text and "0.900" in text
+    path = tmp_path / "p.png"
+    s.plot(path, truth=s.most_likely())
+    assert path.stat().st_size > 1000
+
+
+@pytest.mark.parametrize(
+    "probs, match",
+    [
+        (torch.full((3, 2), 1.5), r"\[0, 1\]"),
+        (torch.full((3, 2), -0.1), r"\[0, 1\]"),
+        (torch.tensor([[float("nan"), 0.5], [0.5, 0.5], [0.5, 0.5]]), "NaN"),
+        (torch.full((2, 2), 0.5), "shape"),
+        (torch.full((3,), 0.5), "shape"),
+    ],
+)
+def test_rejects_bad_probabilities(probs, match):
+    with pytest.raises(ValueError, match=match):
+        CausalStructure(probs, **NAMES)
+
+
+def test_rejects_bad_names_and_truth():
+    with pytest.raises(ValueError, match="unique"):
+        CausalStructure.uniform(state_names=["x", "x"], action_names=["u"])
+    s = CausalStructure.uniform(**NAMES)
+    with pytest.raises(ValueError, match="truth has shape"):
+        s.auroc(torch.ones(2, 2, dtype=torch.bool))
+    with pytest.raises(ValueError, match="shape"):
+        s.set_probs(torch.zeros(4, 2))

@@ -1,0 +1,60 @@
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+from torchrl_cady.causal import CausalStructure
+from torchrl_cady.world_models import CADYWorldModel, GaussianNLLLoss, fit_world_model
+
+
+def linear_data(n=800, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    obs, act = torch.randn(n, 2, generator=g), torch.randn(n, 1, generator=g)
+    nxt = obs + 0.1 * torch.stack([obs[:, 1], act[:, 0]], -1)
+    return TensorDict({"observation": obs, "action": act, ("next", "observation"): nxt}, [n])
+
+
+def test_it_learns_and_warm_starts():
+    torch.manual_seed(0)
+    data = linear_data()
+    model = CADYWorldModel(2, 1, hidden_sizes=(8, 8), structure=CausalStructure.full(state_names=2, action_names=1))
+    g = torch.Generator().manual_seed(0)
+    first = fit_world_model(model, data, epochs=5, batch_size=16, val_fraction=0.2, progress=False, generator=g)
+    assert first.train_losses[-1] < first.train_losses[0]
+    with torch.no_grad():
+        _, loc, _ = model.predict(data["observation"], data["action"])
+    target_var = (data["next", "observation"] - data["observation"]).var(0).sum()
+    mse = (loc - data["next", "observation"]).pow(2).mean(0).sum()
+    assert mse < 0.05 * target_var
+    again = fit_world_model(model, data, epochs=2, batch_size=16, optimizer=first.optimizer, val_fraction=0.2, progress=False, generator=g)
+    assert again.train_losses[0] < first.train_losses[0]
+    assert again.val_loss is not None
+
+
+def test_fit_from_replay_buffer_and_loss_module():
+    data = linear_data(64)
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(100))
+    rb.extend(data)
+    model = CADYWorldModel(2, 1)
+    result = fit_world_model(model, rb, epochs=2, progress=False)
+    assert result.epochs == 2
+    loss = GaussianNLLLoss(model)(data)["loss_nll"]
+    assert loss.shape == () and torch.isfinite(loss)
+
+
+def test_early_stopping_on_tolerance():
+    result = fit_world_model(CADYWorldModel(2, 1), linear_data(64), epochs=50, tol=1e9, progress=False)
+    assert result.epochs == 2
+
+
+def test_bad_data():
+    data = linear_data(16)
+    data["action"][3] = float("nan")
+    with pytest.raises(ValueError, match="action contains 1 NaN"):
+        fit_world_model(CADYWorldModel(2, 1), data, progress=False)
+    with pytest.raises(KeyError, match="next"):
+        fit_world_model(CADYWorldModel(2, 1), linear_data(8).exclude("next"), progress=False)
+    with pytest.raises(ValueError, match="val_fraction"):
+        fit_world_model(CADYWorldModel(2, 1), linear_data(8), val_fraction=1.0, progress=False)
+    with pytest.raises(ValueError, match="empty"):
+        fit_world_model(CADYWorldModel(2, 1), TensorDictReplayBuffer(storage=LazyTensorStorage(4)), progress=False)

@@ -1,0 +1,16 @@
+"""torchrl_cady: CADY (CAusally-informed DYnamics) for model-based RL with TorchRL.
+
+Where things live:
+
+- :mod:`torchrl_cady.world_models`: :class:`CADYWorldModel` (and the PETS baseline), their loss
+  and training;
+- :mod:`torchrl_cady.causal`: :class:`CausalStructure`, :func:`estimate_causal_structure`
+  (Integrated Gradients) and the :class:`CausalMaskSampler` transform;
+- :mod:`torchrl_cady.planners`: CEM and MPPI planners, TorchRL policies;
+- :mod:`torchrl_cady.envs`: the continuous cartpole and the model-based env.
+"""
+from .causal import CausalStructure, estimate_causal_structure
+from .world_models import CADYWorldModel, GaussianNLLLoss, fit_world_model
+
+__all__ = ["CADYWorldModel", "CausalStructure", "GaussianNLLLoss", "estimate_causal_structure", "fit_world_model"]
+__version__ = "0.1.0"

@@ -1,0 +1,5 @@
+"""Causal structure: the edge-probability distribution, its estimation and the mask sampler."""
+from .estimation import edge_probabilities, estimate_causal_structure, integrated_gradients, quadrature
+from .structure import CausalStructure, auroc
+
+__all__ = ["CausalStructure", "auroc", "edge_probabilities", "estimate_causal_structure", "integrated_gradients", "quadrature"]

@@ -1,0 +1,250 @@
+"""A distribution over bipartite causal graphs from (state, action) at t to the state at t + 1.
+
+Every mask and probability matrix in this project is indexed ``[..., input, output]``: rows are
+the inputs (the ``n`` state variables, then the ``p`` action variables) and columns are the ``n``
+next-state variables (more precisely, their deltas). Entry ``[i, j]`` is the probability that
+input ``i`` is a parent of output ``j``; edges are independent Bernoulli variables.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import torch
+from torch import nn
+
+__all__ = ["CausalStructure", "auroc"]
+
+
+def _as_names(names: Sequence[str] | int, prefix: str) -> tuple[str, ...]:
+    if isinstance(names, int):
+        if names < 0:
+            raise ValueError(f"the number of {prefix} variables must be >= 0, got {names}")
+        return tuple(f"{prefix}{i}" for i in range(names))
+    names = tuple(str(n) for n in names)
+    if len(set(names)) != len(names):
+        raise ValueError(f"variable names must be unique, got {names}")
+    return names
+
+
+def auroc(scores: torch.Tensor, labels: torch.Tensor) -> float:
+    """Area under the ROC curve of ``scores`` for the boolean ``labels`` (ties count one half).
+
+    This is the Mann-Whitney statistic: the probability that a random positive scores above a
+    random negative.
+
+    Args:
+        scores: any shape; flattened.
+        labels: boolean, same shape as ``scores``.
+
+    Example:
+        >>> auroc(torch.tensor([0.9, 0.8, 0.1]), torch.tensor([True, False, False]))
+        1.0
+    """
+    scores = scores.detach().flatten().double()
+    labels = labels.detach().flatten().bool()
+    if scores.shape != labels.shape:
+        raise ValueError(f"scores and labels differ in size: {scores.numel()} vs {labels.numel()}")
+    pos, neg = scores[labels], scores[~labels]
+    if pos.numel() == 0 or neg.numel() == 0:
+        raise ValueError("AUROC needs at least one positive and one negative label")
+    greater = (pos[:, None] > neg[None, :]).double().sum()
+    ties = (pos[:, None] == neg[None, :]).double().sum()
+    return float((greater + 0.5 * ties) / (pos.numel() * neg.numel()))
+
+
+class CausalStructure(nn.Module):
+    """Independent Bernoulli edge probabilities ``p`` of shape ``[n + p, n]``, with variable names.
+
+    A module so that ``state_dict()`` / ``load_state_dict()`` carry the probabilities (a buffer)
+    and the names (extra state), and so that ``.to(device)`` moves it with its world model.
+
+    Args:
+        probs: ``[n_inputs, n_outputs]`` probabilities in [0, 1], rows = state then action
+            variables, columns = next-state variables.
+
+    Keyword Args:
+        state_names: the ``n`` state names (or ``n``, giving ``s0, s1, ...``).
+        action_names: the ``p`` action names (or ``p``, giving ``a0, a1, ...``).
+
+    Example:
+        >>> s = CausalStructure.uniform(state_names=["x", "v"], action_names=["u"])
+        >>> s.sample((7, 3)).shape
+        torch.Size([7, 3, 3, 2])
+        >>> s.most_likely().sum().item()  # 0.5 is not above the 0.5 threshold
+        0
+    """
+
+    def __init__(
+        self,
+        probs: torch.Tensor,
+        *,
+        state_names: Sequence[str] | int,
+        action_names: Sequence[str] | int,
+    ) -> None:
+        super().__init__()
+        self.state_names = _as_names(state_names, "s")
+        self.action_names = _as_names(action_names, "a")
+        self.register_buffer("probs", self._check(torch.as_tensor(probs)))
+
+    # --- construction -------------------------------------------------------------------------
+    @classmethod
+    def uniform(cls, *, state_names, action_names, value: float = 0.5) -> "CausalStructure":
+        """Every edge with the same probability; ``value=0.5`` is the paper's initial structure."""
+        n, p = len(_as_names(state_names, "s")), len(_as_names(action_names, "a"))
+        return cls(torch.full((n + p, n), float(value)), state_names=state_names, action_names=action_names)
+
+    @classmethod
+    def full(cls, *, state_names, action_names) -> "CausalStructure":
+        """All edges present with probability one: the fully wired contribution model f^C."""
+        return cls.uniform(state_names=state_names, action_names=action_names, value=1.0)
+
+    @classmethod
+    def from_adjacency(cls, adjacency: torch.Tensor, *, state_names, action_names) -> "CausalStructure":
+        """A deterministic structure from a known boolean ``[n + p, n]`` adjacency (a ground truth)."""
+        return cls(torch.as_tensor(adjacency).bool().float(), state_names=state_names, action_names=action_names)
+
+    def _check(self, probs: torch.Tensor) -> torch.Tensor:
+        if not torch.is_floating_point(probs):
+            probs = probs.float()
+        expected = (self.n_inputs, self.n_outputs)
+        if probs.dim() != 2 or tuple(probs.shape) != expected:
+            raise ValueError(
+                f"edge probabilities must have shape [n_states + n_actions, n_states] = {list(expected)} "
+                f"for states {self.state_names} and actions {self.action_names}, got {list(probs.shape)}"
+            )
+        if not torch.isfinite(probs).all():
+            raise ValueError("edge probabilities contain NaN or inf")
+        if (probs < 0).any() or (probs > 1).any():
+            raise ValueError(
+                f"edge probabilities must lie in [0, 1], got values in [{probs.min().item():.4g}, {probs.max().item():.4g}]"
+            )
+        return probs.detach().clone()
+
+    def set_probs(self, probs: torch.Tensor) -> None:
+        """Replace the probabilities in place (validated), keeping device and dtype."""
+        self.probs.copy_(self._check(torch.as_tensor(probs)).to(self.probs))
+
+    # --- shape and names ------------------------------------------------------------------------
+    @property
+    def n_states(self) -> int:
+        return len(self.state_names)
+
+    @property
+    def n_actions(self) -> int:
+        return len(self.action_names)
+
+    @property
+    def n_inputs(self) -> int:
+        return self.n_states + self.n_actions
+
+    @property
+    def n_outputs(self) -> int:
+        return self.n_states
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        return self.state_names + self.action_names
+
+    # --- sampling -------------------------------------------------------------------------------
+    def sample(self, batch_shape: Sequence[int] | torch.Size = (), *, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Boolean masks ``[*batch_shape, n + p, n]``, every one drawn independently, in one call."""
+        shape = (*batch_shape, *self.probs.shape)
+        u = torch.rand(shape, device=self.probs.device, generator=generator)
+        return u < self.probs
+
+    def most_likely(self, threshold: float = 0.5) -> torch.Tensor:
+        """The single most likely graph: the edges with probability above ``threshold``."""
+        return self.probs > threshold
+
+    # --- metrics against a known truth ----------------------------------------------------------
+    def _truth(self, truth: torch.Tensor) -> torch.Tensor:
+        truth = torch.as_tensor(truth).to(self.probs.device).bool()
+        if truth.shape != self.probs.shape:
+            raise ValueError(f"truth has shape {list(truth.shape)}, expected {list(self.probs.shape)}")
+        return truth
+
+    def auroc(self, truth: torch.Tensor, edges: torch.Tensor | None = None) -> float:
+        """AUROC of the probabilities as scores for the true edges; ``edges`` restricts to a subset.
+
+        Args:
+            truth: boolean ``[n + p, n]`` true adjacency.
+            edges: optional boolean ``[n + p, n]``; only the entries where it is True are scored.
+        """
+        truth = self._truth(truth)
+        keep = torch.ones_like(truth) if edges is None else self._truth(edges)
+        return auroc(self.probs[keep], truth[keep])
+
+    def shd(self, truth: torch.Tensor, threshold: float = 0.5) -> int:
+        """Structural Hamming distance of the most likely graph to ``truth`` (bipartite: no reversals)."""
+        return int((self.most_likely(threshold) != self._truth(truth)).sum())
+
+    def precision_recall(self, truth: torch.Tensor, threshold: float = 0.5) -> tuple[float, float]:
+        """Precision and recall of the most likely graph; an empty prediction has precision 1."""
+        truth = self._truth(truth)
+        pred = self.most_likely(threshold)
+        tp = (pred & truth).sum().item()
+        precision = tp / pred.sum().item() if pred.any() else 1.0
+        recall = tp / truth.sum().item() if truth.any() else 1.0
+        return precision, recall
+
+    # --- persistence and display ----------------------------------------------------------------
+    def get_extra_state(self):
+        return {"state_names": list(self.state_names), "action_names": list(self.action_names)}
+
+    def set_extra_state(self, state) -> None:
+        state_names, action_names = tuple(state["state_names"]), tuple(state["action_names"])
+        if (state_names, action_names) != (self.state_names, self.action_names):
+            raise ValueError(
+                f"checkpoint names {state_names + action_names} do not match this structure's {self.input_names}"
+            )
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        key = prefix + "probs"
+        if key in state_dict:
+            self._check(state_dict[key])
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    def __repr__(self) -> str:
+        width = max(6, *(len(n) for n in self.input_names + self.state_names)) + 1
+        head = "input \\ d".ljust(width) + "".join(("d" + n).rjust(width + 1) for n in self.state_names)
+        rows = [
+            name.ljust(width) + "".join(f"{v:>{width + 1}.3f}" for v in self.probs[i].tolist())
+            for i, name in enumerate(self.input_names)
+        ]
+        return f"{type(self).__name__}(p[input, output])\n" + "\n".join([head, *rows])
+
+    def plot(self, path: str | Path | None = None, *, truth: torch.Tensor | None = None, title: str | None = None):
+        """A heatmap of ``p`` (and of ``truth`` beside it when given); saves a PNG when ``path`` is set.
+
+        Returns the matplotlib figure (closed after saving when ``path`` is given).
+        """
+        import matplotlib
+
+        matplotlib.use("Agg", force=False)
+        import matplotlib.pyplot as plt
+
+        panels = [("learned p", self.probs.detach().cpu())]
+        if truth is not None:
+            panels.append(("true graph", self._truth(truth).float().cpu()))
+        fig, axes = plt.subplots(1, len(panels), figsize=(1.2 + 1.1 * self.n_outputs * len(panels) + 1.5, 1.0 + 0.5 * self.n_inputs))
+        axes = [axes] if len(panels) == 1 else list(axes)
+        for ax, (name, mat) in zip(axes, panels):
+            im = ax.imshow(mat.numpy(), vmin=0.0, vmax=1.0, cmap="viridis", aspect="auto")
+            ax.set_xticks(range(self.n_outputs), [f"d{n}" for n in self.state_names], rotation=45, ha="right")
+            ax.set_yticks(range(self.n_inputs), self.input_names)
+            ax.set_xlabel("output (next-state delta)")
+            ax.set_title(name)
+            for i in range(mat.shape[0]):
+                for j in range(mat.shape[1]):
+                    ax.text(j, i, f"{mat[i, j]:.2f}", ha="center", va="center", fontsize=7,
+                            color="white" if mat[i, j] < 0.6 else "black")
+        axes[0].set_ylabel("input (state, action)")
+        fig.colorbar(im, ax=axes, fraction=0.05)
+        if title:
+            fig.suptitle(title)
+        if path is not None:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            fig.savefig(path, dpi=120, bbox_inches="tight")
+            plt.close(fig)
+        return fig

@@ -1,0 +1,6 @@
+"""World models: CADY (and the PETS baseline) behind one TensorDict / tensor interface."""
+from .base import GaussianWorldModel
+from .cady import CADY_PRESETS, CADYWorldModel
+from .training import FitResult, GaussianNLLLoss, as_transitions, fit_world_model
+
+__all__ = ["GaussianWorldModel", "CADYWorldModel", "CADY_PRESETS", "FitResult", "GaussianNLLLoss", "as_transitions", "fit_world_model"]

@@ -1,0 +1,123 @@
+"""The TensorDict boundary shared by the Gaussian world models (CADY and the PETS baseline)."""
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+
+from .common import Normalizer, check_finite, gaussian_nll
+
+__all__ = ["GaussianWorldModel"]
+
+
+class GaussianWorldModel(TensorDictModuleBase):
+    """Base of the world models: a Gaussian over the next state, learned as a normalised delta.
+
+    Subclasses implement :meth:`normalized_forward`, a plain-tensor function from normalised
+    inputs to the mean and bounded log-variance of the normalised delta. This class adds the
+    normalisers, the tensor-level :meth:`predict` that planners and integrated gradients call,
+    and the TensorDict boundary.
+
+    TensorDict keys (all configurable):
+
+    - reads ``observation`` ``[..., n]``, ``action`` ``[..., p]`` and, when present and the model
+      uses one, ``causal_mask`` ``[..., n + p, n]``;
+    - writes ``("next", "observation")`` (a sample of the next state), ``("next",
+      "observation_loc")`` (its predictive mean) and ``("next", "observation_scale")`` (its
+      predictive standard deviation). Pass ``out_keys=["observation", "observation_loc",
+      "observation_scale"]`` to write at the root, as torchrl's ``ModelBasedEnvBase`` expects.
+    """
+
+    def __init__(
+        self,
+        state_dim: int,
+        action_dim: int,
+        *,
+        obs_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+        mask_key: NestedKey | None = None,
+        out_keys: Sequence[NestedKey] = (("next", "observation"), ("next", "observation_loc"), ("next", "observation_scale")),
+        std_floor: float = 1e-6,
+    ) -> None:
+        super().__init__()
+        self.state_dim, self.action_dim = int(state_dim), int(action_dim)
+        self.obs_key, self.action_key, self.mask_key = obs_key, action_key, mask_key
+        out_keys = list(out_keys)
+        if len(out_keys) != 3:
+            raise ValueError(f"out_keys must name (sample, loc, scale), got {out_keys}")
+        self.in_keys = [obs_key, action_key]
+        self.out_keys = out_keys
+        self.input_normalizer = Normalizer(self.state_dim + self.action_dim, std_floor=std_floor)
+        self.output_normalizer = Normalizer(self.state_dim, std_floor=std_floor)
+
+    # --- to implement ---------------------------------------------------------------------------
+    def normalized_forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and log-variance ``[..., n]`` of the normalised delta from normalised inputs ``[..., n + p]``."""
+        raise NotImplementedError
+
+    def bound_penalty(self) -> torch.Tensor:
+        """Extra loss on learnable log-variance bounds (zero when the bounds are fixed)."""
+        return self.input_normalizer.mean.new_zeros(())
+
+    # --- data handling --------------------------------------------------------------------------
+    def _check_inputs(self, obs: torch.Tensor, action: torch.Tensor) -> None:
+        if obs.shape[-1:] != (self.state_dim,):
+            raise ValueError(f"observation must end in dimension {self.state_dim}, got shape {list(obs.shape)}")
+        if action.shape[-1:] != (self.action_dim,):
+            raise ValueError(f"action must end in dimension {self.action_dim}, got shape {list(action.shape)}")
+        if obs.shape[:-1] != action.shape[:-1]:
+            raise ValueError(f"observation {list(obs.shape)} and action {list(action.shape)} batch shapes differ")
+
+    def inputs(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The normalised model input ``[..., n + p]``."""
+        self._check_inputs(obs, action)
+        return self.input_normalizer.normalize(torch.cat([obs, action.to(obs.dtype)], -1))
+
+    @torch.no_grad()
+    def fit_normalizers(self, obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor) -> None:
+        """Fit input and output statistics on transitions (the delta ``next_obs - obs`` is the target)."""
+        self._check_inputs(obs, action)
+        for name, t in (("observation", obs), ("action", action), ("next observation", next_obs)):
+            check_finite(name, t)
+        self.input_normalizer.fit(torch.cat([obs, action.to(obs.dtype)], -1))
+        self.output_normalizer.fit(next_obs - obs)
+
+    def loss(self, obs, action, next_obs, mask=None) -> torch.Tensor:
+        """Mean Gaussian NLL of the normalised delta, plus the bound penalty: the training loss."""
+        mean, logvar = self.normalized_forward(self.inputs(obs, action), mask)
+        target = self.output_normalizer.normalize(next_obs - obs)
+        return gaussian_nll(mean, logvar, target).mean() + self.bound_penalty()
+
+    # --- prediction -----------------------------------------------------------------------------
+    def predict(
+        self, obs: torch.Tensor, action: torch.Tensor, mask: torch.Tensor | None = None, *, generator: torch.Generator | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One step in raw units: ``(next_obs sample, predictive mean, predictive std)``, each ``[..., n]``.
+
+        Plain tensors in and out, no TensorDict: this is what planners call in their hot loop.
+        """
+        mean, logvar = self.normalized_forward(self.inputs(obs, action), mask)
+        std = torch.exp(0.5 * logvar)
+        noise = torch.randn(mean.shape, device=mean.device, dtype=mean.dtype, generator=generator)
+        out = self.output_normalizer
+        loc = obs + out.denormalize(mean)
+        scale = std * out.std
+        return loc + scale * noise, loc, scale
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        missing = [k for k in self.in_keys if k not in tensordict.keys(include_nested=True)]
+        if missing:
+            raise KeyError(f"{type(self).__name__} needs keys {missing}, the tensordict has {list(tensordict.keys(True, True))}")
+        obs, action = tensordict.get(self.obs_key), tensordict.get(self.action_key)
+        mask = tensordict.get(self.mask_key, None) if self.mask_key is not None else None
+        sample, loc, scale = self.predict(obs, action, mask)
+        for key, value in zip(self.out_keys, (sample, loc, scale)):
+            tensordict.set(key, value)
+        return tensordict
+
+    def num_parameters(self) -> int:
+        """Trainable parameters (buffers such as normalisers and fixed bounds do not count)."""
+        return sum(p.numel() for p in self.parameters() if p.requires_grad)

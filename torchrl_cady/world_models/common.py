@@ -1,0 +1,70 @@
+"""Pieces every Gaussian world model here shares: normalisation, the log-variance bound, the NLL."""
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+__all__ = ["Normalizer", "soft_clamp_logvar", "gaussian_nll", "check_finite", "ACTIVATIONS"]
+
+ACTIVATIONS = {"silu": nn.SiLU, "relu": nn.ReLU, "tanh": nn.Tanh, "leaky_relu": nn.LeakyReLU, "elu": nn.ELU}
+
+
+def check_finite(name: str, tensor: torch.Tensor) -> None:
+    """Raise a ``ValueError`` naming ``name`` when ``tensor`` holds NaN or inf."""
+    if not torch.isfinite(tensor).all():
+        bad = (~torch.isfinite(tensor)).sum().item()
+        raise ValueError(f"{name} contains {bad} NaN or inf value(s)")
+
+
+class Normalizer(nn.Module):
+    """Per-feature affine normalisation ``(x - mean) / std`` with a floor on ``std``.
+
+    The floor keeps a feature that never changed in the data (Pusher's object often never moves)
+    from producing NaN or huge values. Statistics live in buffers, so they are saved with the model
+    and follow it across devices.
+
+    Example:
+        >>> norm = Normalizer(2)
+        >>> norm.fit(torch.tensor([[0.0, 5.0], [2.0, 5.0]]))
+        >>> norm.normalize(torch.tensor([[1.0, 5.0]]))
+        tensor([[0., 0.]])
+    """
+
+    def __init__(self, size: int, *, std_floor: float = 1e-6) -> None:
+        super().__init__()
+        self.std_floor = float(std_floor)
+        self.register_buffer("mean", torch.zeros(size))
+        self.register_buffer("std", torch.ones(size))
+
+    @torch.no_grad()
+    def fit(self, data: torch.Tensor) -> None:
+        data = data.reshape(-1, self.mean.numel()).to(self.mean)
+        check_finite("normalizer data", data)
+        self.mean.copy_(data.mean(0))
+        std = data.std(0, unbiased=False) if data.shape[0] > 1 else torch.ones_like(self.std)
+        self.std.copy_(std.clamp_min(self.std_floor))
+
+    def normalize(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.mean) / self.std
+
+    def denormalize(self, x: torch.Tensor) -> torch.Tensor:
+        return x * self.std + self.mean
+
+
+def soft_clamp_logvar(raw: torch.Tensor, min_logvar: torch.Tensor, max_logvar: torch.Tensor) -> torch.Tensor:
+    """PETS's smooth bound of a log-variance between ``min_logvar`` and ``max_logvar``.
+
+    ``max - softplus(max - raw)`` then ``min + softplus(. - min)``: differentiable everywhere and
+    never outside the bounds, so the predicted variance can neither collapse nor explode.
+    """
+    logvar = max_logvar - F.softplus(max_logvar - raw)
+    return min_logvar + F.softplus(logvar - min_logvar)
+
+
+def gaussian_nll(mean: torch.Tensor, logvar: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Per-sample Gaussian negative log-likelihood (constants dropped), averaged over features.
+
+    ``(mean - target)^2 * exp(-logvar) + logvar``, the form PETS uses (twice the usual NLL).
+    """
+    return ((mean - target).pow(2) * torch.exp(-logvar) + logvar).mean(-1)

@@ -1,0 +1,168 @@
+"""Fitting a world model on transitions, and the Gaussian-NLL ``LossModule``."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import ReplayBuffer
+from torchrl.objectives import LossModule
+from tqdm.auto import tqdm
+
+from .base import GaussianWorldModel
+from .common import check_finite
+
+__all__ = ["as_transitions", "fit_world_model", "FitResult", "GaussianNLLLoss"]
+
+NEXT_OBS = ("next", "observation")
+
+
+def as_transitions(data: TensorDictBase | ReplayBuffer, *, obs_key="observation", action_key="action",
+                   next_obs_key=NEXT_OBS) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(obs, action, next_obs)`` as flat ``[N, dim]`` tensors from a TensorDict or a replay buffer."""
+    if isinstance(data, ReplayBuffer):
+        if len(data) == 0:
+            raise ValueError("the replay buffer is empty")
+        data = data[:]
+    if not isinstance(data, TensorDictBase):
+        raise TypeError(f"expected a TensorDict or a torchrl ReplayBuffer, got {type(data).__name__}")
+    missing = [k for k in (obs_key, action_key, next_obs_key) if k not in data.keys(include_nested=True)]
+    if missing:
+        raise KeyError(f"transitions need keys {missing}; the data has {list(data.keys(True, True))}")
+    obs, action, next_obs = (data.get(k) for k in (obs_key, action_key, next_obs_key))
+    obs, action, next_obs = (t.reshape(-1, t.shape[-1]).float() for t in (obs, action, next_obs))
+    for name, t in (("observation", obs), ("action", action), ("next observation", next_obs)):
+        check_finite(name, t)
+    return obs, action, next_obs
+
+
+@dataclass
+class FitResult:
+    """What :func:`fit_world_model` did: per-epoch mean training loss, last validation NLL, optimiser."""
+
+    train_losses: list[float] = field(default_factory=list)
+    val_loss: float | None = None
+    optimizer: torch.optim.Optimizer | None = None
+
+    @property
+    def epochs(self) -> int:
+        return len(self.train_losses)
+
+
+def fit_world_model(
+    model: GaussianWorldModel,
+    data: TensorDictBase | ReplayBuffer,
+    *,
+    epochs: int = 64,
+    batch_size: int = 8,
+    lr: float = 3e-3,
+    weight_decay: float = 0.0,
+    tol: float = 1e-3,
+    val_fraction: float = 0.0,
+    optimizer: torch.optim.Optimizer | None = None,
+    fit_normalizers: bool = True,
+    generator: torch.Generator | None = None,
+    progress: bool = True,
+) -> FitResult:
+    """Fit ``model`` by minibatch Gaussian NLL; the paper's defaults (Adam 3e-3, batch 8, <= 64 epochs).
+
+    Training stops early when the mean epoch loss changes by less than ``tol``. Every minibatch
+    draws fresh causal masks from the model's structure (a batch of 8 means frequent resampling).
+    Pass the ``optimizer`` of a previous :class:`FitResult` (and the same model) to warm-start.
+
+    Args:
+        model: a :class:`GaussianWorldModel` (CADY or PETS).
+        data: a TensorDict or replay buffer with ``observation``, ``action``, ``("next", "observation")``.
+
+    Keyword Args:
+        epochs: maximum number of passes over the training split.
+        batch_size: minibatch size.
+        lr, weight_decay: Adam's settings (ignored when ``optimizer`` is given).
+        tol: early-stopping threshold on the change of the epoch loss.
+        val_fraction: share of the data held out; its NLL is reported in ``val_loss``.
+        optimizer: an optimiser over ``model``'s parameters to continue with.
+        fit_normalizers: refit input/output statistics on the training split first.
+        generator: RNG for the split and the shuffling.
+        progress: show a tqdm bar over epochs.
+
+    Example:
+        >>> from torchrl_cady.world_models import CADYWorldModel
+        >>> g = torch.Generator().manual_seed(0)
+        >>> obs = torch.randn(64, 2, generator=g); act = torch.randn(64, 1, generator=g)
+        >>> data = TensorDict({"observation": obs, "action": act, ("next", "observation"): obs + 0.1 * act}, [64])
+        >>> result = fit_world_model(CADYWorldModel(2, 1), data, epochs=3, progress=False, generator=g)
+        >>> result.epochs
+        3
+    """
+    if epochs < 1 or batch_size < 1:
+        raise ValueError(f"epochs and batch_size must be >= 1, got {epochs} and {batch_size}")
+    if not 0.0 <= val_fraction < 1.0:
+        raise ValueError(f"val_fraction must lie in [0, 1), got {val_fraction}")
+    device = model.input_normalizer.mean.device
+    obs, action, next_obs = (t.to(device) for t in as_transitions(data))
+    n = obs.shape[0]
+    perm = torch.randperm(n, generator=generator).to(device)
+    n_val = int(round(val_fraction * n))
+    if n - n_val < 1:
+        raise ValueError(f"no training data left after holding out {n_val} of {n} transitions")
+    val_idx, train_idx = perm[:n_val], perm[n_val:]
+    if fit_normalizers:
+        model.fit_normalizers(obs[train_idx], action[train_idx], next_obs[train_idx])
+    if optimizer is None:
+        optimizer = torch.optim.Adam(model.parameters(), lr=lr, weight_decay=weight_decay)
+    result = FitResult(optimizer=optimizer)
+    model.train()
+    bar = tqdm(range(epochs), desc=f"fit {type(model).__name__}", leave=False, disable=not progress)
+    previous = None
+    for _ in bar:
+        order = train_idx[torch.randperm(train_idx.numel(), generator=generator).to(device)]
+        total = 0.0
+        for batch in order.split(batch_size):
+            loss = model.loss(obs[batch], action[batch], next_obs[batch])
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            total += loss.item() * batch.numel()
+        epoch_loss = total / order.numel()
+        if epoch_loss != epoch_loss:
+            raise FloatingPointError("the training loss became NaN; lower the learning rate or check the data")
+        result.train_losses.append(epoch_loss)
+        bar.set_postfix(loss=f"{epoch_loss:.4f}")
+        if previous is not None and abs(previous - epoch_loss) < tol:
+            break
+        previous = epoch_loss
+    model.eval()
+    if n_val:
+        with torch.no_grad():
+            result.val_loss = model.loss(obs[val_idx], action[val_idx], next_obs[val_idx]).item()
+    return result
+
+
+class GaussianNLLLoss(LossModule):
+    """The world models' training loss as a torchrl ``LossModule``: writes ``loss_nll``.
+
+    Reads ``observation``, ``action`` and ``("next", "observation")``; the NLL is the one
+    :meth:`GaussianWorldModel.loss` computes (normalised delta, bound penalty included), so
+    :func:`fit_world_model` and this module train the same objective.
+
+    Example:
+        >>> from torchrl_cady.world_models import CADYWorldModel
+        >>> loss_fn = GaussianNLLLoss(CADYWorldModel(2, 1))
+        >>> td = TensorDict({"observation": torch.zeros(4, 2), "action": torch.zeros(4, 1),
+        ...                  ("next", "observation"): torch.ones(4, 2)}, [4])
+        >>> sorted(loss_fn(td).keys())
+        ['loss_nll']
+    """
+
+    def __init__(self, world_model: GaussianWorldModel) -> None:
+        super().__init__()
+        self.world_model = world_model
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs, action, next_obs = as_transitions(tensordict)
+        mask = None
+        if self.world_model.mask_key is not None:
+            mask = tensordict.get(self.world_model.mask_key, None)
+            if mask is not None:
+                mask = mask.reshape(-1, *mask.shape[-2:])
+        return TensorDict({"loss_nll": self.world_model.loss(obs, action, next_obs, mask)}, [])
