@@ -65,7 +65,7 @@ def integrated_gradients(
 
     Example:
         >>> w = torch.tensor([[1.0, 0.0], [2.0, 3.0]])  # f(x) = x @ w: input 0 feeds both outputs
-        >>> integrated_gradients(lambda x: x @ w, torch.ones(1, 2))[0]
+        >>> integrated_gradients(lambda x: x @ w, torch.ones(1, 2))[0].round(decimals=4)
         tensor([[1., 0.],
                 [2., 3.]])
     """
