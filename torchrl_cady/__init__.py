@@ -10,7 +10,7 @@ Where things live:
 - :mod:`torchrl_cady.envs`: the continuous cartpole and the model-based env.
 """
 from .causal import CausalStructure, estimate_causal_structure
-from .world_models import CADYWorldModel, GaussianNLLLoss, fit_world_model
+from .world_models import CADYWorldModel, GaussianNLLLoss, PETSWorldModel, fit_world_model
 
-__all__ = ["CADYWorldModel", "CausalStructure", "GaussianNLLLoss", "estimate_causal_structure", "fit_world_model"]
+__all__ = ["CADYWorldModel", "CausalStructure", "GaussianNLLLoss", "PETSWorldModel", "estimate_causal_structure", "fit_world_model"]
 __version__ = "0.1.0"

@@ -55,8 +55,9 @@ class Normalizer(nn.Module):
 def soft_clamp_logvar(raw: torch.Tensor, min_logvar: torch.Tensor, max_logvar: torch.Tensor) -> torch.Tensor:
     """PETS's smooth bound of a log-variance between ``min_logvar`` and ``max_logvar``.
 
-    ``max - softplus(max - raw)`` then ``min + softplus(. - min)``: differentiable everywhere and
-    never outside the bounds, so the predicted variance can neither collapse nor explode.
+    ``max - softplus(max - raw)`` then ``min + softplus(. - min)``: differentiable everywhere,
+    never below ``min`` and above ``max`` by at most ``log(1 + exp(min - max))`` (2.8e-5 for
+    PETS's [-10, 0.5]), so the predicted variance can neither collapse nor explode.
     """
     logvar = max_logvar - F.softplus(max_logvar - raw)
     return min_logvar + F.softplus(logvar - min_logvar)
