@@ -1,7 +1,10 @@
 """Environments with their batched torch reward, termination and ground-truth graphs.
 
-Importing this package registers ``torchrl_cady/ContinuousCartPole-v0`` (200-step limit) with
-gymnasium; importing it again is harmless.
+Importing this package registers ``torchrl_cady/ContinuousCartPole-v0`` (200-step limit) and
+``torchrl_cady/DiffDrive-v0`` (a differential-drive robot on waypoint missions) with gymnasium;
+importing it again is harmless. Perturbations (frozen sensor, observation noise, control gains)
+are torchrl transforms that compose with any env. Pusher is gymnasium's own ``Pusher-v5``; this
+package adds its reward as a batched torch function and its variable layout.
 """
 import gymnasium
 
@@ -19,8 +22,48 @@ from torchrl_cady.envs.cartpole import (
     cartpole_termination,
     cartpole_true_graph,
 )
+from torchrl_cady.envs.diff_drive import (
+    DIFF_DRIVE_ACTION_NAMES,
+    DIFF_DRIVE_ENV_ID,
+    DIFF_DRIVE_STATE_NAMES,
+    MISSIONS,
+    DiffDriveEnv,
+    DiffDriveObjective,
+    Mission,
+    diff_drive_dynamics,
+    diff_drive_reward,
+    diff_drive_true_graph,
+    plot_mission,
+    register_diff_drive,
+)
+from torchrl_cady.envs.perturbations import ControlGain, FrozenSensor, ObservationNoise
+from torchrl_cady.envs.pusher import (
+    PUSHER_ACTION_NAMES,
+    PUSHER_DYNAMIC_INDEX,
+    PUSHER_DYNAMIC_STATE_NAMES,
+    PUSHER_ENV_ID,
+    PUSHER_GOAL_INDEX,
+    PUSHER_MAX_EPISODE_STEPS,
+    PUSHER_STATE_NAMES,
+    pusher_reward,
+    pusher_termination,
+)
 
 __all__ = [
+    "DIFF_DRIVE_ACTION_NAMES",
+    "DIFF_DRIVE_ENV_ID",
+    "DIFF_DRIVE_STATE_NAMES",
+    "MISSIONS",
+    "DiffDriveEnv",
+    "DiffDriveObjective",
+    "Mission",
+    "diff_drive_dynamics",
+    "diff_drive_reward",
+    "diff_drive_true_graph",
+    "plot_mission",
+    "ControlGain",
+    "FrozenSensor",
+    "ObservationNoise",
     "CARTPOLE_ACTION_NAMES",
     "CARTPOLE_ENV_ID",
     "CARTPOLE_MAX_EPISODE_STEPS",
@@ -33,6 +76,15 @@ __all__ = [
     "cartpole_reward",
     "cartpole_termination",
     "cartpole_true_graph",
+    "PUSHER_ACTION_NAMES",
+    "PUSHER_DYNAMIC_INDEX",
+    "PUSHER_DYNAMIC_STATE_NAMES",
+    "PUSHER_ENV_ID",
+    "PUSHER_GOAL_INDEX",
+    "PUSHER_MAX_EPISODE_STEPS",
+    "PUSHER_STATE_NAMES",
+    "pusher_reward",
+    "pusher_termination",
 ]
 
 
@@ -46,3 +98,4 @@ def _register_envs() -> None:
 
 
 _register_envs()
+register_diff_drive()

@@ -40,7 +40,7 @@ class GaussianWorldModel(TensorDictModuleBase):
         action_key: NestedKey = "action",
         mask_key: NestedKey | None = None,
         out_keys: Sequence[NestedKey] = (("next", "observation"), ("next", "observation_loc"), ("next", "observation_scale")),
-        std_floor: float = 1e-6,
+        std_floor: float = 1e-5,
     ) -> None:
         super().__init__()
         self.state_dim, self.action_dim = int(state_dim), int(action_dim)

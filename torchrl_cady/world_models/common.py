@@ -18,11 +18,12 @@ def check_finite(name: str, tensor: torch.Tensor) -> None:
 
 
 class Normalizer(nn.Module):
-    """Per-feature affine normalisation ``(x - mean) / std`` with a floor on ``std``.
+    """Per-feature affine normalisation ``(x - mean) / std``; a (near-)constant feature keeps std 1.
 
-    The floor keeps a feature that never changed in the data (Pusher's object often never moves)
-    from producing NaN or huge values. Statistics live in buffers, so they are saved with the model
-    and follow it across devices.
+    A feature whose std in the data is below ``std_floor`` (Pusher's object often never moves in
+    early trials) is centred but not scaled: dividing by a tiny std would turn the first real
+    movement into a huge input, and a zero std into NaN. Statistics live in buffers, so they are
+    saved with the model and follow it across devices.
 
     Example:
         >>> norm = Normalizer(2)
@@ -31,7 +32,7 @@ class Normalizer(nn.Module):
         tensor([[0., 0.]])
     """
 
-    def __init__(self, size: int, *, std_floor: float = 1e-6) -> None:
+    def __init__(self, size: int, *, std_floor: float = 1e-5) -> None:
         super().__init__()
         self.std_floor = float(std_floor)
         self.register_buffer("mean", torch.zeros(size))
@@ -43,7 +44,7 @@ class Normalizer(nn.Module):
         check_finite("normalizer data", data)
         self.mean.copy_(data.mean(0))
         std = data.std(0, unbiased=False) if data.shape[0] > 1 else torch.ones_like(self.std)
-        self.std.copy_(std.clamp_min(self.std_floor))
+        self.std.copy_(torch.where(std < self.std_floor, torch.ones_like(std), std))
 
     def normalize(self, x: torch.Tensor) -> torch.Tensor:
         return (x - self.mean) / self.std

@@ -1,0 +1,123 @@
+"""Pusher-v5: the torch reward reproduces the env's, the goal is constant, specs pass torchrl's checks."""
+import inspect
+
+import gymnasium
+import numpy as np
+import pytest
+import torch
+from gymnasium.envs.mujoco.pusher_v5 import PusherEnv
+from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
+from torchrl.envs.utils import check_env_specs
+
+from torchrl_cady.envs.pusher import (
+    PUSHER_ACTION_NAMES,
+    PUSHER_DYNAMIC_INDEX,
+    PUSHER_DYNAMIC_STATE_NAMES,
+    PUSHER_ENV_ID,
+    PUSHER_GOAL_INDEX,
+    PUSHER_MAX_EPISODE_STEPS,
+    PUSHER_STATE_NAMES,
+    pusher_reward,
+    pusher_termination,
+)
+
+
+def rollout(env, policy, seed):
+    """One full episode: float64 tensors obs [T, 23], actions [T, 7], next_obs [T, 23], rewards [T]."""
+    obs, _ = env.reset(seed=seed)
+    env.action_space.seed(seed)
+    observations, actions, next_observations, rewards = [], [], [], []
+    while True:
+        action = policy(env)
+        next_obs, reward, terminated, truncated, _ = env.step(action)
+        observations.append(obs)
+        actions.append(action)
+        next_observations.append(next_obs)
+        rewards.append(reward)
+        obs = next_obs
+        if terminated or truncated:
+            break
+    return tuple(torch.as_tensor(np.stack(x), dtype=torch.float64) for x in (observations, actions, next_observations, rewards))
+
+
+def random_policy(env):
+    return env.action_space.sample()
+
+
+def zero_policy(env):
+    return np.zeros(env.action_space.shape, np.float32)
+
+
+def test_names_and_indices():
+    assert len(PUSHER_STATE_NAMES) == 23 and len(set(PUSHER_STATE_NAMES)) == 23
+    assert len(PUSHER_ACTION_NAMES) == 7
+    assert PUSHER_DYNAMIC_INDEX == tuple(range(20)) and PUSHER_GOAL_INDEX == (20, 21, 22)
+    assert PUSHER_DYNAMIC_STATE_NAMES == PUSHER_STATE_NAMES[:20]
+    assert [PUSHER_STATE_NAMES[i] for i in PUSHER_GOAL_INDEX] == ["goal_x", "goal_y", "goal_z"]
+    env = gymnasium.make(PUSHER_ENV_ID)
+    assert env.observation_space.shape == (23,) and env.action_space.shape == (7,)
+    assert np.all(env.action_space.low == -2.0) and np.all(env.action_space.high == 2.0)
+    assert PUSHER_MAX_EPISODE_STEPS == env.spec.max_episode_steps == 100
+
+
+def test_default_weights_are_the_envs():
+    ours = inspect.signature(pusher_reward).parameters
+    env_defaults = inspect.signature(PusherEnv.__init__).parameters
+    for mine, theirs in (("near_weight", "reward_near_weight"), ("dist_weight", "reward_dist_weight"),
+                         ("control_weight", "reward_control_weight")):
+        assert ours[mine].default == env_defaults[theirs].default
+
+
+def test_reward_matches_env_and_goal_is_constant():
+    env = gymnasium.make(PUSHER_ENV_ID)
+    obs, action, next_obs, rewards = rollout(env, random_policy, seed=0)
+    assert obs.shape == (100, 23)
+    ours = pusher_reward(obs, action, next_obs)
+    assert ours.dtype == torch.float64
+    assert (next_obs[:, 14:17] - obs[0, 14:17]).abs().max() > 0.1  # the fingertip moved: not a constant
+    torch.testing.assert_close(ours, rewards, atol=1e-5, rtol=0.0)
+    goal = torch.cat([obs[:, PUSHER_GOAL_INDEX], next_obs[:, PUSHER_GOAL_INDEX]])
+    assert torch.equal(goal, goal[:1].expand_as(goal))
+    assert torch.equal(next_obs[:-1], obs[1:])
+    assert not pusher_termination(obs, action, next_obs).any()
+    # Any leading batch shape.
+    batched = pusher_reward(obs.view(10, 10, 23), action.view(10, 10, 7), next_obs.view(10, 10, 23))
+    torch.testing.assert_close(batched.flatten(), ours)
+
+
+def test_reward_matches_env_with_other_weights():
+    weights = {"near_weight": 0.3, "dist_weight": 2.0, "control_weight": 0.05}
+    env = gymnasium.make(PUSHER_ENV_ID, **{f"reward_{k}": v for k, v in weights.items()})
+    obs, action, next_obs, rewards = rollout(env, random_policy, seed=1)
+    torch.testing.assert_close(pusher_reward(obs, action, next_obs, **weights), rewards, atol=1e-5, rtol=0.0)
+
+
+def test_zero_and_random_returns():
+    env = gymnasium.make(PUSHER_ENV_ID)
+    zero = [rollout(env, zero_policy, seed)[3].sum().item() for seed in range(5)]
+    rand = [rollout(env, random_policy, seed)[3].sum().item() for seed in range(5)]
+    print(f"Pusher-v5 returns, seeds 0-4: zero action {np.round(zero, 2)} (mean {np.mean(zero):.2f}); "
+          f"random {np.round(rand, 2)} (mean {np.mean(rand):.2f})")
+    # REFERENCE: about -54 with zero torques; random torques pay about 100 steps x 0.1 x 7 x 4/3 in control.
+    assert -90.0 < zero[0] < -30.0 and -80.0 < np.mean(zero) < -40.0
+    assert np.mean(rand) < np.mean(zero) - 40.0
+
+
+def test_torchrl_env_specs_and_float32_reward():
+    env = TransformedEnv(GymEnv(PUSHER_ENV_ID), DoubleToFloat())
+    check_env_specs(env, seed=0)
+    assert env.observation_spec["observation"].dtype == torch.float32
+    env.set_seed(0)
+    td = env.rollout(20)
+    assert td["observation"].shape == (20, 23) and td["observation"].dtype == torch.float32
+    # On float32 observations the torch reward still matches the env's to float32 precision.
+    ours = pusher_reward(td["observation"], td["action"], td["next", "observation"])
+    torch.testing.assert_close(ours, td["next", "reward"].squeeze(-1), atol=1e-5, rtol=1e-5)
+
+
+def test_reward_shape_errors():
+    obs, action = torch.zeros(4, 23), torch.zeros(4, 7)
+    with pytest.raises(ValueError, match="next_obs"):
+        pusher_reward(obs, action, torch.zeros(4, 20))
+    with pytest.raises(ValueError, match="action"):
+        pusher_reward(obs, torch.zeros(4, 3), obs)
