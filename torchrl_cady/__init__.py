@@ -7,10 +7,11 @@ Where things live:
 - :mod:`torchrl_cady.causal`: :class:`CausalStructure`, :func:`estimate_causal_structure`
   (Integrated Gradients) and the :class:`CausalMaskSampler` transform;
 - :mod:`torchrl_cady.planners`: CEM and MPPI planners, TorchRL policies;
-- :mod:`torchrl_cady.envs`: the continuous cartpole and the model-based env.
+- :mod:`torchrl_cady.envs`: the continuous cartpole, Pusher's reward, the differential-drive
+  robot, perturbation transforms and the model-based env :class:`~torchrl_cady.envs.ModelEnv`.
 """
-from .causal import CausalStructure, estimate_causal_structure
+from .causal import CausalMaskSampler, CausalStructure, estimate_causal_structure
 from .world_models import CADYWorldModel, GaussianNLLLoss, PETSWorldModel, fit_world_model
 
-__all__ = ["CADYWorldModel", "CausalStructure", "GaussianNLLLoss", "PETSWorldModel", "estimate_causal_structure", "fit_world_model"]
+__all__ = ["CADYWorldModel", "CausalMaskSampler", "CausalStructure", "GaussianNLLLoss", "PETSWorldModel", "estimate_causal_structure", "fit_world_model"]
 __version__ = "0.1.0"

@@ -36,6 +36,7 @@ from torchrl_cady.envs.diff_drive import (
     plot_mission,
     register_diff_drive,
 )
+from torchrl_cady.envs.model_env import ModelEnv
 from torchrl_cady.envs.perturbations import ControlGain, FrozenSensor, ObservationNoise
 from torchrl_cady.envs.pusher import (
     PUSHER_ACTION_NAMES,
@@ -61,6 +62,7 @@ __all__ = [
     "diff_drive_reward",
     "diff_drive_true_graph",
     "plot_mission",
+    "ModelEnv",
     "ControlGain",
     "FrozenSensor",
     "ObservationNoise",

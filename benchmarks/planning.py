@@ -1,0 +1,147 @@
+"""Planner speed on the CADY cartpole model: our CEM / MPPI against torchrl's CEMPlanner.
+
+Setting: ``CADYWorldModel.from_preset("cartpole", ...)`` with normalisers fitted on random
+cartpole transitions; population 500, horizon 15, 5 iterations, 1 particle; one CPU thread.
+Reported: the median wall time of one planner call (one action) after warm-up. torchrl's planner
+drives the same model through :class:`~torchrl_cady.envs.model_env.ModelEnv` (under
+``torch.no_grad``, as ours runs without autograd), with ``top_k`` = our elite count. The batch row
+plans 32 envs in one call and reports time per env.
+
+Run:  python benchmarks/planning.py   (about a minute). The last line is one JSON object.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import torch
+from tensordict import TensorDict
+
+import torchrl_cady.envs  # noqa: F401  (registers the gymnasium id)
+from torchrl_cady.envs import (
+    CARTPOLE_ACTION_NAMES,
+    CARTPOLE_ENV_ID,
+    CARTPOLE_STATE_NAMES,
+    cartpole_reward,
+    cartpole_termination,
+)
+from torchrl_cady.envs.model_env import ModelEnv
+from torchrl_cady.planners import CEMPlanner, MPPIPlanner
+from torchrl_cady.world_models import CADYWorldModel
+
+
+def interleaved_ms(calls: dict, repeats: dict, rounds: int) -> tuple[dict, dict]:
+    """Median wall and CPU (this thread) ms per call of each entry, timed in alternating rounds
+    so that a change of machine load hits every planner alike. On a shared machine the CPU time
+    is the steadier number: it leaves out the time this process waited for a core."""
+    wall, cpu = {name: [] for name in calls}, {name: [] for name in calls}
+    for _ in range(rounds):
+        for name, call in calls.items():
+            for _ in range(repeats[name]):
+                start, start_cpu = time.perf_counter(), time.thread_time()
+                call()
+                wall[name].append(time.perf_counter() - start)
+                cpu[name].append(time.thread_time() - start_cpu)
+    median = lambda d: {name: 1e3 * statistics.median(values) for name, values in d.items()}  # noqa: E731
+    return median(wall), median(cpu)
+
+
+def warm_started(planner, td: TensorDict):
+    """One call per action, feeding each call's shifted plan to the next, as in a rollout."""
+
+    def call():
+        out = planner(td.clone(False))
+        td.set(planner.plan_key, out.get(("next", planner.plan_key)))
+
+    return call
+
+
+def main() -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=20, help="timed calls of each of our planners")
+    parser.add_argument("--torchrl-repeats", type=int, default=5, help="timed calls of torchrl's planner (= rounds)")
+    parser.add_argument("--batch", type=int, default=32)
+    args = parser.parse_args()
+
+    # --- seeding and threads ------------------------------------------------------------------
+    torch.manual_seed(0)
+    torch.set_num_threads(1)
+
+    from torchrl.envs import GymEnv
+    from torchrl.modules import CEMPlanner as TorchRLCEMPlanner
+
+    real = GymEnv(CARTPOLE_ENV_ID)
+    real.set_seed(0)
+    with torch.no_grad():
+        data = real.rollout(1000, break_when_any_done=False)  # random actions, auto-reset
+    model = CADYWorldModel.from_preset("cartpole", CARTPOLE_STATE_NAMES, CARTPOLE_ACTION_NAMES)
+    model.fit_normalizers(data["observation"], data["action"], data["next", "observation"])
+    model.eval()
+
+    settings = dict(population=500, horizon=15, iterations=5, particles=1)
+    fns = (cartpole_reward, cartpole_termination, real.action_spec)
+    cem = CEMPlanner(model, *fns, elite_ratio=0.1, **settings)
+    mppi = MPPIPlanner(model, *fns, **settings)
+    start = real.reset().select("observation")
+
+    imagined = ModelEnv(model, real, cartpole_reward, cartpole_termination)
+    theirs = TorchRLCEMPlanner(
+        imagined, planning_horizon=15, optim_steps=5, num_candidates=500, top_k=cem.num_elites
+    )
+
+    def torchrl_call():
+        with torch.no_grad():  # as a collector runs its policy
+            theirs(start.clone())
+
+    batched = TensorDict(
+        observation=start["observation"].expand(args.batch, -1).clone().uniform_(-0.05, 0.05),
+        batch_size=[args.batch],
+    )
+    calls = {
+        "ours_cem": warm_started(cem, start.clone()),
+        "ours_mppi": warm_started(mppi, start.clone()),
+        "torchrl_cem": torchrl_call,
+        "batch": warm_started(cem, batched),
+    }
+    for call in calls.values():  # warm-up (also builds the model env's pool of initial states)
+        call()
+    rounds = args.torchrl_repeats
+    per_round = {"ours_cem": max(1, args.repeats // rounds), "ours_mppi": max(1, args.repeats // rounds),
+                 "torchrl_cem": 1, "batch": 1}
+    timed, cpu = interleaved_ms(calls, per_round, rounds)
+    ours_cem, ours_mppi, torchrl_cem = timed["ours_cem"], timed["ours_mppi"], timed["torchrl_cem"]
+    batch_ms = timed["batch"] / args.batch
+    cpu["batch"] /= args.batch
+    with torch.inference_mode():
+        obs, action = torch.zeros(500, 4), torch.zeros(500, 1)
+        predict_ms = interleaved_ms({"predict": lambda: model.predict(obs, action)}, {"predict": 200}, 1)[1]["predict"]
+
+    result = {
+        "ours_cem_ms": round(ours_cem, 3),
+        "torchrl_cem_ms": round(torchrl_cem, 3),
+        "speedup": round(torchrl_cem / ours_cem, 2),
+        "ours_mppi_ms": round(ours_mppi, 3),
+        f"batch{args.batch}_ms_per_env": round(batch_ms, 3),
+    }
+    rows = [
+        ("ours CEMPlanner", "B=1", ours_cem, cpu["ours_cem"]),
+        ("torchrl CEMPlanner via ModelEnv", "B=1", torchrl_cem, cpu["torchrl_cem"]),
+        ("ours MPPIPlanner", "B=1", ours_mppi, cpu["ours_mppi"]),
+        ("ours CEMPlanner", f"B={args.batch}, per env", batch_ms, cpu["batch"]),
+    ]
+    print(f"CADY cartpole preset ({model.num_parameters()} parameters), population 500, horizon 15, "
+          f"5 iterations, 1 particle, {torch.get_num_threads()} thread")
+    print(f"{'planner':34s} {'batch':16s} {'median ms / action':>20s} {'(CPU ms)':>10s}")
+    for name, batch, value, value_cpu in rows:
+        print(f"{name:34s} {batch:16s} {value:20.2f} {value_cpu:10.2f}")
+    print(f"speedup of ours over torchrl's CEM: {result['speedup']:.1f}x wall, "
+          f"{cpu['torchrl_cem'] / cpu['ours_cem']:.1f}x CPU; one CADY predict on 500 states takes "
+          f"{1e3 * predict_ms:.0f} us of CPU, so the 75 sequential model calls take {75 * predict_ms:.1f} ms of it")
+    print(json.dumps(result))
+    return result
+
+
+if __name__ == "__main__":
+    main()

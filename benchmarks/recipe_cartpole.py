@@ -1,0 +1,64 @@
+"""The Cartpole recipe with its default config over several seeds.
+
+    python benchmarks/recipe_cartpole.py --seeds 3 --trials 10 [--jobs 2] [override ...]
+
+Each seed is one full run of ``recipes/cady_mbrl.py`` (in-process, logger none unless
+overridden, run folders under ``runs/bench_cartpole/``). Prints per-trial returns and timings
+per seed and their medians; the last line is one JSON object with ``returns_median_by_trial``
+(index 0 = the random trial 0), ``auroc_final`` (one per seed) and ``wall_s_median``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+RECIPES = Path(__file__).resolve().parents[1] / "recipes"
+
+
+def run(seed: int, trials: int, overrides: list[str], out: str) -> dict:
+    sys.path.insert(0, str(RECIPES))
+    from hydra import compose, initialize_config_dir
+
+    import cady_mbrl
+
+    with initialize_config_dir(config_dir=str(RECIPES / "config"), version_base=None):
+        cfg = compose(config_name="cartpole", overrides=[
+            f"seed={seed}", f"trials={trials}", "logger.backend=none", "progress=false",
+            f"run_dir={out}/seed{seed}", *overrides,
+        ])
+    rows = cady_mbrl.train(cfg)["rows"]
+    return {"seed": seed, "rows": rows}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--trials", type=int, default=10)
+    parser.add_argument("--jobs", type=int, default=1, help="seeds run in parallel processes (one torch thread each)")
+    parser.add_argument("--out", default="runs/bench_cartpole")
+    parser.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. fit=paper")
+    args = parser.parse_args()
+    with ProcessPoolExecutor(args.jobs) as pool:
+        runs = list(pool.map(run, range(args.seeds), [args.trials] * args.seeds,
+                             [args.overrides] * args.seeds, [args.out] * args.seeds))
+
+    print(f"{'seed':>4} {'trial':>5} {'return':>7} {'AUROC':>6} {'fit s':>6} {'plan ms/act':>11} {'wall s':>7}")
+    for r in runs:
+        for row in r["rows"]:
+            print(f"{r['seed']:>4} {row['trial']:>5} {row['train/return']:>7.1f} {row.get('causal/auroc', float('nan')):>6.3f} "
+                  f"{row.get('time/fit_s', 0.0):>6.1f} {row['time/plan_ms_per_action']:>11.1f} {row['time/wall_s']:>7.1f}")
+    by_trial = [statistics.median(r["rows"][t]["train/return"] for r in runs) for t in range(args.trials + 1)]
+    auroc = [r["rows"][-1].get("causal/auroc") for r in runs]
+    wall = statistics.median(r["rows"][-1]["time/wall_s"] for r in runs)
+    first_200 = next((t for t, v in enumerate(by_trial) if v >= 200), None)
+    print(f"median return by trial: {[round(v, 1) for v in by_trial]}; first median 200 at trial {first_200}")
+    print(f"final AUROC per seed: {[round(a, 3) for a in auroc]}; median wall time {wall:.0f} s per run")
+    print(json.dumps({"returns_median_by_trial": by_trial, "auroc_final": auroc, "wall_s_median": wall}))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,150 @@
+"""Model-based RL with CADY: fit f^C, estimate the causal structure, fit f^D, plan with CEM.
+
+    python recipes/cady_mbrl.py                      # Cartpole, defaults
+    python recipes/cady_mbrl.py --config-name pusher seed=1
+    python recipes/cady_mbrl.py resume=true          # continue a killed run
+
+Trial 0 collects random actions; each planner trial 1..T refits both models on the replay
+buffer (warm-started), re-estimates the structure and collects one episode with the planner as
+the policy of a torchrl Collector. Everything lands in ``run_dir``.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tqdm.auto import tqdm
+
+import utils_cady_mbrl as U
+from torchrl_cady import estimate_causal_structure, fit_world_model
+from torchrl_cady.world_models.training import as_transitions
+
+CONFIG_DIR = str(Path(__file__).parent / "config")
+
+
+def evaluate(model, data) -> dict:
+    """Held-out NLL and one-step MSE of the mean, on an episode the model was not trained on."""
+    obs, action, next_obs = as_transitions(data)
+    with torch.no_grad():
+        _, loc, _ = model.predict(obs, action)
+        return {"model/nll_heldout": model.loss(obs, action, next_obs).item(),
+                "model/mse_heldout": (loc - next_obs).pow(2).mean().item()}
+
+
+def train(cfg: DictConfig) -> dict:
+    run_dir = Path(cfg.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(cfg.threads)
+    task = U.task_functions(cfg.task.name)
+    U.seed_everything(cfg.seed)  # model initialisation; each trial reseeds below
+    f_c, f_d = U.make_world_models(cfg, task)
+    buffer = U.make_replay_buffer()
+    fits = {"c": None, "d": None}  # optimiser of each model, kept for warm starts
+    rows, start_trial, wall_before, logger_state = [], 0, 0.0, None
+
+    ckpt_path = run_dir / "checkpoint.pt"
+    if cfg.resume and ckpt_path.exists():
+        ckpt = torch.load(ckpt_path, weights_only=False)
+        if f_c is not None:
+            f_c.load_state_dict(ckpt["f_c"])
+        f_d.load_state_dict(ckpt["f_d"])
+        buffer.load_state_dict(ckpt["buffer"])
+        for k, model in (("c", f_c), ("d", f_d)):
+            if model is not None and ckpt["optim"][k] is not None:
+                fits[k] = torch.optim.Adam(model.parameters(), lr=cfg.fit.lr, weight_decay=cfg.fit.weight_decay)
+                fits[k].load_state_dict(ckpt["optim"][k])
+        U.set_rng_state(ckpt["rng"])
+        rows, start_trial, wall_before, logger_state = ckpt["rows"], ckpt["trial"] + 1, ckpt["wall_s"], ckpt["logger"]
+    elif cfg.resume:
+        print(f"resume=true but {ckpt_path} does not exist: starting a new run")
+    U.atomic_write_text(OmegaConf.to_yaml(cfg, resolve=True), run_dir / "config.yaml")
+    logger = U.make_logger(cfg, run_dir, logger_state)
+    if logger is not None and start_trial == 0:
+        logger.log_hparams(OmegaConf.to_container(cfg, resolve=True))
+
+    started = time.perf_counter()
+    trials = tqdm(range(start_trial, cfg.trials + 1), desc=f"{cfg.task.name} trials", disable=not cfg.progress,
+                  initial=start_trial, total=cfg.trials + 1)
+    for trial in trials:
+        # One explicit seeding point per trial: a resumed run replays exactly what it skipped.
+        U.seed_everything(cfg.seed * 1_000_003 + trial)
+        generator = torch.Generator().manual_seed(cfg.seed * 1_000_003 + trial)
+        env = U.make_env(cfg, seed=cfg.seed * 1_000_003 + trial)
+        t0 = time.perf_counter()
+        row = {"trial": trial}
+        if trial == 0:
+            episode = U.collect_random(env, cfg.task.random_steps)
+            plan_ms = float("nan")
+        else:
+            fit_kw = dict(epochs=cfg.fit.epochs, batch_size=cfg.fit.batch_size, lr=cfg.fit.lr, tol=cfg.fit.tol,
+                          weight_decay=cfg.fit.weight_decay, generator=generator, progress=False)
+            if f_c is not None:  # CADY: fit f^C, estimate p from its attributions, then fit f^D
+                fit_c = fit_world_model(f_c, buffer, optimizer=fits["c"], **fit_kw)
+                fits["c"] = fit_c.optimizer
+                data = buffer[:]
+                structure = estimate_causal_structure(f_c, data["observation"], data["action"], steps=cfg.model.ig_steps,
+                                                      rho_min=cfg.model.rho_min, max_samples=cfg.model.ig_samples, generator=generator)
+                f_d.structure.set_probs(structure.probs)
+                row["model/fit_epochs_c"] = fit_c.epochs
+            fit_d = fit_world_model(f_d, buffer, optimizer=fits["d"], **fit_kw)
+            fits["d"] = fit_d.optimizer
+            row.update({"model/fit_epochs_d": fit_d.epochs, "model/train_nll_d": fit_d.train_losses[-1],
+                        "time/fit_s": time.perf_counter() - t0})
+            if f_c is not None and task["true_graph"] is not None:
+                row["causal/auroc"] = f_d.structure.auroc(task["true_graph"])
+                row["causal/shd"] = f_d.structure.shd(task["true_graph"])
+            planner = U.make_planner(cfg, f_d, task, env.action_spec)
+            t1 = time.perf_counter()
+            with tqdm(total=cfg.task.max_steps, desc=f"trial {trial} steps", leave=False, disable=not cfg.progress) as bar:
+                episode = U.collect_episode(env, planner, cfg.task.max_steps, cfg.collect_chunk, bar)
+            plan_ms = 1000 * (time.perf_counter() - t1) / episode.numel()
+            row.update(evaluate(f_d, episode))
+            if f_c is not None:
+                png = run_dir / f"structure_trial{trial:02d}.png"
+                f_d.structure.plot(png, truth=task["true_graph"], title=f"{cfg.task.name}, trial {trial}")
+                U.log_image(logger, "causal/structure", png, trial)
+        env.close()
+        buffer.extend(episode)
+        row.update({
+            # trial 0 may hold several random episodes: its return is their mean
+            "train/return": sum(returns := U.episode_returns(episode)) / len(returns),
+            "train/episode_length": episode.numel() / len(returns),
+            "train/env_steps": len(buffer), "time/plan_ms_per_action": plan_ms,
+            "time/trial_s": time.perf_counter() - t0, "time/wall_s": wall_before + time.perf_counter() - started,
+        })
+        rows.append(row)
+        if logger is not None:
+            logger.log_metrics({k: v for k, v in row.items() if k != "trial"}, step=trial)
+        trials.set_postfix(ret=f"{row['train/return']:.1f}")
+        U.write_metrics(rows, run_dir)
+        U.atomic_save({
+            "trial": trial, "rows": rows, "wall_s": row["time/wall_s"], "f_c": f_c.state_dict() if f_c is not None else None, "f_d": f_d.state_dict(),
+            "optim": {k: (v.state_dict() if v is not None else None) for k, v in fits.items()},
+            "buffer": buffer.state_dict(), "rng": U.rng_state(),
+            "logger": logger.state_dict() if logger is not None and hasattr(logger, "state_dict") else None,
+        }, ckpt_path)
+        if cfg.get("stop_after_trial") is not None and trial >= cfg.stop_after_trial:
+            break  # used by the resume test to simulate a killed run
+
+    U.plot_learning_curve(rows, run_dir / "learning_curve.png", f"{cfg.model.name} on {cfg.task.name}, seed {cfg.seed}")
+    if f_c is not None:
+        f_d.structure.plot(run_dir / "structure.png", truth=task["true_graph"], title=f"final structure, {cfg.task.name}")
+    if logger is not None and type(logger).__name__ == "WandbLogger":
+        logger.experiment.finish()
+    return {"rows": rows, "returns": [r["train/return"] for r in rows], "run_dir": str(run_dir),
+            "auroc_final": rows[-1].get("causal/auroc"),
+            "structure": f_d.structure.probs.tolist() if f_c is not None else None}
+
+
+@hydra.main(config_path="config", config_name="cartpole", version_base=None)
+def main(cfg: DictConfig) -> None:
+    results = train(cfg)
+    print(f"returns by trial: {[round(r, 1) for r in results['returns']]}")
+    print(f"run folder: {results['run_dir']} (metrics.csv, learning_curve.png, structure.png, logs/)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,38 @@
+# Shared settings of the CADY model-based RL recipes. Task files (cartpole.yaml, pusher.yaml)
+# build on this one. Dimensions are never set here: they come from the env's specs.
+defaults:
+  - fit: fast          # fit/fast.yaml meets the run-time targets; fit=paper is the paper's setting
+  - model: cady        # model=pets for the PETS baseline
+  - _self_
+
+seed: 0
+trials: 10             # planner trials 1..T after the random trial 0
+device: cpu
+threads: 1             # torch threads; on 2 cores one thread is fastest for these small models
+resume: false          # continue a killed run from its last checkpoint in run_dir
+run_dir: runs/${task.name}/${model.name}_seed${seed}
+progress: true         # tqdm bars over trials and within a trial
+collect_chunk: 25      # frames per collector batch while collecting an episode
+stop_after_trial: null # stop early after this trial (a killed run, for the resume test)
+
+planner:
+  name: cem
+  population: 500      # PETS tutorial's 500 candidates
+  horizon: 15          # PETS cartpole horizon
+  iterations: 5        # PETS
+  elite_ratio: 0.1     # the paper
+  alpha: 0.1           # the paper (weight of the old mean/variance in the blend)
+  particles: 1         # mask samples per candidate
+  min_std: 0.0
+
+logger:
+  backend: wandb       # wandb (offline unless WANDB_MODE says otherwise) | csv | tensorboard | none
+  project: torchrl_cady
+  mode: offline        # wandb mode: works with no network and no API key
+
+hydra:
+  run:
+    dir: ${run_dir}    # Hydra's own files go into the run folder too
+  output_subdir: hydra
+  job:
+    chdir: false

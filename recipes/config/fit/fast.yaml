@@ -1,0 +1,7 @@
+# Per-trial fitting that keeps a default Cartpole run within the run-time target on 2 CPU cores.
+# Both f^C and f^D are warm-started from the previous trial, so a short refit per trial suffices.
+epochs: 16             # paper: up to 64 (from scratch); warm starts make 16 per trial enough
+batch_size: 8          # the paper's 8: frequent mask resampling
+lr: 3.0e-3             # the paper's Adam learning rate
+tol: 1.0e-3            # the paper's early-stopping threshold on the epoch-loss change
+weight_decay: 1.0e-3   # not in the paper: shrinks f^C's spurious attributions (AUROC)

@@ -1,0 +1,7 @@
+# CADY: f^C (fully wired) -> Integrated Gradients -> p -> f^D with masks M ~ Bernoulli(p).
+name: cady
+activation: silu     # the paper names none; PETS (mbrl-lib) uses SiLU
+encoder: dense       # the paper's Linear(n+p, n+p); per_feature makes a masked edge exactly inert
+rho_min: 0.02        # the paper's clip bound of the edge probabilities
+ig_steps: 32         # Integrated-Gradients quadrature nodes (Gauss-Legendre)
+ig_samples: 2000     # transitions attributed per estimate

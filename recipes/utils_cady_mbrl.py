@@ -1,0 +1,216 @@
+"""Builders for the CADY model-based RL recipe: envs, models, planner, logger, checkpoints."""
+from __future__ import annotations
+
+import json
+import os
+import random
+from pathlib import Path
+
+import numpy as np
+import torch
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
+from torchrl.envs.utils import RandomPolicy
+
+import torchrl_cady.envs as envs
+from torchrl_cady import CADYWorldModel, CausalStructure, PETSWorldModel
+from torchrl_cady.world_models import PartialStateModel
+from torchrl_cady.planners import CEMPlanner, MPPIPlanner
+
+
+# --- tasks -------------------------------------------------------------------------------------
+def task_functions(task_name: str) -> dict:
+    """Reward, termination, variable names and (when known) the true graph of a task's env."""
+    if task_name == "cartpole":
+        return dict(
+            reward_fn=envs.cartpole_reward, termination_fn=envs.cartpole_termination,
+            state_names=envs.CARTPOLE_STATE_NAMES, action_names=envs.CARTPOLE_ACTION_NAMES,
+            true_graph=envs.cartpole_true_graph(), state_dim=4, modelled_index=None,
+        )
+    if task_name == "pusher":
+        return dict(
+            reward_fn=envs.pusher_reward, termination_fn=None,
+            state_names=envs.PUSHER_DYNAMIC_STATE_NAMES, action_names=envs.PUSHER_ACTION_NAMES,
+            # the goal (3 dims) is constant within an episode: passed through, not modelled
+            true_graph=None, state_dim=len(envs.PUSHER_STATE_NAMES), modelled_index=envs.PUSHER_DYNAMIC_INDEX,
+        )
+    raise ValueError(f"unknown task {task_name!r}; choose cartpole or pusher")
+
+
+def make_env(cfg, seed: int):
+    env = GymEnv(cfg.task.env_id, device=cfg.device)  # the device of the env's outputs
+    if cfg.task.name == "pusher":
+        env = TransformedEnv(env, DoubleToFloat())  # MuJoCo observations arrive as float64
+    env.set_seed(seed)
+    return env
+
+
+# --- models ------------------------------------------------------------------------------------
+def make_world_models(cfg, task: dict):
+    """``(f^C, f^D)``: CADY's fully wired contribution model and its dynamics model (p = 0.5 at
+    first); for PETS there is no contribution model, ``(None, ensemble)``."""
+    names = dict(state_names=task["state_names"], action_names=task["action_names"])
+
+    def place(model):
+        if task["modelled_index"] is not None:
+            model = PartialStateModel(model, task["state_dim"], task["modelled_index"])
+        return model.to(cfg.device)
+
+    if cfg.model.name == "pets":
+        n, p = len(names["state_names"]), len(names["action_names"])
+        return None, place(PETSWorldModel.from_preset(cfg.model.preset, n, p, propagation=cfg.model.propagation))
+    if cfg.model.name != "cady":
+        raise ValueError(f"unknown model {cfg.model.name!r}; choose cady or pets")
+    kwargs = dict(activation=cfg.model.activation, encoder=cfg.model.encoder)
+    f_c = CADYWorldModel.from_preset(cfg.task.preset, *names.values(), structure=CausalStructure.full(**names), **kwargs)
+    f_d = CADYWorldModel.from_preset(cfg.task.preset, *names.values(), **kwargs)
+    return place(f_c), place(f_d)
+
+
+def make_planner(cfg, model, task: dict, action_spec):
+    p = cfg.planner
+    common = dict(horizon=p.horizon, population=p.population, iterations=p.iterations, particles=p.particles)
+    if p.name == "cem":
+        return CEMPlanner(model, task["reward_fn"], task["termination_fn"], action_spec,
+                          elite_ratio=p.elite_ratio, alpha=p.alpha, min_std=p.min_std, **common)
+    if p.name == "mppi":
+        return MPPIPlanner(model, task["reward_fn"], task["termination_fn"], action_spec,
+                           gamma=p.gamma, sigma=p.sigma, beta=p.beta, **common)
+    raise ValueError(f"unknown planner {p.name!r}; choose cem or mppi")
+
+
+def make_replay_buffer(size: int = 100_000) -> TensorDictReplayBuffer:
+    return TensorDictReplayBuffer(storage=LazyTensorStorage(size))
+
+
+# --- collection --------------------------------------------------------------------------------
+def collect_random(env, steps: int):
+    """``steps`` random-action frames through a Collector (episodes reset as they end)."""
+    collector = Collector(env, RandomPolicy(env.action_spec), frames_per_batch=steps, total_frames=steps)
+    data = next(iter(collector))
+    collector.shutdown()
+    return data.reshape(-1)
+
+
+def collect_episode(env, policy, max_steps: int, chunk: int, bar=None):
+    """One episode (until done or ``max_steps``) with ``policy`` through a Collector."""
+    # The collector appends the planner's TensorDictPrimer (its warm-start plan) to the env.
+    collector = Collector(env, policy, frames_per_batch=chunk, total_frames=-1, auto_register_policy_transforms=True)
+    pieces, steps = [], 0
+    for batch in collector:
+        batch = batch.reshape(-1)
+        done = batch["next", "done"].reshape(-1).nonzero()
+        if done.numel():
+            batch = batch[: done[0].item() + 1]
+        batch = batch[: max_steps - steps]
+        pieces.append(batch)
+        steps += batch.numel()
+        if bar is not None:
+            bar.update(batch.numel())
+        if done.numel() or steps >= max_steps:
+            break
+    collector.shutdown()
+    return torch.cat(pieces)
+
+
+# --- logging -----------------------------------------------------------------------------------
+def episode_returns(data) -> list[float]:
+    """Returns of the episodes in ``data`` (a trailing unfinished episode counts too)."""
+    reward = data["next", "reward"].reshape(-1)
+    done = data["next", "done"].reshape(-1)
+    ends = done.nonzero().flatten().tolist()
+    if not ends or ends[-1] != reward.numel() - 1:
+        ends.append(reward.numel() - 1)
+    starts = [0] + [e + 1 for e in ends[:-1]]
+    return [reward[s : e + 1].sum().item() for s, e in zip(starts, ends)]
+
+
+def make_logger(cfg, run_dir: Path, state: dict | None = None):
+    backend = cfg.logger.backend
+    if backend in (None, "none", ""):
+        return None
+    from torchrl.record.loggers import get_logger
+
+    kwargs = {}
+    if backend == "wandb":
+        kwargs["wandb_kwargs"] = {"mode": os.environ.get("WANDB_MODE", cfg.logger.mode), "project": cfg.logger.project, "dir": str(run_dir)}
+    return get_logger(backend, logger_name=str(run_dir / "logs"), experiment_name=f"{cfg.task.name}_{cfg.model.name}_seed{cfg.seed}",
+                      state_dict=state, **kwargs)
+
+
+def log_image(logger, name: str, path: Path, step: int) -> None:
+    """torchrl's loggers have no image method: each backend's own API writes the PNG."""
+    if logger is None:
+        return
+    kind = type(logger).__name__
+    if kind == "WandbLogger":
+        import wandb
+
+        logger.experiment.log({name: wandb.Image(str(path)), "trial": step})
+    elif kind == "TensorboardLogger":
+        import matplotlib.image
+
+        image = matplotlib.image.imread(str(path))[..., :3]
+        logger.experiment.add_image(name, image, step, dataformats="HWC")
+    # the CSV logger keeps only scalars: the PNG stays in the run folder
+
+
+# --- checkpoints -------------------------------------------------------------------------------
+def atomic_save(obj, path: Path) -> None:
+    """Write to a temporary file beside ``path`` then rename: a crash never leaves half a file."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def atomic_write_text(text: str, path: Path) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def rng_state() -> dict:
+    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+
+
+def set_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
+
+
+def seed_everything(seed: int) -> None:
+    torch.manual_seed(seed)
+    np.random.seed(seed % 2**32)
+    random.seed(seed)
+
+
+def write_metrics(rows: list[dict], run_dir: Path) -> None:
+    import csv
+    import io
+
+    keys = list(dict.fromkeys(k for row in rows for k in row))
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=keys)
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_text(buffer.getvalue(), run_dir / "metrics.csv")
+    atomic_write_text(json.dumps(rows, indent=1), run_dir / "metrics.json")
+
+
+def plot_learning_curve(rows: list[dict], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    ax.plot([r["trial"] for r in rows], [r["train/return"] for r in rows], marker="o")
+    ax.set_xlabel("trial (0 = random actions)")
+    ax.set_ylabel("episode return")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

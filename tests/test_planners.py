@@ -1,0 +1,345 @@
+"""Exact-answer, contract and "it balances" tests for the CEM and MPPI planners."""
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.data import Bounded, Unbounded
+from torchrl.envs import GymEnv, SerialEnv, StepCounter, TransformedEnv
+from torchrl.envs.utils import check_env_specs
+
+import torchrl_cady.envs  # noqa: F401  (registers the gymnasium id)
+from torchrl_cady.envs import CARTPOLE_ENV_ID, cartpole_dynamics, cartpole_reward, cartpole_termination
+from torchrl_cady.planners import CEMPlanner, MPCPlanner, MPPIPlanner, TensorDictPredictor
+from torchrl_cady.world_models import CADYWorldModel
+
+PLANNERS = {
+    "cem": (CEMPlanner, {}),
+    # returns here are O(1), not O(horizon) as on the cartpole: a sharper softmax, a smaller noise
+    "mppi": (MPPIPlanner, {"inverse_temperature": 10.0, "noise_std": 0.2, "population": 1000}),
+}
+
+
+@pytest.fixture(autouse=True)
+def _seed():
+    torch.manual_seed(0)
+
+
+class Integrator(nn.Module):
+    """``next_obs = obs + action``: a world model with a known optimum for quadratic objectives."""
+
+    def __init__(self, dim: int = 2) -> None:
+        super().__init__()
+        self.state_dim = self.action_dim = dim
+        self.calls = []
+
+    def predict(self, obs, action, mask=None):
+        self.calls.append(tuple(obs.shape))
+        nxt = obs + action
+        return nxt, nxt, torch.zeros_like(nxt)
+
+
+class TrueCartpole(nn.Module):
+    """The env's own physics behind ``predict``: planning with a perfect model."""
+
+    state_dim, action_dim = 4, 1
+
+    def predict(self, obs, action, mask=None):
+        nxt = cartpole_dynamics(obs, action)
+        return nxt, nxt, torch.zeros_like(nxt)
+
+
+def box(low, high):
+    low, high = torch.tensor(low, dtype=torch.float32), torch.tensor(high, dtype=torch.float32)
+    return Bounded(low, high, shape=low.shape)
+
+
+def make(kind, model, reward, termination=None, spec=None, **kwargs):
+    cls, defaults = PLANNERS[kind]
+    return cls(model, reward, termination, spec if spec is not None else box([-1.0, -1.0], [1.0, 1.0]),
+               **{"population": 300, "horizon": 3, "iterations": 8, **defaults, **kwargs})
+
+
+def action_target(target):
+    target = torch.as_tensor(target)
+    return lambda obs, action, next_obs: -(action - target).pow(2).sum(-1)
+
+
+# --- exact answers ------------------------------------------------------------------------------
+@pytest.mark.parametrize("kind", PLANNERS)
+def test_finds_the_optimum_of_an_action_quadratic(kind):
+    target = torch.tensor([0.3, -0.5])
+    planner = make(kind, Integrator(), action_target(target))
+    td = planner(TensorDict(observation=torch.zeros(2)))
+    # every step of the optimised plan sits at the target; the shifted plan is in [-1, 1] units
+    assert torch.allclose(td["action"], target, atol=0.05)
+    assert torch.allclose(td["next", planner.plan_key][:-1], target.expand(2, 2), atol=0.05)
+    assert torch.equal(td["next", planner.plan_key][-1], torch.zeros(2))
+
+
+@pytest.mark.parametrize("kind", PLANNERS)
+def test_finds_the_optimum_through_the_model(kind):
+    # next_obs = obs + action and reward -||next_obs - goal||^2 every step: jump to the goal at
+    # once (action = goal - obs), then stay (action 0).
+    obs, goal = torch.tensor([0.2, -0.1]), torch.tensor([0.7, -0.6])
+    reward = lambda o, a, n: -(n - goal).pow(2).sum(-1)  # noqa: E731
+    planner = make(kind, Integrator(), reward)
+    action, plan = planner.plan(obs)
+    assert torch.allclose(action, goal - obs, atol=0.05)
+    assert plan[:-1].abs().max() < 0.1
+
+
+@pytest.mark.parametrize("kind", PLANNERS)
+def test_actions_stay_in_bounds_when_the_optimum_is_outside(kind):
+    spec = box([-1.0, 0.0], [0.5, 2.0])  # asymmetric bounds; the optimum (3, -3) is outside
+    planner = make(kind, Integrator(), action_target([3.0, -3.0]), spec=spec, horizon=1, iterations=10)
+    action, _ = planner.plan(torch.zeros(5, 2))
+    assert (action >= spec.space.low).all() and (action <= spec.space.high).all()
+    assert torch.allclose(action, torch.tensor([0.5, 0.0]).expand(5, 2), atol=0.05)
+    # candidates too: every sequence the model sees is inside the box
+    planner = make(kind, Integrator(), lambda o, a, n: torch.randn(a.shape[:-1]), spec=spec)
+    recorded = []
+    planner.reward_fn = lambda o, a, n: (recorded.append(a.clone()), torch.zeros(a.shape[:-1]))[1]
+    planner.plan(torch.zeros(2))
+    seen = torch.cat(recorded).reshape(-1, 2)
+    assert (seen >= spec.space.low).all() and (seen <= spec.space.high).all()
+
+
+@pytest.mark.parametrize("kind", PLANNERS)
+def test_nan_returns_rank_last(kind):
+    # The best finite return is at a = (0, 0); every candidate with a positive first coordinate
+    # gets NaN. Scored as "almost zero" (mbrl-lib) they would win; scored as -inf they never do.
+    def reward(o, a, n):
+        r = -(a - 0.9).pow(2).sum(-1)
+        return torch.where(a[..., 0] > 0, torch.full_like(r, math.nan), r)
+
+    planner = make(kind, Integrator(), reward, horizon=1)
+    action, _ = planner.plan(torch.zeros(2))
+    assert -0.25 < action[0] <= 1e-6  # MPPI's fixed noise keeps its mean a little inside
+    returns = planner.score(torch.zeros(2), torch.tensor([[[[0.5, 0.0]]], [[[-0.5, 0.0]]]]).reshape(2, 1, 2))
+    assert returns[0] == -math.inf and torch.isfinite(returns[1])
+    # every return NaN: still a finite action inside the box
+    planner.reward_fn = lambda o, a, n: torch.full(a.shape[:-1], math.nan)
+    action, plan = planner.plan(torch.zeros(2))
+    assert torch.isfinite(action).all() and action.abs().max() <= 1 and torch.isfinite(plan).all()
+
+
+def test_rewards_after_termination_count_zero():
+    # 1-D integrator, reward 1 + next_obs, terminate once next_obs > 1.5: with steps of 1 the
+    # trajectory 1, 2, 3, 4 terminates at step 2 (next_obs 2), which keeps its reward 1 + 2.
+    planner = CEMPlanner(Integrator(1), lambda o, a, n: 1 + n[..., 0], lambda o, a, n: n[..., 0] > 1.5,
+                         box([-1.0], [1.0]), population=2, elite_ratio=0.5, horizon=4, iterations=1)
+    actions = torch.tensor([[1.0], [1.0], [1.0], [1.0]]).expand(2, 4, 1).clone()
+    actions[1] = -1.0  # never terminates: 1 + (-1 - 2 - 3 - 4) = -6
+    returns = planner.score(torch.zeros(1), actions)
+    assert returns.tolist() == [2.0 + 3.0, -6.0]
+
+
+def test_particles_are_independent_rollouts_scored_by_their_mean():
+    class Noisy(Integrator):
+        def predict(self, obs, action, mask=None):
+            nxt = obs + action + torch.randn_like(obs)
+            self.calls.append(tuple(obs.shape))
+            return nxt, nxt, torch.ones_like(nxt)
+
+    model = Noisy(1)
+    planner = CEMPlanner(model, lambda o, a, n: n[..., 0], None, box([-1.0], [1.0]),
+                         population=4, elite_ratio=0.25, horizon=2, iterations=3, particles=500)
+    returns = planner.score(torch.zeros(1), torch.zeros(4, 2, 1))
+    # each return averages 500 draws of x1 + x2 = 2 w1 + w2: mean 0, std sqrt(5 / 500) = 0.1
+    assert returns.abs().max() < 0.5 and returns.std() > 0
+    model.calls.clear()
+    planner(TensorDict(observation=torch.zeros(3, 1), batch_size=[3]))
+    # B x population x particles rolled out as one batch, one model call per imagined step
+    assert model.calls == [(3 * 4 * 500, 1)] * (2 * 3)
+
+
+# --- warm start -----------------------------------------------------------------------------------
+@pytest.mark.parametrize("kind", PLANNERS)
+def test_warm_start_is_the_shifted_plan_and_is_init_resets_it(kind):
+    target = torch.tensor([0.3, -0.5])
+    planner = make(kind, Integrator(), action_target(target))
+    td = planner(TensorDict(observation=torch.zeros(2)))
+    plan = td["next", planner.plan_key]
+    # with the target's plan as warm start, one cheap iteration already lands on the target
+    planner.iterations = 1
+    torch.manual_seed(1)
+    warm = planner(TensorDict({"observation": torch.zeros(2), planner.plan_key: plan}))["action"]
+    torch.manual_seed(1)
+    reset = planner(TensorDict({"observation": torch.zeros(2), planner.plan_key: plan, "is_init": torch.ones(1, dtype=torch.bool)}))
+    torch.manual_seed(1)
+    cold = planner(TensorDict(observation=torch.zeros(2)))["action"]
+    assert (warm - target).norm() < 0.5 * (cold - target).norm()
+    assert torch.equal(reset["action"], cold)  # is_init True: same as no plan at all
+
+
+def _stopped_cartpole(max_steps):
+    return TransformedEnv(GymEnv(CARTPOLE_ENV_ID), StepCounter(max_steps=max_steps))
+
+
+def _cem(env, **kwargs):
+    settings = {"population": 30, "horizon": 6, "iterations": 2, **kwargs}
+    return CEMPlanner(TrueCartpole(), cartpole_reward, cartpole_termination, env.action_spec, **settings)
+
+
+def test_collector_resets_the_plan_at_every_episode_start():
+    env = _stopped_cartpole(5)
+    env.set_seed(0)
+    planner = _cem(env)
+    collector = Collector(env, planner, frames_per_batch=12, total_frames=12, auto_register_policy_transforms=True)
+    data = next(iter(collector))
+    collector.shutdown()
+    plan, is_init = data[planner.plan_key], data["is_init"].squeeze(-1)
+    assert is_init.tolist() == [True, False, False, False, False] * 2 + [True, False]
+    assert (plan[is_init] == 0).all()
+    assert (plan[~is_init].abs().amax((-1, -2)) > 0).all()
+    # within an episode the plan read at t + 1 is the one written at t
+    assert torch.equal(data["next", planner.plan_key][:4], plan[1:5])
+
+
+def test_collector_with_several_envs_plans_them_in_one_call_and_resets_each():
+    env = SerialEnv(2, [lambda: _stopped_cartpole(4), lambda: _stopped_cartpole(6)])
+    env.set_seed(0)
+    planner = _cem(env)
+    calls = []
+    planner.register_forward_hook(lambda module, args, out: calls.append(args[0].batch_size))
+    collector = Collector(env, planner, frames_per_batch=16, total_frames=16, auto_register_policy_transforms=True)
+    data = next(iter(collector))
+    collector.shutdown()
+    assert data.batch_size == (2, 8) and all(shape == (2,) for shape in calls)
+    is_init = data["is_init"].squeeze(-1)
+    assert is_init[0].tolist() == [True, False, False, False] * 2
+    assert is_init[1].tolist() == [True] + [False] * 5 + [True, False]
+    assert (data[planner.plan_key][is_init] == 0).all()
+    assert (data[planner.plan_key][~is_init].abs().amax((-1, -2)) > 0).all()
+
+
+def test_primer_passes_env_checks():
+    env = TransformedEnv(SerialEnv(2, lambda: GymEnv(CARTPOLE_ENV_ID)))
+    planner = _cem(env)
+    env.append_transform(planner.make_tensordict_primer())
+    check_env_specs(env)
+    assert env.reset()[planner.plan_key].shape == (2, 6, 1)
+
+
+# --- it balances ---------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "kind, settings",
+    [
+        ("cem", {"population": 100, "horizon": 15, "iterations": 3}),
+        ("mppi", {"population": 100, "horizon": 15, "iterations": 3}),  # MPPI's defaults otherwise
+    ],
+)
+def test_keeps_the_cartpole_up_with_the_true_dynamics(kind, settings):
+    env = GymEnv(CARTPOLE_ENV_ID)  # 200-step limit
+    env.set_seed(0)
+    cls = {"cem": CEMPlanner, "mppi": MPPIPlanner}[kind]
+    planner = cls(TrueCartpole(), cartpole_reward, cartpole_termination, env.action_spec, **settings)
+    collector = Collector(env, planner, frames_per_batch=200, total_frames=200, auto_register_policy_transforms=True)
+    data = next(iter(collector))
+    collector.shutdown()
+    first_episode = data["collector", "traj_ids"] == data["collector", "traj_ids"][0]
+    assert data["next", "reward"][first_episode].sum() >= 190
+
+
+def test_plans_with_the_cady_model_and_batches():
+    model = CADYWorldModel.from_preset("cartpole", 4, 1)
+    env = GymEnv(CARTPOLE_ENV_ID)
+    planner = CEMPlanner(model, cartpole_reward, cartpole_termination, env.action_spec,
+                         population=20, horizon=4, iterations=2, particles=2)
+    td = planner(TensorDict(observation=torch.zeros(3, 2, 4), batch_size=[3, 2]))
+    assert td["action"].shape == (3, 2, 1) and td["next", "cem_plan"].shape == (3, 2, 4, 1)
+    assert (td["action"].abs() <= 1).all()
+
+
+@pytest.mark.parametrize("kind", PLANNERS)
+def test_batched_envs_are_planned_together(kind):
+    # B envs with different start states: each jumps to the goal 0 (clamped into the box).
+    obs = torch.tensor([[0.5, -0.5], [-0.2, 0.1], [2.0, 0.0]])
+    model = Integrator()
+    planner = make(kind, model, lambda o, a, n: -n.pow(2).sum(-1), horizon=1)
+    td = planner(TensorDict(observation=obs, batch_size=[3]))
+    assert td["action"].shape == (3, 2) and td["next", planner.plan_key].shape == (3, 1, 2)
+    assert torch.allclose(td["action"], (-obs).clamp(-1, 1), atol=0.05)
+    assert model.calls == [(3 * planner.population, 2)] * 8  # one model call per step and iteration
+
+
+def test_tensordict_world_model_goes_through_the_adapter():
+    step = TensorDictModule(lambda o, a: o + a, in_keys=["observation", "action"], out_keys=[("next", "observation")])
+    reward = action_target([0.3, -0.5])
+    planner = make("cem", step, reward)
+    assert isinstance(planner.predictor, TensorDictPredictor)
+    torch.manual_seed(3)
+    via_adapter = planner.plan(torch.zeros(2))[0]
+    torch.manual_seed(3)
+    direct = make("cem", Integrator(), reward).plan(torch.zeros(2))[0]
+    assert torch.equal(via_adapter, direct)
+
+
+def test_plans_on_the_device_of_its_model():
+    model = Integrator()
+    model.register_buffer("anchor", torch.zeros(1, device="meta"))  # a model living elsewhere
+    planner = make("cem", model, action_target([0.3, -0.5]))
+    assert {buffer.device.type for buffer in planner.buffers()} == {"meta"}
+    assert make("cem", Integrator(), action_target([0.3, -0.5])).to("meta").action_low.device.type == "meta"
+
+
+# --- bad input ------------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "kwargs, error, match",
+    [
+        ({"elite_ratio": 0.001, "population": 100}, ValueError, "elite count"),
+        ({"population": 1}, ValueError, "population"),
+        ({"horizon": 0}, ValueError, "horizon"),
+        ({"iterations": 0}, ValueError, "iterations"),
+        ({"particles": 0}, ValueError, "particles"),
+        ({"alpha": 1.0}, ValueError, "alpha"),
+    ],
+)
+def test_cem_rejects_bad_hyperparameters(kwargs, error, match):
+    with pytest.raises(error, match=match):
+        CEMPlanner(Integrator(), action_target([0.0, 0.0]), None, box([-1.0, -1.0], [1.0, 1.0]), **kwargs)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [({"population": 1}, "population"), ({"horizon": 0}, "horizon"), ({"noise_std": 0.0}, "noise_std"),
+     ({"inverse_temperature": -1.0}, "inverse_temperature"), ({"noise_correlation": 1.0}, "noise_correlation")],
+)
+def test_mppi_rejects_bad_hyperparameters(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        MPPIPlanner(Integrator(), action_target([0.0, 0.0]), None, box([-1.0, -1.0], [1.0, 1.0]), **kwargs)
+
+
+def test_rejects_bad_specs_models_and_inputs():
+    reward = action_target([0.0, 0.0])
+    with pytest.raises(ValueError, match="action dimension"):
+        CEMPlanner(Integrator(2), reward, None, box([-1.0], [1.0]))
+    with pytest.raises(TypeError, match="action_spec is required"):
+        CEMPlanner(Integrator(), reward)
+    with pytest.raises(ValueError, match="bounded action spec"):
+        CEMPlanner(Integrator(), reward, None, Unbounded(shape=(2,)))
+    with pytest.raises(TypeError, match="predict"):
+        CEMPlanner(nn.Linear(2, 2), reward, None, box([-1.0, -1.0], [1.0, 1.0]))
+    with pytest.raises(TypeError, match="reward_fn"):
+        CEMPlanner(Integrator(), None, None, box([-1.0, -1.0], [1.0, 1.0]))
+    planner = make("cem", Integrator(), reward)
+    with pytest.raises(KeyError, match="observation"):
+        planner(TensorDict(obs=torch.zeros(2)))
+    with pytest.raises(ValueError, match="end in dimension 2"):
+        planner(TensorDict(observation=torch.zeros(3)))
+    with pytest.raises(ValueError, match="cem_plan"):
+        planner(TensorDict(observation=torch.zeros(2), cem_plan=torch.zeros(5, 2)))
+    planner.reward_fn = lambda o, a, n: torch.zeros(7)
+    with pytest.raises(ValueError, match="reward_fn must return one value per transition"):
+        planner.plan(torch.zeros(2))
+
+
+def test_base_class_is_abstract():
+    assert issubclass(CEMPlanner, MPCPlanner) and issubclass(MPPIPlanner, MPCPlanner)
+    with pytest.raises(TypeError):
+        MPCPlanner(Integrator(), action_target([0.0, 0.0]), None, box([-1.0, -1.0], [1.0, 1.0]),
+                   horizon=2, population=4, iterations=1)

@@ -1,0 +1,73 @@
+"""In-process smoke runs of the recipes with tiny overrides, and the resume contract."""
+import json
+import math
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+
+RECIPES = Path(__file__).resolve().parents[1] / "recipes"
+sys.path.insert(0, str(RECIPES))
+import cady_mbrl  # noqa: E402
+
+TINY = [
+    "trials=2", "task.random_steps=60", "task.max_steps=25", "planner.population=40", "planner.horizon=5",
+    "planner.iterations=2", "fit.epochs=2", "progress=false",
+]
+CADY_TINY = ["model.ig_samples=200", "model.ig_steps=8"]
+
+
+def config(run_dir, *overrides, name="cartpole"):
+    tiny = TINY if "model=pets" in overrides else TINY + CADY_TINY
+    with initialize_config_dir(config_dir=str(RECIPES / "config"), version_base=None):
+        return compose(config_name=name, overrides=[*tiny, f"run_dir={run_dir}", *overrides])
+
+
+def scores(rows):
+    return [{k: v for k, v in r.items() if not k.startswith("time/")} for r in rows]
+
+
+def test_cartpole_smoke_without_logger(tmp_path):
+    results = cady_mbrl.train(config(tmp_path, "logger.backend=none"))
+    assert len(results["returns"]) == 3  # trial 0 (random) + 2 planner trials
+    for name in ("config.yaml", "metrics.csv", "metrics.json", "learning_curve.png", "structure.png", "checkpoint.pt"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    rows = json.loads((tmp_path / "metrics.json").read_text())
+    assert 0.0 <= rows[-1]["causal/auroc"] <= 1.0
+    assert math.isfinite(rows[-1]["model/nll_heldout"]) and rows[-1]["time/plan_ms_per_action"] > 0
+
+
+def test_cartpole_smoke_with_wandb_offline(tmp_path, monkeypatch):
+    pytest.importorskip("wandb")
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.delenv("WANDB_API_KEY", raising=False)
+    cady_mbrl.train(config(tmp_path, "logger.backend=wandb", "trials=1"))
+    runs = list((tmp_path / "wandb").glob("offline-run-*"))
+    assert runs, "no offline wandb run written"
+    assert any(p.suffix == ".wandb" for p in runs[0].iterdir())
+
+
+def test_resume_gives_the_same_metrics(tmp_path):
+    full = cady_mbrl.train(config(tmp_path / "full", "logger.backend=csv"))
+    cady_mbrl.train(config(tmp_path / "cut", "logger.backend=csv", "stop_after_trial=1"))
+    partial = json.loads((tmp_path / "cut" / "metrics.json").read_text())
+    assert len(partial) == 2
+    resumed = cady_mbrl.train(config(tmp_path / "cut", "logger.backend=csv", "resume=true"))
+    assert scores(resumed["rows"]) == scores(full["rows"])
+    assert resumed["structure"] == full["structure"]
+
+
+def test_cartpole_smoke_with_pets(tmp_path):
+    results = cady_mbrl.train(config(tmp_path, "model=pets", "logger.backend=none", "trials=1", "planner.particles=2", "fit.epochs=1"))
+    assert len(results["returns"]) == 2 and results["structure"] is None
+    rows = json.loads((tmp_path / "metrics.json").read_text())
+    assert "causal/auroc" not in rows[-1] and math.isfinite(rows[-1]["model/nll_heldout"])
+
+
+def test_pusher_smoke(tmp_path):
+    results = cady_mbrl.train(config(tmp_path, "logger.backend=none", "task.random_steps=30", name="pusher"))
+    assert len(results["returns"]) == 3
+    rows = json.loads((tmp_path / "metrics.json").read_text())
+    assert all(r["train/return"] < 0 for r in rows)  # Pusher-v5's own (negative) reward
+    assert "causal/auroc" not in rows[-1] and (tmp_path / "structure.png").exists()

@@ -1,0 +1,125 @@
+"""The cross-entropy method as PETS (mbrl-lib) runs it, on the shared MPC loop."""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .base import MPCPlanner, RewardFn, _positive_int
+
+__all__ = ["CEMPlanner"]
+
+
+class CEMPlanner(MPCPlanner):
+    """Cross-entropy-method MPC: refit the Gaussian to the elite candidates, smoothed by ``alpha``.
+
+    Every call starts from the warm-start mean (the previous plan shifted one step, the middle
+    of the box at an episode start) and the initial variance ``(high - low)^2 / 16`` (std a
+    quarter of the range), as mbrl-lib does. Each iteration samples ``population`` sequences
+    from the normal truncated at 2 std and clamped into the bounds, keeps the
+    ``int(elite_ratio * population)`` best by mean return over ``particles`` rollouts, and blends
+    ``mean = alpha * mean + (1 - alpha) * elite_mean`` and
+    ``var = alpha * var + (1 - alpha) * elite_var`` (elite variance with ``1 / E``, so a single
+    elite is allowed), with ``std >= min_std``. The first action of the final mean is executed.
+    See :class:`~torchrl_cady.planners.MPCPlanner` for the loop, the keys and the scoring rules
+    (terminating step keeps its reward, later steps count zero, NaN ranks last).
+
+    Use it as the policy of a :class:`torchrl.collectors.Collector`; pass
+    ``auto_register_policy_transforms=True`` so the collector appends the plan's
+    :meth:`make_tensordict_primer` (and an ``InitTracker``), which resets the warm start at
+    every episode start.
+
+    Args:
+        world_model: a model with ``predict(obs, action, mask=None)`` (rolled out directly), or a
+            TensorDict world model (through :class:`~torchrl_cady.planners.TensorDictPredictor`).
+        reward_fn: batched ``reward_fn(obs, action, next_obs) -> [...]``, maximised.
+        termination_fn: optional batched ``termination_fn(obs, action, next_obs) -> bool [...]``.
+        action_spec: the env's bounded action spec (``env.action_spec``).
+
+    Keyword Args:
+        population: candidates per iteration (>= 2). Default 500 (PETS tutorial).
+        elite_ratio: fraction kept as elites; ``int(elite_ratio * population)`` must be >= 1.
+            Default 0.1 (the paper).
+        iterations: refits per action. Default 5.
+        horizon: planned steps. Default 15.
+        alpha: weight of the old statistics in the blend. Default 0.1 (the paper).
+        particles: model rollouts per candidate, scored by their mean return. Default 1.
+        min_std: floor of the sampling std, in action units. Default 0 (mbrl-lib).
+        plan_key: TensorDict key of the warm-start plan. Default ``"cem_plan"``.
+        **kwargs: ``propagation``, ``noise_correlation``, keys, ``presample_masks`` and ``num_threads``, see
+            :class:`~torchrl_cady.planners.MPCPlanner`.
+
+    Example:
+        >>> from torchrl.data import Bounded
+        >>> from tensordict import TensorDict
+        >>> class Integrator(nn.Module):  # next_obs = obs + action
+        ...     def predict(self, obs, action, mask=None):
+        ...         return obs + action, obs + action, torch.zeros_like(obs)
+        >>> reward = lambda obs, action, next_obs: -(next_obs - 0.3).pow(2).sum(-1)
+        >>> torch.manual_seed(0)  # doctest: +ELLIPSIS
+        <torch._C.Generator object at ...>
+        >>> planner = CEMPlanner(Integrator(), reward, action_spec=Bounded(-1.0, 1.0, shape=(2,)),
+        ...                      population=200, horizon=3, iterations=5)
+        >>> td = planner(TensorDict(observation=torch.zeros(2)))
+        >>> td["action"].sub(0.3).abs().max().item() < 0.05, td["next", "cem_plan"].shape
+        (True, torch.Size([3, 2]))
+    """
+
+    def __init__(
+        self,
+        world_model: nn.Module,
+        reward_fn: RewardFn,
+        termination_fn: RewardFn | None = None,
+        action_spec=None,
+        *,
+        population: int = 500,
+        elite_ratio: float = 0.1,
+        iterations: int = 5,
+        horizon: int = 15,
+        alpha: float = 0.1,
+        particles: int = 1,
+        min_std: float = 0.0,
+        plan_key="cem_plan",
+        **kwargs,
+    ) -> None:
+        population = _positive_int("population", population, 2)
+        if float(elite_ratio) > 1.0:
+            raise ValueError(f"elite_ratio must be at most 1, got {elite_ratio}")
+        num_elites = int(elite_ratio * population)
+        if num_elites < 1:
+            raise ValueError(
+                f"elite count int(elite_ratio * population) = int({elite_ratio} * {population}) = {num_elites}; "
+                "it must be at least 1: raise elite_ratio or population"
+            )
+        if not 0.0 <= float(alpha) < 1.0:
+            raise ValueError(f"alpha must lie in [0, 1), got {alpha}")
+        if float(min_std) < 0:
+            raise ValueError(f"min_std must be >= 0, got {min_std}")
+        # Initial variance (high - low)^2 / 16 is std (high - low) / 4 = half-range / 2: 0.5 normalised.
+        super().__init__(
+            world_model,
+            reward_fn,
+            termination_fn,
+            action_spec,
+            horizon=horizon,
+            population=population,
+            iterations=iterations,
+            particles=particles,
+            initial_std=0.5,
+            plan_key=plan_key,
+            **kwargs,
+        )
+        self.num_elites, self.elite_ratio, self.alpha = num_elites, float(elite_ratio), float(alpha)
+        self.min_std = float(min_std)
+        self.register_buffer("min_std_normalized", self.min_std / self.action_scale)
+
+    def _refit(self, mean, std, actions, returns):
+        n_envs, _, horizon, p = actions.shape
+        index = returns.topk(self.num_elites, dim=-1).indices
+        elites = actions.gather(1, index[:, :, None, None].expand(n_envs, self.num_elites, horizon, p))
+        elite_var, elite_mean = torch.var_mean(elites, dim=1, correction=0)
+        mean = torch.lerp(elite_mean, mean, self.alpha)
+        var = torch.lerp(elite_var, std * std, self.alpha)
+        return mean, var.sqrt_().clamp_min_(self.min_std_normalized.to(var.dtype))
+
+    def extra_repr(self) -> str:
+        return f"{super().extra_repr()}, num_elites={self.num_elites}, alpha={self.alpha}, min_std={self.min_std}"
