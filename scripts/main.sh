@@ -1,4 +1,5 @@
 #!/usr/bin/env bash
-# The main job of the README: sets up ./.venv if needed, then runs the default Cartpole job.
+# The main job of the README: sets up ./.venv if needed, then runs the Cartpole recipe with its
+# defaults (extra arguments are Hydra overrides, e.g. `seed=1` or `logger.backend=csv`).
 source "$(dirname "$0")/env.sh"
-python benchmarks/causal_discovery.py --env cartpole --seeds 3 "$@"
+python recipes/cady_mbrl.py "$@"
