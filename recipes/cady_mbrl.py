@@ -94,7 +94,12 @@ def train(cfg: DictConfig) -> dict:
             row.update({"model/fit_epochs_d": fit_d.epochs, "model/train_nll_d": fit_d.train_losses[-1],
                         "time/fit_s": time.perf_counter() - t0})
             if f_c is not None and task["true_graph"] is not None:
-                row["causal/auroc"] = f_d.structure.auroc(task["true_graph"])
+                truth = task["true_graph"]
+                row["causal/auroc"] = f_d.structure.auroc(truth)
+                if task["weak_edges"]:  # true edges too small to identify near upright
+                    identifiable = torch.ones_like(truth)
+                    identifiable[tuple(zip(*task["weak_edges"]))] = False
+                    row["causal/auroc_identifiable"] = f_d.structure.auroc(truth, identifiable)
                 row["causal/shd"] = f_d.structure.shd(task["true_graph"])
             planner = U.make_planner(cfg, f_d, task, env.action_spec)
             t1 = time.perf_counter()

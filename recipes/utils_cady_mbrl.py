@@ -26,14 +26,14 @@ def task_functions(task_name: str) -> dict:
         return dict(
             reward_fn=envs.cartpole_reward, termination_fn=envs.cartpole_termination,
             state_names=envs.CARTPOLE_STATE_NAMES, action_names=envs.CARTPOLE_ACTION_NAMES,
-            true_graph=envs.cartpole_true_graph(), state_dim=4, modelled_index=None,
+            true_graph=envs.cartpole_true_graph(), weak_edges=envs.CARTPOLE_WEAK_EDGES, state_dim=4, modelled_index=None,
         )
     if task_name == "pusher":
         return dict(
             reward_fn=envs.pusher_reward, termination_fn=None,
             state_names=envs.PUSHER_DYNAMIC_STATE_NAMES, action_names=envs.PUSHER_ACTION_NAMES,
             # the goal (3 dims) is constant within an episode: passed through, not modelled
-            true_graph=None, state_dim=len(envs.PUSHER_STATE_NAMES), modelled_index=envs.PUSHER_DYNAMIC_INDEX,
+            true_graph=None, weak_edges=(), state_dim=len(envs.PUSHER_STATE_NAMES), modelled_index=envs.PUSHER_DYNAMIC_INDEX,
         )
     raise ValueError(f"unknown task {task_name!r}; choose cartpole or pusher")
 
