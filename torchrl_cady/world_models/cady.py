@@ -159,7 +159,8 @@ class CADYWorldModel(GaussianWorldModel):
         return self.structure.action_names
 
     def encode(self, x: torch.Tensor) -> torch.Tensor:
-        x = x.index_select(-1, self.encoder_index)
+        if self.encoder_index.numel() != x.shape[-1]:
+            x = x.index_select(-1, self.encoder_index)
         if self.encoder_kind == "dense":
             return self.encoder(x)
         return x * self.encoder_weight + self.encoder_bias
@@ -173,10 +174,11 @@ class CADYWorldModel(GaussianWorldModel):
             raise ValueError(
                 f"causal mask must end in [n_inputs, n_outputs] = {list(self.structure.probs.shape)}, got {list(mask.shape)}"
             )
-        mask = mask.index_select(-2, self.encoder_index).to(x.dtype)
+        if self.encoder_index.numel() != self.structure.n_inputs:  # a copy, so only when needed
+            mask = mask.index_select(-2, self.encoder_index)
         z = self.encode(x)
         # One latent copy per output j, gated by column j of the mask: [..., n, d].
-        h = z.unsqueeze(-2) * mask.transpose(-1, -2)
+        h = z.unsqueeze(-2) * mask.transpose(-1, -2).to(z.dtype)
         last = len(self.weights) - 1
         for k, (w, b) in enumerate(zip(self.weights, self.biases)):
             h = torch.einsum("...jd,jdo->...jo", h, w) + b
