@@ -75,8 +75,10 @@ def make_planner(cfg, model, task: dict, action_spec):
         return CEMPlanner(model, task["reward_fn"], task["termination_fn"], action_spec,
                           elite_ratio=p.elite_ratio, alpha=p.alpha, min_std=p.min_std, **common)
     if p.name == "mppi":
+        # gamma (inverse temperature), sigma (noise std) and the noise's time correlation
         return MPPIPlanner(model, task["reward_fn"], task["termination_fn"], action_spec,
-                           gamma=p.gamma, sigma=p.sigma, beta=p.beta, **common)
+                           inverse_temperature=p.get("inverse_temperature", 0.9), noise_std=p.get("noise_std", 0.5),
+                           noise_correlation=p.get("noise_correlation", 0.4), **common)
     raise ValueError(f"unknown planner {p.name!r}; choose cem or mppi")
 
 

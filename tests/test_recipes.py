@@ -71,3 +71,8 @@ def test_pusher_smoke(tmp_path):
     rows = json.loads((tmp_path / "metrics.json").read_text())
     assert all(r["train/return"] < 0 for r in rows)  # Pusher-v5's own (negative) reward
     assert "causal/auroc" not in rows[-1] and (tmp_path / "structure.png").exists()
+
+
+def test_cartpole_smoke_with_mppi(tmp_path):
+    results = cady_mbrl.train(config(tmp_path, "logger.backend=none", "trials=1", "planner.name=mppi"))
+    assert len(results["returns"]) == 2
