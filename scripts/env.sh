@@ -13,7 +13,7 @@ if [ ! -f "$STAMP" ] || [ "$(cat "$STAMP")" != "$WANT" ]; then
     PIP=("$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -c "$ROOT/constraints.txt")
     # torch first and pinned: the CPU wheel on disk; anything looser downloads a CUDA build.
     "${PIP[@]}" "torch==2.13.0"
-    "${PIP[@]}" -e "$ROOT[dev,recipes]"
+    "${PIP[@]}" -e "$ROOT[dev,recipes,sweep]"
     echo "$WANT" > "$STAMP"
 fi
 export PATH="$VENV/bin:$PATH"
