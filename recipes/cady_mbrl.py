@@ -10,6 +10,7 @@ the policy of a torchrl Collector. Everything lands in ``run_dir``.
 """
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 
@@ -38,6 +39,8 @@ def train(cfg: DictConfig) -> dict:
     run_dir = Path(cfg.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.threads)
+    if not cfg.progress:
+        logging.getLogger("torchrl").setLevel(logging.WARNING)  # quiet storage-initialisation INFO lines
     task = U.task_functions(cfg.task.name)
     U.seed_everything(cfg.seed)  # model initialisation; each trial reseeds below
     f_c, f_d = U.make_world_models(cfg, task)

@@ -107,3 +107,20 @@ def test_bad_inputs_raise_clear_errors():
         CADYWorldModel.from_preset("ant", *CARTPOLE)
     with pytest.raises(ValueError, match="activation"):
         CADYWorldModel(*CARTPOLE, activation="gelu6")
+
+
+def test_inference_path_equals_training_path_and_follows_weight_updates():
+    torch.manual_seed(0)
+    model = CADYWorldModel.from_preset("cartpole", *CARTPOLE)
+    x, mask = torch.randn(6, 5), torch.ones(6, 5, 4)
+    with torch.no_grad():
+        fast = model.normalized_forward(x, mask)  # block-diagonal decoders
+    slow = model.normalized_forward(x, mask)  # autograd on: per-output einsum
+    assert torch.allclose(fast[0], slow[0], atol=1e-6) and torch.allclose(fast[1], slow[1], atol=1e-6)
+    optimizer = torch.optim.SGD(model.parameters(), lr=0.1)
+    slow[0].sum().backward()
+    optimizer.step()
+    with torch.no_grad():
+        updated = model.normalized_forward(x, mask)
+    assert torch.allclose(updated[0], model.normalized_forward(x, mask)[0].detach(), atol=1e-6)
+    assert not torch.allclose(updated[0], fast[0])

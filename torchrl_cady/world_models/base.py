@@ -100,12 +100,11 @@ class GaussianWorldModel(TensorDictModuleBase):
         Plain tensors in and out, no TensorDict: this is what planners call in their hot loop.
         """
         mean, logvar = self.normalized_forward(self.inputs(obs, action), mask)
-        std = torch.exp(0.5 * logvar)
-        noise = torch.randn(mean.shape, device=mean.device, dtype=mean.dtype, generator=generator)
         out = self.output_normalizer
-        loc = obs + out.denormalize(mean)
-        scale = std * out.std
-        return loc + scale * noise, loc, scale
+        loc = torch.addcmul(obs + out.mean, mean, out.std)  # obs + denormalised delta
+        scale = torch.exp(0.5 * logvar).mul_(out.std)
+        noise = torch.randn(mean.shape, device=mean.device, dtype=mean.dtype, generator=generator)
+        return torch.addcmul(loc, scale, noise), loc, scale
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         missing = [k for k in self.in_keys if k not in tensordict.keys(include_nested=True)]

@@ -180,9 +180,39 @@ class CADYWorldModel(GaussianWorldModel):
         # One latent copy per output j, gated by column j of the mask: [..., n, d].
         h = z.unsqueeze(-2) * mask.transpose(-1, -2).to(z.dtype)
         last = len(self.weights) - 1
-        for k, (w, b) in enumerate(zip(self.weights, self.biases)):
-            h = torch.einsum("...jd,jdo->...jo", h, w) + b
-            if k < last:
-                h = self.act(h)
+        blocks = self._block_diagonal_decoders()
+        if blocks is None:
+            for k, (w, b) in enumerate(zip(self.weights, self.biases)):
+                h = torch.einsum("...jd,jdo->...jo", h, w) + b
+                if k < last:
+                    h = self.act(h)
+        else:
+            h = h.reshape(-1, h.shape[-2] * h.shape[-1])
+            for k, (w, b) in enumerate(blocks):
+                h = torch.addmm(b, h, w)
+                if k < last:
+                    h = self.act(h)
+            h = h.view(*batch, self.state_dim, 2)
         mean, raw = h.unbind(-1)
         return mean, soft_clamp_logvar(raw, self.min_logvar, self.max_logvar)
+
+    #: Up to this many outputs, inference runs the decoders as one block-diagonal matrix product
+    #: per layer (the same numbers; fewer, larger kernels beat n tiny ones, measured 230 -> 140 us
+    #: for the cartpole preset on 500 states). Beyond it the zero blocks cost more than they save.
+    BLOCK_DIAGONAL_MAX_OUTPUTS = 8
+
+    def _block_diagonal_decoders(self):
+        """``[(W, b)]`` per layer with ``W`` block-diagonal ``[n * fan_in, n * fan_out]``, or None.
+
+        Only without autograd (planning, evaluation): cached, and rebuilt when a weight changes
+        (an optimiser step or ``load_state_dict`` bumps the parameters' version counters).
+        """
+        if torch.is_grad_enabled() or self.state_dim > self.BLOCK_DIAGONAL_MAX_OUTPUTS:
+            return None
+        key = tuple((p._version, p.data_ptr(), p.device) for p in (*self.weights, *self.biases))
+        cached = self.__dict__.get("_blocks")
+        if cached is None or cached[0] != key:
+            with torch.no_grad():
+                blocks = [(torch.block_diag(*w.unbind(0)), b.reshape(-1)) for w, b in zip(self.weights, self.biases)]
+            self.__dict__["_blocks"] = cached = (key, blocks)
+        return cached[1]
