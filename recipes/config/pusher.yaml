@@ -13,3 +13,5 @@ task:
 trials: 15
 planner:
   horizon: 25          # PETS's pusher horizon
+model:
+  ig_samples: 500      # attributing 2,000 transitions x 32 path points takes ~20 s per trial here
