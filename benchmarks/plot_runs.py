@@ -1,0 +1,68 @@
+"""Summarise finished recipe runs: returns per trial over seeds, a plot, timings.
+
+    python benchmarks/plot_runs.py runs/pusher_bench/seed0 runs/pusher_bench/seed1 runs/pusher_bench/seed2 \
+        --out docs/figures/recipe_pusher.png --title "CADY on Pusher-v5" --window 11 15
+
+Reads each run folder's ``metrics.json`` (written by ``recipes/cady_mbrl.py``), prints the return
+of every trial per run with the median, the mean return over the trial window per run, and the
+per-trial timings; plots median and min-max band; the last line is one JSON object.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+from pathlib import Path
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("runs", nargs="+", type=Path)
+    parser.add_argument("--out", type=Path, required=True, help="PNG path")
+    parser.add_argument("--title", default="")
+    parser.add_argument("--window", nargs=2, type=int, default=None, help="first and last trial to average")
+    args = parser.parse_args()
+    rows = {run: json.loads((run / "metrics.json").read_text()) for run in args.runs}
+    trials = min(len(r) for r in rows.values())
+    returns = {run: [r[t]["train/return"] for t in range(trials)] for run, r in rows.items()}
+    median = [statistics.median(v[t] for v in returns.values()) for t in range(trials)]
+    print("trial " + " ".join(f"{run.name:>9}" for run in rows) + "    median")
+    for t in range(trials):
+        print(f"{t:>5} " + " ".join(f"{returns[run][t]:>9.1f}" for run in rows) + f" {median[t]:>9.1f}")
+    window = None
+    if args.window:
+        lo, hi = args.window
+        window = {run.name: statistics.mean(returns[run][lo : hi + 1]) for run in rows}
+        print(f"mean return of trials {lo}-{hi}: {({k: round(v, 1) for k, v in window.items()})}, "
+              f"median over runs {statistics.median(window.values()):.1f}")
+    trial_s = {run.name: [round(x["time/trial_s"], 1) for x in r[:trials]] for run, r in rows.items()}
+    plan_ms = {run.name: statistics.median(x["time/plan_ms_per_action"] for x in r[1:trials]) for run, r in rows.items()}
+    for run in rows:
+        print(f"{run.name}: {sum(trial_s[run.name]):.0f} s over the trials, median planning {plan_ms[run.name]:.0f} ms per action")
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    xs = range(trials)
+    for run in rows:
+        ax.plot(xs, returns[run], color="tab:blue", alpha=0.25, lw=1)
+    ax.fill_between(xs, [min(v[t] for v in returns.values()) for t in xs], [max(v[t] for v in returns.values()) for t in xs],
+                    color="tab:blue", alpha=0.15, label="min-max over runs")
+    ax.plot(xs, median, color="tab:blue", marker="o", label=f"median of {len(rows)} runs")
+    ax.set_xlabel("trial (0 = random actions)")
+    ax.set_ylabel("episode return")
+    ax.set_title(args.title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.out, dpi=120)
+    print(f"figure: {args.out}")
+    print(json.dumps({"returns_median_by_trial": median, "window_mean": window, "trial_s": trial_s, "plan_ms_median": plan_ms}))
+
+
+if __name__ == "__main__":
+    main()
