@@ -1,11 +1,14 @@
 """Causal discovery with the paper's two-phase procedure on random-policy data.
 
     python benchmarks/causal_discovery.py --env cartpole --seeds 3
+    python benchmarks/causal_discovery.py --env diff_drive --seeds 3
 
 Per seed: collect random-policy transitions, fit the fully wired contribution model f^C (the
-cartpole preset, the paper's training settings), estimate p from Integrated Gradients, and score
-p against the env's ground-truth graph. Prints p beside the truth, a table of scores, writes
-heatmap PNGs, and ends with one JSON line.
+task's architecture, the paper's training settings), estimate p from Integrated Gradients, and
+score p against the env's ground-truth graph. Cartpole uses the paper's 5-3-3-3-2 decoders; the
+wheeled robot reads all five inputs (x, y, theta, v, omega) through decoders 5-20-20-2, not the
+position-dropping ``diff_drive`` preset, so that the graph search has the x and y rows to reject.
+Prints p beside the truth, a table of scores, writes heatmap PNGs, and ends with one JSON line.
 """
 from __future__ import annotations
 
@@ -21,12 +24,17 @@ from tqdm.auto import tqdm
 
 import torchrl_cady.envs as envs
 from torchrl_cady.causal import CausalStructure, estimate_causal_structure
-from torchrl_cady.world_models import CADYWorldModel, fit_world_model
+from torchrl_cady.world_models import CADY_PRESETS, CADYWorldModel, fit_world_model
 
+# model: keyword arguments of CADYWorldModel for f^C; weak: true edges too small to identify.
 TASKS = {
     "cartpole": dict(
-        env_id=envs.CARTPOLE_ENV_ID, preset="cartpole", states=envs.CARTPOLE_STATE_NAMES,
+        env_id=envs.CARTPOLE_ENV_ID, model=CADY_PRESETS["cartpole"], states=envs.CARTPOLE_STATE_NAMES,
         actions=envs.CARTPOLE_ACTION_NAMES, truth=envs.cartpole_true_graph, weak=envs.CARTPOLE_WEAK_EDGES,
+    ),
+    "diff_drive": dict(
+        env_id=envs.DIFF_DRIVE_ENV_ID, model=dict(hidden_sizes=(20, 20)), states=envs.DIFF_DRIVE_STATE_NAMES,
+        actions=envs.DIFF_DRIVE_ACTION_NAMES, truth=envs.diff_drive_true_graph, weak=(),
     ),
 }
 
@@ -43,7 +51,7 @@ def run_seed(task: dict, seed: int, args) -> dict:
     data = random_transitions(task["env_id"], args.transitions, seed)
     names = dict(state_names=task["states"], action_names=task["actions"])
     torch.manual_seed(seed)
-    f_c = CADYWorldModel.from_preset(task["preset"], task["states"], task["actions"], structure=CausalStructure.full(**names))
+    f_c = CADYWorldModel(task["states"], task["actions"], structure=CausalStructure.full(**names), **task["model"])
     g = torch.Generator().manual_seed(seed)
     fit = fit_world_model(f_c, data, epochs=args.epochs, batch_size=args.batch_size, generator=g, progress=False)
     p = estimate_causal_structure(f_c, data["observation"], data["action"], generator=g)
