@@ -84,15 +84,15 @@ def train(cfg: DictConfig) -> dict:
         else:
             fit_kw = dict(epochs=cfg.fit.epochs, batch_size=cfg.fit.batch_size, lr=cfg.fit.lr, tol=cfg.fit.tol,
                           weight_decay=cfg.fit.weight_decay, generator=generator, progress=False)
+            data = buffer[:]  # read the replay buffer once per trial for both fits and the attributions
             if f_c is not None:  # CADY: fit f^C, estimate p from its attributions, then fit f^D
-                fit_c = fit_world_model(f_c, buffer, optimizer=fits["c"], **fit_kw)
+                fit_c = fit_world_model(f_c, data, optimizer=fits["c"], **fit_kw)
                 fits["c"] = fit_c.optimizer
-                data = buffer[:]
                 structure = estimate_causal_structure(f_c, data["observation"], data["action"], steps=cfg.model.ig_steps,
                                                       rho_min=cfg.model.rho_min, max_samples=cfg.model.ig_samples, generator=generator)
                 f_d.structure.set_probs(structure.probs)
                 row["model/fit_epochs_c"] = fit_c.epochs
-            fit_d = fit_world_model(f_d, buffer, optimizer=fits["d"], **fit_kw)
+            fit_d = fit_world_model(f_d, data, optimizer=fits["d"], **fit_kw)
             fits["d"] = fit_d.optimizer
             row.update({"model/fit_epochs_d": fit_d.epochs, "model/train_nll_d": fit_d.train_losses[-1],
                         "time/fit_s": time.perf_counter() - t0})

@@ -26,7 +26,8 @@ def task_functions(task_name: str) -> dict:
         return dict(
             reward_fn=envs.cartpole_reward, termination_fn=envs.cartpole_termination,
             state_names=envs.CARTPOLE_STATE_NAMES, action_names=envs.CARTPOLE_ACTION_NAMES,
-            true_graph=envs.cartpole_true_graph(), weak_edges=envs.CARTPOLE_WEAK_EDGES, state_dim=4, modelled_index=None,
+            true_graph=envs.cartpole_true_graph(), weak_edges=envs.CARTPOLE_WEAK_EDGES,
+            state_dim=len(envs.CARTPOLE_STATE_NAMES), modelled_index=None,
         )
     if task_name == "pusher":
         return dict(
