@@ -5,7 +5,9 @@
 
 Per seed: collect random-policy transitions, fit the fully wired contribution model f^C (the
 task's architecture, the paper's training settings), estimate p from Integrated Gradients, and
-score p against the env's ground-truth graph. Cartpole uses the paper's 5-3-3-3-2 decoders; the
+score p against the env's ground-truth graph. f^C has ``--members`` independently initialised
+copies fitted side by side (default 5; ``--members 1`` is the paper's single f^C), and p is
+estimated from their mean prediction. Cartpole uses the paper's 5-3-3-3-2 decoders; the
 wheeled robot reads all five inputs (x, y, theta, v, omega) through decoders 5-20-20-2, not the
 position-dropping ``diff_drive`` preset, so that the graph search has the x and y rows to reject.
 Prints p beside the truth, a table of scores, writes heatmap PNGs, and ends with one JSON line.
@@ -51,7 +53,7 @@ def run_seed(task: dict, seed: int, args) -> dict:
     data = random_transitions(task["env_id"], args.transitions, seed)
     names = dict(state_names=task["states"], action_names=task["actions"])
     torch.manual_seed(seed)
-    f_c = CADYWorldModel(task["states"], task["actions"], structure=CausalStructure.full(**names), **task["model"])
+    f_c = CADYWorldModel(task["states"], task["actions"], structure=CausalStructure.full(**names), members=args.members, **task["model"])
     g = torch.Generator().manual_seed(seed)
     fit = fit_world_model(f_c, data, epochs=args.epochs, batch_size=args.batch_size, generator=g, progress=False)
     p = estimate_causal_structure(f_c, data["observation"], data["action"], generator=g)
@@ -75,6 +77,7 @@ def main() -> None:
     parser.add_argument("--transitions", type=int, default=2000)
     parser.add_argument("--epochs", type=int, default=64, help="f^C's maximum epochs (the paper's 64)")
     parser.add_argument("--batch-size", type=int, default=8, help="the paper's 8")
+    parser.add_argument("--members", type=int, default=5, help="copies of f^C fitted side by side (1: the paper's)")
     parser.add_argument("--out", default="benchmarks/out")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -93,6 +96,7 @@ def main() -> None:
     print(f"heatmaps in {args.out}/; {seconds:.1f} s in all")
     print(json.dumps({
         "env": args.env,
+        "members": args.members,
         "auroc_median": statistics.median(r["auroc"] for r in rows),
         "auroc_identifiable_min": min(r["auroc_identifiable"] for r in rows),
         "weak_edges_p": [r["weak_edges_p"] for r in rows],

@@ -2,7 +2,8 @@
 
 Setting: ``CADYWorldModel.from_preset("cartpole", ...)`` with normalisers fitted on random
 cartpole transitions; population 500, horizon 15, 5 iterations, 1 particle; one CPU thread.
-Reported: the median wall time of one planner call (one action) after warm-up. torchrl's planner
+Reported: the median wall time of one planner call (one action) after warm-up. Our planners roll
+CADY out through its fused ``rollout_step``; torchrl's calls ``predict`` through the model env. torchrl's planner
 drives the same model through :class:`~torchrl_cady.envs.model_env.ModelEnv` (under
 ``torch.no_grad``, as ours runs without autograd), with ``top_k`` = our elite count. The batch row
 plans 32 envs in one call and reports time per env.
@@ -116,7 +117,11 @@ def main() -> dict:
     cpu["batch"] /= args.batch
     with torch.inference_mode():
         obs, action = torch.zeros(500, 4), torch.zeros(500, 1)
-        predict_ms = interleaved_ms({"predict": lambda: model.predict(obs, action)}, {"predict": 200}, 1)[1]["predict"]
+        mask, noise, out = model.structure.sample((500,)), torch.randn(500, 4), torch.empty(500, 4)
+        step = model.rollout_step("sample")
+        step_cpu = interleaved_ms({"predict": lambda: model.predict(obs, action, mask),
+                                   "step": lambda: step(obs, action, mask, noise, out)}, {"predict": 200, "step": 200}, 3)[1]
+        predict_ms, step_ms = step_cpu["predict"], step_cpu["step"]
 
     result = {
         "ours_cem_ms": round(ours_cem, 3),
@@ -137,8 +142,9 @@ def main() -> dict:
     for name, batch, value, value_cpu in rows:
         print(f"{name:34s} {batch:16s} {value:20.2f} {value_cpu:10.2f}")
     print(f"speedup of ours over torchrl's CEM: {result['speedup']:.1f}x wall, "
-          f"{cpu['torchrl_cem'] / cpu['ours_cem']:.1f}x CPU; one CADY predict on 500 states takes "
-          f"{1e3 * predict_ms:.0f} us of CPU, so the 75 sequential model calls take {75 * predict_ms:.1f} ms of it")
+          f"{cpu['torchrl_cem'] / cpu['ours_cem']:.1f}x CPU. One model step on 500 states: predict "
+          f"{1e3 * predict_ms:.0f} us of CPU, the fused rollout_step our planners use {1e3 * step_ms:.0f} us, "
+          f"so the 75 sequential model calls take {75 * step_ms:.1f} ms of ours")
     print(json.dumps(result))
     return result
 

@@ -64,7 +64,8 @@ def make_world_models(cfg, task: dict):
     if cfg.model.name != "cady":
         raise ValueError(f"unknown model {cfg.model.name!r}; choose cady or pets")
     kwargs = dict(activation=cfg.model.activation, encoder=cfg.model.encoder)
-    f_c = CADYWorldModel.from_preset(cfg.task.preset, *names.values(), structure=CausalStructure.full(**names), **kwargs)
+    f_c = CADYWorldModel.from_preset(cfg.task.preset, *names.values(), structure=CausalStructure.full(**names),
+                                     members=cfg.model.contribution_members, **kwargs)
     f_d = CADYWorldModel.from_preset(cfg.task.preset, *names.values(), **kwargs)
     return place(f_c), place(f_d)
 

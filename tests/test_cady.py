@@ -124,3 +124,82 @@ def test_inference_path_equals_training_path_and_follows_weight_updates():
         updated = model.normalized_forward(x, mask)
     assert torch.allclose(updated[0], model.normalized_forward(x, mask)[0].detach(), atol=1e-6)
     assert not torch.allclose(updated[0], fast[0])
+
+
+@pytest.mark.parametrize("encoder", ["dense", "per_feature"])
+def test_members_are_independent_copies_trained_side_by_side(encoder):
+    """Member m of a K-member model computes exactly what a single model with its weights does;
+    the loss is the members' mean loss; predict is their moment-matched Gaussian."""
+    torch.manual_seed(0)
+    k = 3
+    ensemble = CADYWorldModel.from_preset("cartpole", *CARTPOLE, encoder=encoder, members=k)
+    singles = [CADYWorldModel.from_preset("cartpole", *CARTPOLE, encoder=encoder) for _ in range(k)]
+    assert ensemble.num_parameters() == k * singles[0].num_parameters() == k * (230 if encoder == "dense" else 210)
+    d, n = 5, 4
+    with torch.no_grad():
+        for m, single in enumerate(singles):
+            if encoder == "dense":
+                single.encoder.weight.copy_(ensemble.encoder.weight[m * d:(m + 1) * d])
+                single.encoder.bias.copy_(ensemble.encoder.bias[m * d:(m + 1) * d])
+            else:
+                single.encoder_weight.copy_(ensemble.encoder_weight[m * d:(m + 1) * d])
+                single.encoder_bias.copy_(ensemble.encoder_bias[m * d:(m + 1) * d])
+            for w, b, w_all, b_all in zip(single.weights, single.biases, ensemble.weights, ensemble.biases):
+                w.copy_(w_all[m * n:(m + 1) * n])
+                b.copy_(b_all[m * n:(m + 1) * n])
+    x, mask = torch.randn(7, 5), torch.rand(7, 5, 4) < 0.5
+    mean, logvar = ensemble.normalized_forward(x, mask)
+    assert mean.shape == logvar.shape == (7, k, n)
+    for m, single in enumerate(singles):
+        ref_mean, ref_logvar = single.normalized_forward(x, mask)
+        torch.testing.assert_close(mean[:, m], ref_mean)
+        torch.testing.assert_close(logvar[:, m], ref_logvar)
+
+    obs, action, nxt = torch.randn(9, 4), torch.randn(9, 1), torch.randn(9, 4)
+    ones = torch.ones(9, 5, 4)
+    expected = torch.stack([s.loss(obs, action, nxt, ones) for s in singles]).mean()
+    torch.testing.assert_close(ensemble.loss(obs, action, nxt, ones), expected)
+
+    with torch.no_grad():
+        _, loc, scale = ensemble.predict(obs, action, ones)
+        locs = torch.stack([s.predict(obs, action, ones)[1] for s in singles])
+        variances = torch.stack([s.predict(obs, action, ones)[2] for s in singles]).square()
+    torch.testing.assert_close(loc, locs.mean(0))
+    torch.testing.assert_close(scale.square(), (variances + locs.square()).mean(0) - locs.mean(0).square(), rtol=1e-4, atol=1e-6)
+
+
+def test_members_must_be_a_positive_integer():
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="members must be a positive integer"):
+            CADYWorldModel(*CARTPOLE, members=bad)
+
+
+@pytest.mark.parametrize("preset,encoder", [("cartpole", "dense"), ("cartpole", "per_feature"), ("diff_drive", "dense")])
+def test_rollout_step_is_predict_with_constants_folded(preset, encoder):
+    torch.manual_seed(0)
+    states = CARTPOLE[0] if preset == "cartpole" else ["x", "y", "theta"]
+    actions = CARTPOLE[1] if preset == "cartpole" else ["v", "omega"]
+    model = CADYWorldModel.from_preset(preset, states, actions, encoder=encoder)
+    n, p = len(states), len(actions)
+    obs, act = torch.randn(300, n) * 3, torch.randn(300, p)
+    model.fit_normalizers(obs, act, obs + 0.1 * torch.randn(300, n))
+    mask = torch.rand(300, n + p, n) < 0.5
+    noise = torch.randn(300, n)
+    with torch.no_grad():
+        _, loc, scale = model.predict(obs, act, mask)
+        sample = model.rollout_step("sample")(obs, act, mask, noise, torch.empty(300, n))
+        mean = model.rollout_step("mean")(obs, act, mask, None, torch.empty(300, n))
+    torch.testing.assert_close(mean, loc, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(sample, loc + scale * noise, rtol=1e-5, atol=1e-5)
+    # rebuilt after a weight change
+    with torch.no_grad():
+        model.weights[-1].add_(0.5)
+        _, loc, _ = model.predict(obs, act, mask)
+        torch.testing.assert_close(model.rollout_step("mean")(obs, act, mask, None, torch.empty(300, n)), loc, rtol=1e-5, atol=1e-5)
+
+
+def test_rollout_step_absent_where_it_does_not_pay():
+    assert CADYWorldModel(*CARTPOLE, members=2).rollout_step() is None
+    assert CADYWorldModel(12, 1).rollout_step() is None  # more outputs than the block-diagonal limit
+    with pytest.raises(ValueError, match="propagation"):
+        CADYWorldModel(*CARTPOLE).rollout_step("median")

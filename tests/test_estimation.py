@@ -86,3 +86,20 @@ def test_contribution_model_must_be_fully_wired():
         estimate_causal_structure(model, torch.zeros(4, 2), torch.zeros(4, 1))
     with pytest.raises(ValueError, match="rho_min"):
         estimate_causal_structure(model, torch.zeros(4, 2), torch.zeros(4, 1), rho_min=0.6)
+
+
+def test_members_average_attributions_of_their_mean_prediction():
+    """With K members, p comes from IG of the members' mean; IG is linear in the function, so it
+    equals the mean of the members' signed attributions."""
+    torch.manual_seed(0)
+    names = dict(state_names=["a", "b"], action_names=["u"])
+    fc = CADYWorldModel(*names.values(), hidden_sizes=(4,), members=3, structure=CausalStructure.full(**names))
+    x = torch.randn(20, 3)
+    ones = torch.ones(5, 3, 2)
+    per_member = [
+        integrated_gradients(lambda z, m=m: fc.normalized_forward(z, ones[:1].expand(z.shape[0], 3, 2))[0][:, m], x)
+        for m in range(3)
+    ]
+    expected = edge_probabilities(torch.stack(per_member).mean(0).abs().mean(0))
+    s = estimate_causal_structure(fc, x[:, :2], x[:, 2:], max_samples=None)  # unit normalisers: x is the input
+    torch.testing.assert_close(s.probs, expected)

@@ -152,7 +152,10 @@ def estimate_causal_structure(
     with :func:`~torchrl_cady.world_models.fit_world_model`). Attributions are of ``f^C``'s
     predicted mean (not its variance) in normalised input space with the null input 0, under an
     explicit all-ones mask; the mean ``|IG|`` over samples (signed values would cancel) goes
-    through :func:`edge_probabilities`.
+    through :func:`edge_probabilities`. For an ``f^C`` with several members
+    (``CADYWorldModel(..., members=K)``) the attributed function is the members' mean prediction:
+    by linearity its IG is the mean of the members' signed IGs, so attributions that only one fit's
+    SGD noise put on a non-edge tend to cancel, while the true edges, on which all agree, remain.
 
     Args:
         contribution_model: the fitted, fully wired ``f^C``.
@@ -179,7 +182,8 @@ def estimate_causal_structure(
     ones = torch.ones_like(structure.probs)
 
     def mean_fn(z: torch.Tensor) -> torch.Tensor:
-        return contribution_model.normalized_forward(z, ones.expand(*z.shape[:-1], *ones.shape))[0]
+        mean = contribution_model.normalized_forward(z, ones.expand(*z.shape[:-1], *ones.shape))[0]
+        return mean.mean(-2) if mean.dim() > z.dim() else mean  # side-by-side members: their mean
 
     was_training = contribution_model.training
     contribution_model.eval()

@@ -147,11 +147,23 @@ class CausalStructure(nn.Module):
         return self.state_names + self.action_names
 
     # --- sampling -------------------------------------------------------------------------------
-    def sample(self, batch_shape: Sequence[int] | torch.Size = (), *, generator: torch.Generator | None = None) -> torch.Tensor:
-        """Boolean masks ``[*batch_shape, n + p, n]``, every one drawn independently, in one call."""
-        shape = (*batch_shape, *self.probs.shape)
-        u = torch.rand(shape, device=self.probs.device, generator=generator)
-        return u < self.probs
+    def sample(
+        self, batch_shape: Sequence[int] | torch.Size = (), *, generator: torch.Generator | None = None,
+        dtype: torch.dtype = torch.bool,
+    ) -> torch.Tensor:
+        """Masks ``[*batch_shape, n + p, n]``, every one drawn independently, in one call.
+
+        Boolean by default; a floating ``dtype`` gives 0/1 masks of that dtype directly (the
+        comparison writes into the uniforms, one pass and no conversion: what planners use).
+        Each mask is laid out output-major in memory (a transposed view of ``[n, n + p]``), the
+        order in which a decoder reads its column; call ``.contiguous()`` for the other layout.
+        """
+        shape = (*batch_shape, *self.probs.shape[::-1])
+        floating = dtype.is_floating_point
+        u = torch.rand(shape, device=self.probs.device, generator=generator, dtype=dtype if floating else None)
+        probs_t = self.probs.T.to(u.dtype).contiguous()
+        masks = torch.lt(u, probs_t, out=u) if floating else u < probs_t
+        return masks.transpose(-1, -2)
 
     def most_likely(self, threshold: float = 0.5) -> torch.Tensor:
         """The single most likely graph: the edges with probability above ``threshold``."""

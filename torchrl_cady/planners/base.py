@@ -451,9 +451,10 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
 
     def _optimize(self, obs: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
         start = self._start_states(obs, self.population)  # built once, shared by every iteration
+        step = self._step_function()
         for _ in range(self.iterations):
             actions = self._sample(mean, std)
-            returns = self._evaluate(actions, start)
+            returns = self._evaluate(actions, start, step)
             mean, std = self._refit(mean, std, actions, returns)
         return mean
 
@@ -465,10 +466,26 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
             noise = torch.einsum("ts,nksp->nktp", self.noise_filter.to(noise.dtype), noise)
         return noise.mul_(std.unsqueeze(1)).add_(mean.unsqueeze(1)).clamp_(-1.0, 1.0)
 
-    def _evaluate(self, actions: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
+    def _step_function(self):
+        """``step(state, action, mask, noise, out)`` writing the next states into ``out``, and
+        whether it needs presampled noise: the model's fused ``rollout_step`` (CADY) when it has
+        one, else a wrapper of its ``predict``. Taken once per planner call."""
+        make = getattr(self.predictor, "rollout_step", None)
+        fused = make(self.propagation) if callable(make) else None
+        if fused is not None:
+            return fused, self.propagation == "sample"
+        predict, index = self.predictor.predict, self._output_index
+
+        def step(state, action, mask, noise, out):
+            return out.copy_((predict(state, action) if mask is None else predict(state, action, mask))[index])
+
+        return step, False
+
+    def _evaluate(self, actions: torch.Tensor, start: torch.Tensor, step=None) -> torch.Tensor:
         """Mean return over particles ``[N, K]`` of normalised candidates ``[N, K, H, p]``.
 
-        ``start`` ``[N * K * particles, n]`` holds the start state of every rollout.
+        ``start`` ``[N * K * particles, n]`` holds the start state of every rollout; ``step`` is
+        :meth:`_step_function`'s pair (taken here when not given).
         """
         n_envs, population, horizon, p = actions.shape
         rollouts = start.shape[0]
@@ -476,19 +493,14 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         if self.particles > 1:
             raw = raw.unsqueeze(3).expand(horizon, n_envs, population, self.particles, p)
         raw = raw.reshape(horizon, rollouts, p)
-        masks = None
-        if self._mask_structure is not None:
-            # one call for the horizon, already in the model's dtype (no per-step conversion)
-            masks = self._mask_structure.sample((horizon, rollouts)).to(start.dtype)
-        predict, index = self.predictor.predict, self._output_index
-        trajectory, state = [start], start
+        step, needs_noise = step if step is not None else self._step_function()
+        # one call each for the whole horizon: masks (0/1 in the model's dtype) and noise
+        masks = None if self._mask_structure is None else self._mask_structure.sample((horizon, rollouts), dtype=start.dtype)
+        noise = torch.randn(horizon, *start.shape, dtype=start.dtype, device=start.device) if needs_noise else None
+        states = start.new_empty(horizon + 1, *start.shape)  # [H + 1, rollouts, n]
+        states[0] = start
         for t in range(horizon):
-            if masks is None:
-                state = predict(state, raw[t])[index]
-            else:
-                state = predict(state, raw[t], masks[t])[index]
-            trajectory.append(state)
-        states = torch.stack(trajectory)  # [H + 1, rollouts, n], one copy per iteration
+            step(states[t], raw[t], None if masks is None else masks[t], None if noise is None else noise[t], states[t + 1])
         before, after = states[:-1], states[1:]
         rewards = self._as_steps("reward_fn", self.reward_fn(before, raw, after), horizon, rollouts)
         if self.termination_fn is not None:

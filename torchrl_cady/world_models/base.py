@@ -89,6 +89,8 @@ class GaussianWorldModel(TensorDictModuleBase):
         """Mean Gaussian NLL of the normalised delta, plus the bound penalty: the training loss."""
         mean, logvar = self.normalized_forward(self.inputs(obs, action), mask)
         target = self.output_normalizer.normalize(next_obs - obs)
+        if mean.dim() > target.dim():  # side-by-side members (CADY's ``members``): every one fits the target
+            target = target.unsqueeze(-2)
         return gaussian_nll(mean, logvar, target).mean() + self.bound_penalty()
 
     # --- prediction -----------------------------------------------------------------------------
@@ -100,6 +102,10 @@ class GaussianWorldModel(TensorDictModuleBase):
         Plain tensors in and out, no TensorDict: this is what planners call in their hot loop.
         """
         mean, logvar = self.normalized_forward(self.inputs(obs, action), mask)
+        if mean.dim() > obs.dim():  # side-by-side members: their mixture's moment-matched Gaussian
+            var = logvar.exp() + mean.square()
+            mean = mean.mean(-2)
+            logvar = (var.mean(-2) - mean.square()).clamp_min(torch.finfo(var.dtype).tiny).log()
         out = self.output_normalizer
         loc = torch.addcmul(obs + out.mean, mean, out.std)  # obs + denormalised delta
         scale = torch.exp(0.5 * logvar).mul_(out.std)

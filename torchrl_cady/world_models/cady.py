@@ -60,6 +60,14 @@ class CADYWorldModel(GaussianWorldModel):
         mask_key: the TensorDict key of an explicit mask ``[..., n + p, n]``; when present it is
             used instead of a sample (how :class:`CausalMaskSampler` and the fixed-graph ablation
             plug in).
+        members: independently initialised copies of the whole model (encoder and decoders)
+            held side by side and trained together, one batched product per layer for all of
+            them; default 1, the paper's single model. With ``members > 1``,
+            :meth:`normalized_forward` returns ``[..., members, n]`` (every member sees the same
+            mask), the loss averages the members' losses, and :meth:`predict` returns their
+            moment-matched Gaussian. :func:`~torchrl_cady.causal.estimate_causal_structure`
+            attributes the members' mean prediction, which averages out the attributions any one
+            fit picks up from its SGD noise.
         **kwargs: keys and the normaliser's ``std_floor``, see :class:`GaussianWorldModel`.
 
     Example:
@@ -86,6 +94,7 @@ class CADYWorldModel(GaussianWorldModel):
         min_logvar: float = -10.0,
         max_logvar: float = 0.5,
         mask_key="causal_mask",
+        members: int = 1,
         **kwargs,
     ) -> None:
         state_names, action_names = _as_names(state_names, "s"), _as_names(action_names, "a")
@@ -102,25 +111,28 @@ class CADYWorldModel(GaussianWorldModel):
             raise ValueError(f"encoder must be 'dense' or 'per_feature', got {encoder!r}")
         if any(int(h) < 1 for h in hidden_sizes):
             raise ValueError(f"hidden sizes must be positive, got {tuple(hidden_sizes)}")
+        if isinstance(members, bool) or int(members) != members or members < 1:
+            raise ValueError(f"members must be a positive integer, got {members!r}")
         if not min_logvar < max_logvar:
             raise ValueError(f"min_logvar ({min_logvar}) must be below max_logvar ({max_logvar})")
         self.structure = structure
-        self.encoder_kind, self.activation_name = encoder, activation
+        self.encoder_kind, self.activation_name, self.members = encoder, activation, int(members)
         names = state_names + action_names
         self.register_buffer("encoder_index", torch.as_tensor(self._resolve(encoder_inputs, names), dtype=torch.long))
         d, n = self.encoder_index.numel(), self.state_dim
+        k = self.members  # member m owns latents [m * d, (m + 1) * d) and decoders [m * n, (m + 1) * n)
         if encoder == "dense":
-            self.encoder = nn.Linear(d, d)
+            self.encoder = nn.Linear(d, k * d)
         else:
-            self.encoder_weight = nn.Parameter(torch.empty(d).uniform_(-1.0, 1.0))
-            self.encoder_bias = nn.Parameter(torch.zeros(d))
+            self.encoder_weight = nn.Parameter(torch.empty(k * d).uniform_(-1.0, 1.0))
+            self.encoder_bias = nn.Parameter(torch.zeros(k * d))
         sizes = [d, *map(int, hidden_sizes), 2]
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
         for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
             bound = 1.0 / math.sqrt(fan_in)  # nn.Linear's default initialisation, per decoder
-            self.weights.append(nn.Parameter(torch.empty(n, fan_in, fan_out).uniform_(-bound, bound)))
-            self.biases.append(nn.Parameter(torch.empty(n, fan_out).uniform_(-bound, bound)))
+            self.weights.append(nn.Parameter(torch.empty(k * n, fan_in, fan_out).uniform_(-bound, bound)))
+            self.biases.append(nn.Parameter(torch.empty(k * n, fan_out).uniform_(-bound, bound)))
         self.act = ACTIVATIONS[activation]()
         self.register_buffer("min_logvar", torch.full((n,), float(min_logvar)))
         self.register_buffer("max_logvar", torch.full((n,), float(max_logvar)))
@@ -159,10 +171,13 @@ class CADYWorldModel(GaussianWorldModel):
         return self.structure.action_names
 
     def encode(self, x: torch.Tensor) -> torch.Tensor:
+        """The latent ``[..., members * d]`` of normalised inputs ``[..., n + p]``."""
         if self.encoder_index.numel() != x.shape[-1]:
             x = x.index_select(-1, self.encoder_index)
         if self.encoder_kind == "dense":
             return self.encoder(x)
+        if self.members > 1:
+            x = x.repeat(*([1] * (x.dim() - 1)), self.members)
         return x * self.encoder_weight + self.encoder_bias
 
     def normalized_forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -177,8 +192,13 @@ class CADYWorldModel(GaussianWorldModel):
         if self.encoder_index.numel() != self.structure.n_inputs:  # a copy, so only when needed
             mask = mask.index_select(-2, self.encoder_index)
         z = self.encode(x)
-        # One latent copy per output j, gated by column j of the mask: [..., n, d].
-        h = z.unsqueeze(-2) * mask.transpose(-1, -2).to(z.dtype)
+        # One latent copy per output j, gated by column j of the mask: [..., n, d] (a bool mask
+        # is promoted inside the product; per member [..., members * n, d]).
+        gate = mask.transpose(-1, -2)
+        if self.members == 1:
+            h = z.unsqueeze(-2) * gate
+        else:
+            h = (z.unflatten(-1, (self.members, -1)).unsqueeze(-2) * gate.unsqueeze(-3)).flatten(-3, -2)
         last = len(self.weights) - 1
         blocks = self._block_diagonal_decoders()
         if blocks is None:
@@ -193,8 +213,79 @@ class CADYWorldModel(GaussianWorldModel):
                 if k < last:
                     h = self.act(h)
             h = h.view(*batch, self.state_dim, 2)
+        if self.members > 1:
+            h = h.unflatten(-2, (self.members, self.state_dim))
         mean, raw = h.unbind(-1)
         return mean, soft_clamp_logvar(raw, self.min_logvar, self.max_logvar)
+
+    def rollout_step(self, propagation: str = "sample"):
+        """The planners' step function for the current weights, or ``None`` where it does not pay.
+
+        ``step(obs, action, mask, noise, out) -> out`` maps rows ``obs`` ``[R, n]``, ``action``
+        ``[R, p]`` and masks ``[R, n + p, n]`` to the next states ``[R, n]``, written into ``out``:
+        :meth:`predict`'s sample for the standard-normal ``noise`` ``[R, n]`` given
+        (``propagation="sample"``), or its mean (``"mean"``, ``noise`` ignored). The numbers are
+        :meth:`predict`'s, in about half the kernels and without per-call checks: the input
+        normaliser is folded into the encoder (tiled once per decoder, so the mask gates a plain
+        product), the output normaliser into the last decoder layer,
+        the decoders run as block-diagonal products and the log-variance bound and its
+        exponential share three kernels. The folded weights are cached and rebuilt when a
+        parameter or buffer changes. ``None`` with ``members > 1`` or more than
+        :attr:`BLOCK_DIAGONAL_MAX_OUTPUTS` outputs: use :meth:`predict` there.
+        """
+        if propagation not in ("sample", "mean"):
+            raise ValueError(f"propagation must be 'sample' or 'mean', got {propagation!r}")
+        if self.members > 1 or self.state_dim > self.BLOCK_DIAGONAL_MAX_OUTPUTS:
+            return None
+        tensors = (*self.parameters(), *self.buffers())
+        key = (propagation, *((t._version, t.data_ptr(), t.device, t.dtype) for t in tensors))
+        cached = self.__dict__.get("_rollout_step")
+        if cached is None or cached[0] != key:
+            with torch.no_grad():
+                step = self._build_rollout_step(propagation)
+            self.__dict__["_rollout_step"] = cached = (key, step)
+        return cached[1]
+
+    def _build_rollout_step(self, propagation: str):
+        n, inp, out = self.state_dim, self.input_normalizer, self.output_normalizer
+        index = self.encoder_index
+        if self.encoder_kind == "dense":
+            encoder_w, encoder_b = self.encoder.weight.T, self.encoder.bias
+        else:
+            encoder_w, encoder_b = torch.diag(self.encoder_weight), self.encoder_bias
+        # z = ((x - mean) / std)[index] @ A + c  =  x @ W + b, computed tiled n times ([R, n * d],
+        # one copy per decoder) so that gating by the mask is a plain product, not a broadcast one
+        w = encoder_w.new_zeros(n + self.action_dim, index.numel())
+        w[index] = encoder_w / inp.std[index, None]
+        b = (encoder_b - inp.mean @ w).repeat(n)
+        w = w.repeat(1, n)
+        w_obs, w_act = w[:n].contiguous(), w[n:].contiguous()
+        blocks = self._block_diagonal_decoders()
+        # Last layer: columns reordered to [means | raw log-variances]; the means denormalised.
+        order = torch.cat([torch.arange(0, 2 * n, 2), torch.arange(1, 2 * n, 2)]).to(index.device)
+        last_w, last_b = blocks[-1][0][:, order], blocks[-1][1][order]
+        last_w[:, :n] *= out.std
+        last_b[:n] = last_b[:n] * out.std + out.mean
+        hidden, act = blocks[:-1], self.act
+        select = index if index.numel() != n + self.action_dim else None  # the mask rows the encoder reads
+        # scale = std * exp(logvar / 2) with logvar = min + softplus(max - softplus(max - raw) - min)
+        max_lv, span = self.max_logvar, self.max_logvar - self.min_logvar
+        log_scale0 = 0.5 * self.min_logvar + out.std.log()
+
+        def step(obs, action, mask, noise, out_):
+            if select is not None:
+                mask = mask.index_select(-2, select)
+            h = torch.addmm(b, obs, w_obs).addmm_(action, w_act).mul_(mask.transpose(-1, -2).reshape(obs.shape[0], -1))
+            for lw, lb in hidden:
+                h = act(torch.addmm(lb, h, lw))
+            y = torch.addmm(last_b, h, last_w)
+            if propagation == "mean":
+                return torch.add(obs, y[:, :n], out=out_)
+            bounded = torch.nn.functional.softplus(torch.rsub(y[:, n:], max_lv))
+            scale = torch.add(log_scale0, torch.nn.functional.softplus(torch.rsub(bounded, span)), alpha=0.5).exp_()
+            return torch.addcmul(obs + y[:, :n], scale, noise, out=out_)
+
+        return step
 
     #: Up to this many outputs, inference runs the decoders as one block-diagonal matrix product
     #: per layer (the same numbers; fewer, larger kernels beat n tiny ones, measured 230 -> 140 us
@@ -207,7 +298,7 @@ class CADYWorldModel(GaussianWorldModel):
         Only without autograd (planning, evaluation): cached, and rebuilt when a weight changes
         (an optimiser step or ``load_state_dict`` bumps the parameters' version counters).
         """
-        if torch.is_grad_enabled() or self.state_dim > self.BLOCK_DIAGONAL_MAX_OUTPUTS:
+        if torch.is_grad_enabled() or self.members > 1 or self.state_dim > self.BLOCK_DIAGONAL_MAX_OUTPUTS:
             return None
         key = tuple((p._version, p.data_ptr(), p.device) for p in (*self.weights, *self.biases))
         cached = self.__dict__.get("_blocks")

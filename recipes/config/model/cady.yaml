@@ -2,6 +2,7 @@
 name: cady
 activation: silu     # the paper names none; PETS (mbrl-lib) uses SiLU
 encoder: dense       # the paper's Linear(n+p, n+p); per_feature makes a masked edge exactly inert
+contribution_members: 5  # f^C copies fitted side by side, p from their mean (1: the paper's single f^C)
 rho_min: 0.02        # the paper's clip bound of the edge probabilities
 ig_steps: 32         # Integrated-Gradients quadrature nodes (Gauss-Legendre)
 ig_samples: 2000     # transitions attributed per estimate
