@@ -44,7 +44,7 @@ def train(cfg: DictConfig) -> dict:
     task = U.task_functions(cfg.task.name)
     U.seed_everything(cfg.seed)  # model initialisation; each trial reseeds below
     f_c, f_d = U.make_world_models(cfg, task)
-    buffer = U.make_replay_buffer()
+    buffer = U.make_replay_buffer(cfg.task.random_steps + cfg.trials * cfg.task.max_steps)  # the whole run, nothing evicted
     fits = {"c": None, "d": None}  # optimiser of each model, kept for warm starts
     rows, start_trial, wall_before, logger_state = [], 0, 0.0, None
 

@@ -84,7 +84,8 @@ def make_planner(cfg, model, task: dict, action_spec):
     raise ValueError(f"unknown planner {p.name!r}; choose cem or mppi")
 
 
-def make_replay_buffer(size: int = 100_000) -> TensorDictReplayBuffer:
+def make_replay_buffer(size: int) -> TensorDictReplayBuffer:
+    """A buffer of ``size`` transitions (the checkpoint stores the whole storage, so size it to the run)."""
     return TensorDictReplayBuffer(storage=LazyTensorStorage(size))
 
 
