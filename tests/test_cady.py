@@ -203,3 +203,13 @@ def test_rollout_step_absent_where_it_does_not_pay():
     assert CADYWorldModel(12, 1).rollout_step() is None  # more outputs than the block-diagonal limit
     with pytest.raises(ValueError, match="propagation"):
         CADYWorldModel(*CARTPOLE).rollout_step("median")
+
+
+def test_masks_of_any_dtype_gate_the_latent():
+    torch.manual_seed(0)
+    model = CADYWorldModel.from_preset("cartpole", *CARTPOLE)
+    x = torch.randn(6, 5)
+    mask = model.structure.sample((6,))
+    expected = model.normalized_forward(x, mask)[0]
+    for dtype in (torch.float32, torch.float64, torch.uint8):
+        torch.testing.assert_close(model.normalized_forward(x, mask.to(dtype))[0], expected)

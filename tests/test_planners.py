@@ -343,3 +343,36 @@ def test_base_class_is_abstract():
     with pytest.raises(TypeError):
         MPCPlanner(Integrator(), action_target([0.0, 0.0]), None, box([-1.0, -1.0], [1.0, 1.0]),
                    horizon=2, population=4, iterations=1)
+
+
+def test_fused_rollout_step_scores_like_predict():
+    """The planner steps CADY through its fused rollout_step; through predict (a wrapper without
+    rollout_step) the same candidates, masks and seed score the same returns."""
+    torch.manual_seed(0)
+    model = CADYWorldModel.from_preset("cartpole", ["x", "x_dot", "theta", "theta_dot"], ["force"]).eval()
+    obs = torch.randn(256, 4) * torch.tensor([0.5, 0.5, 0.1, 0.5])
+    model.fit_normalizers(obs, torch.rand(256, 1) * 2 - 1, obs + 0.02 * torch.randn(256, 4))
+
+    class PredictOnly(nn.Module):  # the same model seen only through predict
+        def __init__(self, inner):
+            super().__init__()
+            self.inner, self.structure, self.state_dim, self.action_dim = inner, inner.structure, 4, 1
+
+        def predict(self, obs, action, mask=None):
+            return self.inner.predict(obs, action, mask)
+
+    spec = Bounded(-1.0, 1.0, shape=(1,))
+    settings = dict(population=64, horizon=10, iterations=1, propagation="mean")
+    def reward(o, a, n):
+        return -n.square().sum(-1)
+
+    fused = CEMPlanner(model, reward, cartpole_termination, spec, **settings)
+    plain = CEMPlanner(PredictOnly(model), reward, cartpole_termination, spec, **settings)
+    assert model.rollout_step("mean") is not None
+    start, actions = torch.zeros(4), torch.rand(64, 10, 1) * 2 - 1
+    torch.manual_seed(1)
+    fused_returns = fused.score(start, actions)
+    torch.manual_seed(1)
+    plain_returns = plain.score(start, actions)
+    assert fused_returns.std() > 0  # the candidates differ, so the comparison is not vacuous
+    torch.testing.assert_close(fused_returns, plain_returns)

@@ -14,6 +14,15 @@ def test_sample_shape_and_frequency():
     assert masks.shape == (20000, 3, 2) and masks.dtype == torch.bool
     assert torch.allclose(masks.float().mean(0), probs, atol=0.015)
     assert s.sample((5, 7)).shape == (5, 7, 3, 2)
+    # a floating dtype: 0/1 values of that dtype (in float32, the very draws of the bool masks)
+    g = torch.Generator().manual_seed(3)
+    as_bool = s.sample((50,), generator=g)
+    g.manual_seed(3)
+    assert torch.equal(s.sample((50,), generator=g, dtype=torch.float32), as_bool.float())
+    as_double = s.sample((20000,), dtype=torch.float64)
+    assert as_double.dtype == torch.float64 and set(as_double.unique().tolist()) == {0.0, 1.0}
+    assert torch.allclose(as_double.mean(0), probs.double(), atol=0.015)
+    assert bool(masks[:, 0, 1].all()) and not bool(masks[:, 0, 0].any())  # p = 1 and p = 0 exactly
 
 
 def test_constructors_and_most_likely():

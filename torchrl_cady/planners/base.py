@@ -194,7 +194,10 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
     in the box, and the model is rolled out with plain tensors. For a model with a
     :class:`~torchrl_cady.causal.CausalStructure` (``model.structure``), the causal masks of the
     whole horizon are drawn at once and passed to ``predict(..., mask=)`` (one independent mask
-    per trajectory, particle and step, exactly as ``predict`` would draw them).
+    per trajectory, particle and step, exactly as ``predict`` would draw them). A model with a
+    ``rollout_step(propagation)`` method (CADY) is stepped through the fused function it returns
+    instead of ``predict`` (the same numbers in fewer kernels), with the horizon's noise drawn in
+    one call as well.
 
     Planning runs on the device of the model (the planner's buffers follow it, and
     ``planner.to(device)`` moves both); observations may come from another device, and the

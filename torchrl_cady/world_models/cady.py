@@ -195,6 +195,8 @@ class CADYWorldModel(GaussianWorldModel):
         # One latent copy per output j, gated by column j of the mask: [..., n, d] (a bool mask
         # is promoted inside the product; per member [..., members * n, d]).
         gate = mask.transpose(-1, -2)
+        if gate.is_floating_point() and gate.dtype != z.dtype:
+            gate = gate.to(z.dtype)
         if self.members == 1:
             h = z.unsqueeze(-2) * gate
         else:
