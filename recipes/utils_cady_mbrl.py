@@ -65,7 +65,7 @@ def make_world_models(cfg, task: dict):
         raise ValueError(f"unknown model {cfg.model.name!r}; choose cady or pets")
     kwargs = dict(activation=cfg.model.activation, encoder=cfg.model.encoder)
     f_c = CADYWorldModel.from_preset(cfg.task.preset, *names.values(), structure=CausalStructure.full(**names),
-                                     members=cfg.model.contribution_members, **kwargs)
+                                     members=cfg.model.get("contribution_members", 1), **kwargs)  # 1: configs before the option
     f_d = CADYWorldModel.from_preset(cfg.task.preset, *names.values(), **kwargs)
     return place(f_c), place(f_d)
 
