@@ -65,8 +65,11 @@ def test_cartpole_smoke_with_pets(tmp_path):
     assert "causal/auroc" not in rows[-1] and math.isfinite(rows[-1]["model/nll_heldout"])
 
 
-def test_pusher_smoke(tmp_path):
-    results = cady_mbrl.train(config(tmp_path, "logger.backend=none", "task.random_steps=30", name="pusher"))
+@pytest.mark.parametrize("members", [1, 2])
+def test_pusher_smoke(tmp_path, members):
+    """The partial-state model with a single and a two-member f^C."""
+    results = cady_mbrl.train(config(tmp_path, "logger.backend=none", "task.random_steps=30",
+                                     f"model.contribution_members={members}", name="pusher"))
     assert len(results["returns"]) == 3
     rows = json.loads((tmp_path / "metrics.json").read_text())
     assert all(r["train/return"] < 0 for r in rows)  # Pusher-v5's own (negative) reward
