@@ -15,6 +15,3 @@ planner:
   horizon: 25          # PETS's pusher horizon
 model:
   ig_samples: 500      # attributing 2,000 transitions x 32 path points takes ~20 s per trial here
-  # The paper's single f^C: the Pusher runs in docs/recipes.md were measured with it, and with no
-  # true graph to score against, the 5-member average's gain cannot be checked here.
-  contribution_members: 1

@@ -2,7 +2,8 @@
 name: cady
 activation: silu     # the paper names none; PETS (mbrl-lib) uses SiLU
 encoder: dense       # the paper's Linear(n+p, n+p); per_feature makes a masked edge exactly inert
-contribution_members: 5  # f^C copies fitted side by side, p from their mean (1: the paper's single f^C)
+contribution_members: 1  # the paper's single f^C; K > 1 fits K copies side by side, p from their mean
+                         # (5 helps the 64-epoch estimate on random data, not this recipe: docs/recipes.md)
 rho_min: 0.02        # the paper's clip bound of the edge probabilities
 ig_steps: 32         # Integrated-Gradients quadrature nodes (Gauss-Legendre)
 ig_samples: 2000     # transitions attributed per estimate
