@@ -3,9 +3,9 @@
 Setting: ``CADYWorldModel.from_preset("cartpole", ...)`` with normalisers fitted on random
 cartpole transitions; population 500, horizon 15, 5 iterations, 1 particle; one CPU thread.
 Reported: the median wall time of one planner call (one action) after warm-up. Our planners roll
-CADY out through its fused ``rollout_step``; torchrl's calls ``predict`` through the model env. torchrl's planner
-drives the same model through :class:`~torchrl_cady.envs.model_env.ModelEnv` (under
-``torch.no_grad``, as ours runs without autograd), with ``top_k`` = our elite count. The batch row
+CADY out through its fused ``rollout_step``; torchrl's planner drives the same model, through its
+``predict``, in :class:`~torchrl_cady.envs.model_env.ModelEnv` (under ``torch.no_grad``, as ours
+runs without autograd), with ``top_k`` = our elite count. The batch row
 plans 32 envs in one call and reports time per env.
 
 Run:  python benchmarks/planning.py   (about a minute). The last line is one JSON object.

@@ -363,6 +363,7 @@ def test_fused_rollout_step_scores_like_predict():
 
     spec = Bounded(-1.0, 1.0, shape=(1,))
     settings = dict(population=64, horizon=10, iterations=1, propagation="mean")
+
     def reward(o, a, n):
         return -n.square().sum(-1)
 
