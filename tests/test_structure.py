@@ -22,6 +22,8 @@ def test_sample_shape_and_frequency():
     as_double = s.sample((20000,), dtype=torch.float64)
     assert as_double.dtype == torch.float64 and set(as_double.unique().tolist()) == {0.0, 1.0}
     assert torch.allclose(as_double.mean(0), probs.double(), atol=0.015)
+    with pytest.raises(ValueError, match="bool or floating point"):
+        s.sample((2,), dtype=torch.int64)
     assert bool(masks[:, 0, 1].all()) and not bool(masks[:, 0, 0].any())  # p = 1 and p = 0 exactly
 
 

@@ -158,8 +158,10 @@ class CausalStructure(nn.Module):
         Each mask is laid out output-major in memory (a transposed view of ``[n, n + p]``), the
         order in which a decoder reads its column; call ``.contiguous()`` for the other layout.
         """
-        shape = (*batch_shape, *self.probs.shape[::-1])
         floating = dtype.is_floating_point
+        if not floating and dtype != torch.bool:
+            raise ValueError(f"masks are bool or floating point, got dtype {dtype}")
+        shape = (*batch_shape, *self.probs.shape[::-1])
         u = torch.rand(shape, device=self.probs.device, generator=generator, dtype=dtype if floating else None)
         probs_t = self.probs.T.to(u.dtype).contiguous()
         masks = torch.lt(u, probs_t, out=u) if floating else u < probs_t
