@@ -17,6 +17,7 @@ Each experiment ends with a CSV, a markdown table and a PNG in ``report_dir``.
 """
 from __future__ import annotations
 
+import copy
 import math
 import time
 from pathlib import Path
@@ -56,7 +57,10 @@ def perturbation_cells(cfg: DictConfig, device: torch.device) -> list[dict]:
             seed = cfg.seed * 1000 + 100 + rep  # the same seeds for every model and condition
 
             def episode():
-                model = R.FixedGraphModel(f_d, f_d.structure.most_likely()) if model_name.endswith("_fixed") else f_d
+                model = f_d
+                if model_name.endswith("_fixed"):  # the paper's ablation: f^D with its most likely graph
+                    model = copy.deepcopy(f_d)
+                    model.mask_mode = "most_likely"
                 env = U.make_env(run_cfg, seed)
                 planner = R.make_eval_planner(run_cfg, model, task, env.action_spec, p.planner.get(base))
                 transform = R.perturbation(condition, max_steps=max_steps, fraction=p.frozen_fraction,

@@ -94,23 +94,6 @@ def load_trained(run_dir: Path, device: torch.device):
     return cfg, task, f_d.to(device).eval()
 
 
-class FixedGraphModel(nn.Module):
-    """A CADY model that always uses one given mask (its most likely graph): the paper's ablation.
-
-    It has no ``structure``, so planners do not draw masks for it; ``predict`` passes ``mask``
-    ``[n + p, n]`` to the wrapped model at every call, broadcast over the batch.
-    """
-
-    def __init__(self, model: nn.Module, mask: torch.Tensor) -> None:
-        super().__init__()
-        self.model = model
-        self.register_buffer("mask", torch.as_tensor(mask, dtype=torch.bool))
-        self.state_dim, self.action_dim = model.state_dim, model.action_dim
-
-    def predict(self, obs, action, mask=None, *, generator=None):
-        return self.model.predict(obs, action, self.mask, generator=generator)
-
-
 def make_eval_planner(train_cfg: DictConfig, model: nn.Module, task: dict, action_spec, overrides: dict):
     """The recipe's planner for ``model``, with ``overrides`` of its ``planner`` settings."""
     cfg = OmegaConf.merge(train_cfg, {"planner": dict(overrides or {})})

@@ -213,3 +213,31 @@ def test_masks_of_any_dtype_gate_the_latent():
     expected = model.normalized_forward(x, mask)[0]
     for dtype in (torch.float32, torch.float64, torch.uint8):
         torch.testing.assert_close(model.normalized_forward(x, mask.to(dtype))[0], expected)
+
+
+@pytest.mark.parametrize("mode", ["most_likely", "expected", "full"])
+def test_fixed_mask_modes_use_one_mask_everywhere(mode):
+    """A fixed mask mode draws nothing: predict, rollout (fused) and the planner see the same graph."""
+    torch.manual_seed(0)
+    structure = CausalStructure(torch.rand(5, 4), state_names=4, action_names=1)
+    model = CADYWorldModel(4, 1, structure=structure, mask_mode=mode).eval()
+    gate = {"most_likely": structure.most_likely().float(), "expected": structure.probs,
+            "full": torch.ones(5, 4)}[mode]
+    obs, action = torch.randn(16, 4), torch.rand(16, 1)
+    with torch.no_grad():
+        loc = model.predict(obs, action)[1]
+        torch.testing.assert_close(loc, model.predict(obs, action)[1])  # nothing drawn: deterministic
+        torch.testing.assert_close(loc, model.predict(obs, action, gate.expand(16, 5, 4))[1])
+        states = model.rollout(obs, action[None], propagation="mean")  # through the fused step
+    torch.testing.assert_close(states[1], loc, rtol=1e-5, atol=1e-5)
+
+
+def test_sample_mode_draws_a_fresh_mask_per_row_and_bad_modes_are_refused():
+    model = CADYWorldModel(4, 1, structure=CausalStructure.uniform(state_names=4, action_names=1))
+    with torch.no_grad():
+        loc = model.predict(torch.zeros(64, 4), torch.zeros(64, 1))[1]
+    assert loc.std(0).min() > 0  # identical inputs, different masks
+    with pytest.raises(ValueError, match="mask_mode must be one of"):
+        model.mask_mode = "fixed"
+    with pytest.raises(ValueError, match="mask_mode must be one of"):
+        CADYWorldModel(4, 1, mask_mode="most likely")

@@ -13,7 +13,8 @@ from torchrl.envs.utils import check_env_specs
 
 import torchrl_cady.envs  # noqa: F401  (registers the gymnasium id)
 from torchrl_cady.envs import CARTPOLE_ENV_ID, cartpole_dynamics, cartpole_reward, cartpole_termination
-from torchrl_cady.planners import CEMPlanner, MPCPlanner, MPPIPlanner, TensorDictPredictor
+from torchrl_cady.planners import CEMPlanner, MPCPlanner, MPPIPlanner
+from torchrl_cady.world_models import TensorDictPredictor
 from torchrl_cady.world_models import CADYWorldModel
 
 PLANNERS = {
@@ -345,35 +346,32 @@ def test_base_class_is_abstract():
                    horizon=2, population=4, iterations=1)
 
 
-def test_fused_rollout_step_scores_like_predict():
-    """The planner steps CADY through its fused rollout_step; through predict (a wrapper without
-    rollout_step) the same candidates, masks and seed score the same returns."""
+def test_fused_rollout_scores_like_predict():
+    """CADY's rollout steps through its fused rollout_step; a loop over predict with the same masks
+    gives the same imagined states, so the planner scores the same returns."""
     torch.manual_seed(0)
     model = CADYWorldModel.from_preset("cartpole", ["x", "x_dot", "theta", "theta_dot"], ["force"]).eval()
     obs = torch.randn(256, 4) * torch.tensor([0.5, 0.5, 0.1, 0.5])
     model.fit_normalizers(obs, torch.rand(256, 1) * 2 - 1, obs + 0.02 * torch.randn(256, 4))
-
-    class PredictOnly(nn.Module):  # the same model seen only through predict
-        def __init__(self, inner):
-            super().__init__()
-            self.inner, self.structure, self.state_dim, self.action_dim = inner, inner.structure, 4, 1
-
-        def predict(self, obs, action, mask=None):
-            return self.inner.predict(obs, action, mask)
-
-    spec = Bounded(-1.0, 1.0, shape=(1,))
-    settings = dict(population=64, horizon=10, iterations=1, propagation="mean")
-
-    def reward(o, a, n):
-        return -n.square().sum(-1)
-
-    fused = CEMPlanner(model, reward, cartpole_termination, spec, **settings)
-    plain = CEMPlanner(PredictOnly(model), reward, cartpole_termination, spec, **settings)
     assert model.rollout_step("mean") is not None
-    start, actions = torch.zeros(4), torch.rand(64, 10, 1) * 2 - 1
+    start, actions = torch.randn(64, 4) * 0.05, torch.rand(10, 64, 1) * 2 - 1
+    with torch.no_grad():
+        torch.manual_seed(1)
+        fused = model.rollout(start, actions, propagation="mean")
+        torch.manual_seed(1)
+        masks = model.structure.sample((10, 64), dtype=torch.float32)  # what rollout draws first
+        plain = [start]
+        for t in range(10):
+            plain.append(model.predict(plain[-1], actions[t], masks[t])[1])
+    assert fused[1:].std(1).min() > 0  # the candidates differ, so the comparison is not vacuous
+    torch.testing.assert_close(fused, torch.stack(plain), rtol=1e-5, atol=1e-5)
+
+    # the planner's score is the objective summed over the model's own rollout, nothing more
+    planner = CEMPlanner(model, lambda o, a, n: -n.square().sum(-1), None, Bounded(-1.0, 1.0, shape=(1,)),
+                         population=64, horizon=10, iterations=1, propagation="mean")
     torch.manual_seed(1)
-    fused_returns = fused.score(start, actions)
+    returns = planner.score(start[0], actions.permute(1, 0, 2))
     torch.manual_seed(1)
-    plain_returns = plain.score(start, actions)
-    assert fused_returns.std() > 0  # the candidates differ, so the comparison is not vacuous
-    torch.testing.assert_close(fused_returns, plain_returns)
+    with torch.no_grad():
+        states = model.rollout(start[:1].expand(64, 4), actions, propagation="mean")
+    torch.testing.assert_close(returns, -states[1:].square().sum(-1).sum(0))

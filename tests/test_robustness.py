@@ -90,24 +90,6 @@ def test_navigation_reduced(tmp_path):
         assert (tmp_path / "report" / name).stat().st_size > 0, name
 
 
-def test_fixed_graph_model_uses_one_mask_and_planners_do_not_draw_masks():
-    names = dict(state_names=envs.CARTPOLE_STATE_NAMES, action_names=envs.CARTPOLE_ACTION_NAMES)
-    torch.manual_seed(0)
-    structure = CausalStructure(torch.rand(5, 4), **names)
-    model = CADYWorldModel.from_preset("cartpole", *names.values(), structure=structure)
-    fixed = R.FixedGraphModel(model, structure.most_likely())
-    obs, action = torch.randn(16, 4), torch.rand(16, 1)
-    mean = lambda m: m.predict(obs, action)[1]  # noqa: E731
-    torch.testing.assert_close(mean(fixed), mean(fixed))  # no mask sampling: deterministic
-    torch.testing.assert_close(mean(fixed), model.predict(obs, action, structure.most_likely())[1])
-    assert not hasattr(fixed, "structure")
-    from torchrl.data import Bounded
-
-    planner = CEMPlanner(fixed, envs.cartpole_reward, envs.cartpole_termination, Bounded(-1.0, 1.0, shape=(1,)),
-                         population=20, horizon=3, iterations=1)
-    assert planner._mask_structure is None
-
-
 def test_mppi_with_the_true_kinematics_completes_mission1():
     """The navigation planner's settings solve the mission when the model is perfect."""
     with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base=None):

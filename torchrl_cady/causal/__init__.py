@@ -1,6 +1,6 @@
 """Causal structure: the edge-probability distribution, its estimation and the mask sampler."""
 from .estimation import edge_probabilities, estimate_causal_structure, integrated_gradients, quadrature
 from .mask_sampler import CausalMaskSampler
-from .structure import CausalStructure, auroc
+from .structure import MASK_MODES, CausalStructure, auroc
 
-__all__ = ["CausalMaskSampler", "CausalStructure", "auroc", "edge_probabilities", "estimate_causal_structure", "integrated_gradients", "quadrature"]
+__all__ = ["CausalMaskSampler", "CausalStructure", "MASK_MODES", "auroc", "edge_probabilities", "estimate_causal_structure", "integrated_gradients", "quadrature"]

@@ -133,10 +133,27 @@ def edge_probabilities(attributions: torch.Tensor, *, rho_min: float = 0.02, smo
     return ratio.clamp(rho_min, 1.0 - rho_min)
 
 
+def _observations_and_actions(data) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(obs, action)`` of a TensorDict or replay buffer of transitions."""
+    if isinstance(data, torch.Tensor):
+        raise TypeError("estimate_causal_structure(model, obs, action): pass the actions too, or a TensorDict / replay buffer")
+    if hasattr(data, "storage") and callable(getattr(data, "__getitem__", None)) and not hasattr(data, "batch_size"):
+        if len(data) == 0:
+            raise ValueError("the replay buffer is empty")
+        data = data[:]
+    if not hasattr(data, "batch_size"):
+        raise TypeError(f"expected tensors, a TensorDict or a torchrl ReplayBuffer, got {type(data).__name__}")
+    missing = [k for k in ("observation", "action") if k not in data.keys(include_nested=True)]
+    if missing:
+        raise KeyError(f"the transitions need keys {missing}; they have {list(data.keys(True, True))}")
+    obs, action = data.get("observation"), data.get("action")
+    return obs.reshape(-1, obs.shape[-1]), action.reshape(-1, action.shape[-1])
+
+
 def estimate_causal_structure(
     contribution_model,
-    obs: torch.Tensor,
-    action: torch.Tensor,
+    obs,
+    action: torch.Tensor | None = None,
     *,
     steps: int = 32,
     method: str = "gausslegendre",
@@ -151,15 +168,19 @@ def estimate_causal_structure(
     :class:`~torchrl_cady.world_models.CADYWorldModel` with a ``CausalStructure.full`` structure,
     with :func:`~torchrl_cady.world_models.fit_world_model`). Attributions are of ``f^C``'s
     predicted mean (not its variance) in normalised input space with the null input 0, under an
-    explicit all-ones mask; the mean ``|IG|`` over samples (signed values would cancel) goes
-    through :func:`edge_probabilities`. For an ``f^C`` with several members
-    (``CADYWorldModel(..., members=K)``) the attributed function is the members' mean prediction:
-    by linearity its IG is the mean of the members' signed IGs, so attributions that only one fit's
-    SGD noise put on a non-edge tend to cancel, while the true edges, on which all agree, remain.
+    explicit all-ones mask: the model's ``attributed_mean``. The mean ``|IG|`` over samples
+    (signed values would cancel) goes through :func:`edge_probabilities`. For an ``f^C`` with
+    several members (``CADYWorldModel(..., members=K)``) the attributed function is the members'
+    mean prediction: by linearity its IG is the mean of the members' signed IGs, so attributions
+    that only one fit's SGD noise put on a non-edge tend to cancel, while the true edges, on which
+    all agree, remain.
 
     Args:
         contribution_model: the fitted, fully wired ``f^C``.
-        obs, action: the transitions' inputs ``[N, n]`` and ``[N, p]``.
+        obs: the transitions' observations ``[N, n]``, or the transitions themselves: a
+            TensorDict or a torchrl replay buffer with ``observation`` and ``action`` (what
+            :func:`~torchrl_cady.world_models.fit_world_model` takes).
+        action: the actions ``[N, p]`` when ``obs`` is a tensor.
 
     Keyword Args:
         steps, method: IG quadrature (defaults: 32-node Gauss-Legendre, exact for polynomials of
@@ -173,21 +194,17 @@ def estimate_causal_structure(
     """
     if not 0.0 < rho_min < 0.5:
         raise ValueError(f"rho_min must lie in (0, 0.5), got {rho_min}")
+    if action is None:
+        obs, action = _observations_and_actions(obs)
     structure = contribution_model.structure
     if not bool((structure.probs == 1).all()):
         raise ValueError("the contribution model must be fully wired: build it with CausalStructure.full(...)")
     x = contribution_model.inputs(obs, action).detach()
     if max_samples is not None and x.shape[0] > max_samples:
         x = x[torch.randperm(x.shape[0], generator=generator)[:max_samples].to(x.device)]
-    ones = torch.ones_like(structure.probs)
-
-    def mean_fn(z: torch.Tensor) -> torch.Tensor:
-        mean = contribution_model.normalized_forward(z, ones.expand(*z.shape[:-1], *ones.shape))[0]
-        return mean.mean(-2) if mean.dim() > z.dim() else mean  # side-by-side members: their mean
-
     was_training = contribution_model.training
     contribution_model.eval()
-    ig = integrated_gradients(mean_fn, x, steps=steps, method=method)
+    ig = integrated_gradients(contribution_model.attributed_mean, x, steps=steps, method=method)
     contribution_model.train(was_training)
     probs = edge_probabilities(ig.abs().mean(0), rho_min=rho_min, smoothing=smoothing)
     return CausalStructure(probs.detach(), state_names=structure.state_names, action_names=structure.action_names)

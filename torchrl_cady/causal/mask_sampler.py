@@ -7,11 +7,10 @@ from tensordict.utils import NestedKey
 from torchrl.data import Binary, Bounded, Composite
 from torchrl.envs.transforms import Transform
 
-from .structure import CausalStructure
+from .structure import MASK_MODES, CausalStructure
 
 __all__ = ["CausalMaskSampler"]
 
-_MODES = ("sample", "most_likely", "full")
 
 
 class CausalMaskSampler(Transform):
@@ -26,7 +25,10 @@ class CausalMaskSampler(Transform):
       at every call (what CADY does internally);
     - ``"most_likely"``: the fixed most likely graph, ``probs > threshold`` (the paper's
       fixed-graph ablation);
+    - ``"expected"``: ``p`` itself as soft gates (a floating ``dtype`` only);
     - ``"full"``: all edges present (the contribution model ``f^C``).
+
+    These are :data:`~torchrl_cady.causal.MASK_MODES`, the same modes as ``CADYWorldModel(mask_mode=)``.
 
     The structure is shared, not copied: a structure learned later is picked up at the next
     call. It works in a ``TransformedEnv`` (e.g. around :class:`~torchrl_cady.envs.ModelEnv`),
@@ -36,7 +38,7 @@ class CausalMaskSampler(Transform):
         structure: the :class:`CausalStructure` the masks come from.
 
     Keyword Args:
-        mode: ``"sample"``, ``"most_likely"`` or ``"full"``.
+        mode: one of :data:`~torchrl_cady.causal.MASK_MODES`.
         out_key: where the mask is written. Default ``"causal_mask"``.
         dtype: ``torch.bool`` (default) or a floating dtype (0/1 values).
         threshold: edge threshold of ``"most_likely"``. Default 0.5.
@@ -62,8 +64,10 @@ class CausalMaskSampler(Transform):
     ) -> None:
         if not isinstance(structure, CausalStructure):
             raise TypeError(f"structure must be a CausalStructure, got {type(structure).__name__}")
-        if mode not in _MODES:
-            raise ValueError(f"mode must be one of {_MODES}, got {mode!r}")
+        if mode not in MASK_MODES:
+            raise ValueError(f"mode must be one of {MASK_MODES}, got {mode!r}")
+        if mode == "expected" and dtype == torch.bool:
+            raise ValueError("mode 'expected' writes p itself as soft gates: pass a floating dtype")
         if dtype != torch.bool and not dtype.is_floating_point:
             raise ValueError(f"dtype must be torch.bool or a floating dtype, got {dtype}")
         super().__init__(in_keys=[], out_keys=[out_key])
@@ -75,14 +79,7 @@ class CausalMaskSampler(Transform):
 
     def mask(self, batch_shape: torch.Size | tuple[int, ...] = ()) -> torch.Tensor:
         """A mask ``[*batch_shape, n + p, n]`` of this transform's mode and dtype."""
-        shape = (*batch_shape, *self.structure.probs.shape)
-        if self.mode == "sample":
-            mask = self.structure.sample(batch_shape)
-        elif self.mode == "most_likely":
-            mask = self.structure.most_likely(self.threshold).expand(shape).clone()
-        else:
-            mask = torch.ones(shape, dtype=torch.bool, device=self.structure.probs.device)
-        return mask.to(self.dtype)
+        return self.structure.masks(batch_shape, mode=self.mode, dtype=self.dtype, threshold=self.threshold)
 
     def _write(self, tensordict: TensorDictBase) -> TensorDictBase:
         mask = self.mask(tensordict.batch_size)

@@ -13,7 +13,13 @@ from typing import Sequence
 import torch
 from torch import nn
 
-__all__ = ["CausalStructure", "auroc"]
+__all__ = ["CausalStructure", "MASK_MODES", "auroc"]
+
+#: How masks are drawn from a structure (:meth:`CausalStructure.masks`), the one place that says so:
+#: ``"sample"``, a fresh ``M ~ Bernoulli(p)`` per mask (the paper); ``"most_likely"``, the fixed
+#: graph ``p > threshold``; ``"expected"``, ``p`` itself as soft gates (floating dtypes only);
+#: ``"full"``, every edge (the contribution model ``f^C``).
+MASK_MODES = ("sample", "most_likely", "expected", "full")
 
 
 def _as_names(names: Sequence[str] | int, prefix: str) -> tuple[str, ...]:
@@ -166,6 +172,39 @@ class CausalStructure(nn.Module):
         probs_t = self.probs.T.to(u.dtype).contiguous()
         masks = torch.lt(u, probs_t, out=u) if floating else u < probs_t
         return masks.transpose(-1, -2)
+
+    def masks(
+        self, batch_shape: Sequence[int] | torch.Size = (), *, mode: str = "sample", dtype: torch.dtype = torch.bool,
+        threshold: float = 0.5, expand: bool = True,
+    ) -> torch.Tensor:
+        """Masks ``[*batch_shape, n + p, n]`` in one of the :data:`MASK_MODES`.
+
+        ``"sample"`` is :meth:`sample`. The other modes are the same mask for every batch element:
+        with ``expand=False`` it is returned once, ``[n + p, n]``, for the caller to broadcast (no
+        copy per element, what a rollout wants); otherwise expanded to the batch shape.
+
+        Example:
+            >>> s = CausalStructure(torch.tensor([[0.9, 0.2], [0.6, 0.0], [0.3, 0.8]]), state_names=2, action_names=1)
+            >>> s.masks(mode="most_likely").int().tolist()
+            [[1, 0], [1, 0], [0, 1]]
+            >>> s.masks((4,), mode="expected", dtype=torch.float32, expand=False).shape
+            torch.Size([3, 2])
+        """
+        if mode not in MASK_MODES:
+            raise ValueError(f"mask mode must be one of {MASK_MODES}, got {mode!r}")
+        if dtype != torch.bool and not dtype.is_floating_point:
+            raise ValueError(f"masks are bool or floating point, got dtype {dtype}")
+        if mode == "sample":
+            return self.sample(batch_shape, dtype=dtype)
+        if mode == "expected":
+            if dtype == torch.bool:
+                raise ValueError("mask mode 'expected' gates with p itself: it needs a floating dtype, not bool")
+            mask = self.probs.to(dtype)
+        elif mode == "most_likely":
+            mask = self.most_likely(threshold).to(dtype)
+        else:
+            mask = torch.ones(self.probs.shape, dtype=dtype, device=self.probs.device)
+        return mask.expand(*batch_shape, *mask.shape).clone() if expand else mask
 
     def most_likely(self, threshold: float = 0.5) -> torch.Tensor:
         """The single most likely graph: the edges with probability above ``threshold``."""

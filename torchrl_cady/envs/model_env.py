@@ -11,7 +11,7 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs import EnvBase
 from torchrl.envs.model_based import ModelBasedEnvBase
 
-from ..planners.base import as_predictor
+from ..world_models.rollout import as_world_model, check_propagation
 
 __all__ = ["ModelEnv"]
 
@@ -30,7 +30,7 @@ class ModelEnv(ModelBasedEnvBase):
     and ``action`` (and ``causal_mask`` when present, e.g. written by a
     :class:`~torchrl_cady.causal.CausalMaskSampler` in a ``TransformedEnv``; otherwise the model
     draws its own mask), predicts the next observation with the model's ``predict`` (any
-    TensorDict world model works through :class:`~torchrl_cady.planners.TensorDictPredictor`),
+    TensorDict world model works through :class:`~torchrl_cady.world_models.TensorDictPredictor`),
     and writes ``reward = reward_fn(obs, action, next_obs)`` and ``terminated = done =
     termination_fn(...)`` (never truncated; add a ``StepCounter`` for a time limit). Gradients
     flow through a step unless the caller disables them.
@@ -99,18 +99,17 @@ class ModelEnv(ModelBasedEnvBase):
             raise TypeError(f"reward_fn must be callable (obs, action, next_obs) -> reward, got {type(reward_fn).__name__}")
         if termination_fn is not None and not callable(termination_fn):
             raise TypeError(f"termination_fn must be callable or None, got {type(termination_fn).__name__}")
-        if propagation not in ("sample", "mean"):
-            raise ValueError(f"propagation must be 'sample' or 'mean', got {propagation!r}")
+        output_index = check_propagation(propagation)
         if device is None:
             tensor = next(iter(world_model.parameters()), None)
             tensor = tensor if tensor is not None else next(iter(world_model.buffers()), None)
             device = tensor.device if tensor is not None else torch.device("cpu")
         super().__init__(world_model, device=device, batch_size=torch.Size([]))
-        self.__dict__["predictor"] = as_predictor(self.world_model)  # the model itself or an adapter
+        self.__dict__["predictor"] = as_world_model(self.world_model)  # the model itself or an adapter
         self.reward_fn, self.termination_fn = reward_fn, termination_fn
         self.obs_key = obs_key
         self.mask_key = getattr(self.predictor, "mask_key", None) if mask_key == "model" else mask_key
-        self._output_index = 0 if propagation == "sample" else 1
+        self._output_index = output_index
 
         observation_spec = env.full_observation_spec_unbatched
         if obs_key not in observation_spec.keys(True, True):

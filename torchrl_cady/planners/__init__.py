@@ -1,6 +1,13 @@
 """MPC planners on world models: CEM and MPPI sharing one sampling / rollout / scoring loop."""
-from .base import MPCPlanner, TensorDictPredictor, action_bounds, as_predictor
+from .base import MPCPlanner, action_bounds
 from .cem import CEMPlanner
 from .mppi import MPPIPlanner
 
-__all__ = ["MPCPlanner", "CEMPlanner", "MPPIPlanner", "TensorDictPredictor", "as_predictor", "action_bounds"]
+__all__ = ["MPCPlanner", "CEMPlanner", "MPPIPlanner", "action_bounds"]
+
+
+def __getattr__(name: str):
+    # TensorDictPredictor and as_predictor moved to torchrl_cady.world_models (with a warning).
+    from . import base
+
+    return getattr(base, name)

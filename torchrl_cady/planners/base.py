@@ -23,113 +23,24 @@ from __future__ import annotations
 import abc
 import contextlib
 import math
+import warnings
 from typing import Callable
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import nn
 
-from ..causal.structure import CausalStructure
+from ..world_models.rollout import as_world_model, check_propagation
 
-__all__ = ["MPCPlanner", "TensorDictPredictor", "as_predictor", "action_bounds"]
+__all__ = ["MPCPlanner", "action_bounds"]
 
 RewardFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
 # Bounds of the standard normal truncated at two standard deviations, as CDF values mapped to
 # [-1, 1]: sqrt(2) * erfinv(u * _TRUNC) with u ~ U(-1, 1) is N(0, 1) truncated to [-2, 2].
 _TRUNC = math.erf(2.0 / math.sqrt(2.0))
-
-
-class TensorDictPredictor(nn.Module):
-    """The slower adapter that gives any TensorDict world model the tensor-level ``predict``.
-
-    Planners and :class:`~torchrl_cady.envs.ModelEnv` roll a model out through
-    ``predict(obs, action, mask=None) -> (next_obs, loc, scale)``. Our world models have that
-    method; any other :class:`~tensordict.nn.TensorDictModuleBase` that reads an observation and
-    an action and writes ``("next", "observation")`` is wrapped in this class, which builds one
-    TensorDict per call (hence slower: use a model with ``predict`` in hot loops).
-
-    Args:
-        module: the TensorDict world model.
-
-    Keyword Args:
-        obs_key, action_key: keys the module reads. Default ``"observation"``, ``"action"``.
-        next_obs_key: key the module writes the next observation to. Default
-            ``("next", "observation")``.
-        loc_key, scale_key: optional keys of the predictive mean and std; when the module does not
-            write them, ``loc`` is the sample and ``scale`` is zero.
-        mask_key: where a given ``mask`` is put for the module to read. Default ``"causal_mask"``.
-
-    Example:
-        >>> from tensordict.nn import TensorDictModule
-        >>> step = TensorDictModule(lambda o, a: o + a, in_keys=["observation", "action"],
-        ...                         out_keys=[("next", "observation")])
-        >>> next_obs, loc, scale = TensorDictPredictor(step).predict(torch.zeros(3, 2), torch.ones(3, 2))
-        >>> next_obs[0].tolist(), scale.abs().sum().item()
-        ([1.0, 1.0], 0.0)
-    """
-
-    def __init__(
-        self,
-        module: TensorDictModuleBase,
-        *,
-        obs_key: NestedKey = "observation",
-        action_key: NestedKey = "action",
-        next_obs_key: NestedKey = ("next", "observation"),
-        loc_key: NestedKey | None = ("next", "observation_loc"),
-        scale_key: NestedKey | None = ("next", "observation_scale"),
-        mask_key: NestedKey = "causal_mask",
-    ) -> None:
-        super().__init__()
-        if not isinstance(module, TensorDictModuleBase):
-            raise TypeError(f"TensorDictPredictor wraps a TensorDictModuleBase, got {type(module).__name__}")
-        self.module = module
-        self.obs_key, self.action_key, self.next_obs_key = obs_key, action_key, next_obs_key
-        self.loc_key, self.scale_key, self.mask_key = loc_key, scale_key, mask_key
-        for name in ("state_dim", "action_dim", "structure"):
-            if hasattr(module, name):
-                setattr(self, name, getattr(module, name))
-
-    def predict(
-        self, obs: torch.Tensor, action: torch.Tensor, mask: torch.Tensor | None = None
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        td = TensorDict({self.obs_key: obs, self.action_key: action}, batch_size=obs.shape[:-1], device=obs.device)
-        if mask is not None:
-            td.set(self.mask_key, mask)
-        td = self.module(td)
-        sample = td.get(self.next_obs_key, None)
-        if sample is None:
-            raise KeyError(
-                f"{type(self.module).__name__} did not write {self.next_obs_key!r}; "
-                f"it wrote {list(td.keys(True, True))}"
-            )
-        loc = td.get(self.loc_key, None) if self.loc_key is not None else None
-        scale = td.get(self.scale_key, None) if self.scale_key is not None else None
-        return sample, sample if loc is None else loc, torch.zeros_like(sample) if scale is None else scale
-
-
-def as_predictor(world_model: nn.Module) -> nn.Module:
-    """``world_model`` itself when it has a tensor-level ``predict``, else a :class:`TensorDictPredictor`.
-
-    Args:
-        world_model: a module with ``predict(obs, action, mask=None)``, or a TensorDict module.
-
-    Example:
-        >>> from torchrl_cady.world_models import CADYWorldModel
-        >>> model = CADYWorldModel.from_preset("cartpole", 4, 1)
-        >>> as_predictor(model) is model
-        True
-    """
-    if callable(getattr(world_model, "predict", None)):
-        return world_model
-    if isinstance(world_model, TensorDictModuleBase):
-        return TensorDictPredictor(world_model)
-    raise TypeError(
-        f"the world model must have a predict(obs, action, mask=None) method or be a TensorDictModuleBase "
-        f"reading observation/action and writing ('next', 'observation'); got {type(world_model).__name__}"
-    )
 
 
 def action_bounds(action_spec, action_key: NestedKey = "action") -> tuple[torch.Tensor, torch.Tensor]:
@@ -191,13 +102,9 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
     truncated at ``+-2``, then correlated in time by ``noise_correlation`` ``c``:
     ``eps_0 = w_0``, ``eps_t = c eps_{t-1} + sqrt(1 - c^2) w_t``, so every ``eps_t`` keeps unit
     variance and ``corr(eps_t, eps_{t+k}) = c^k``), candidates are ``clamp(mean + std * eps)``
-    in the box, and the model is rolled out with plain tensors. For a model with a
-    :class:`~torchrl_cady.causal.CausalStructure` (``model.structure``), the causal masks of the
-    whole horizon are drawn at once and passed to ``predict(..., mask=)`` (one independent mask
-    per trajectory, particle and step, exactly as ``predict`` would draw them). A model with a
-    ``rollout_step(propagation)`` method (CADY) is stepped through the fused function it returns
-    instead of ``predict`` (the same numbers in fewer kernels), with the horizon's noise drawn in
-    one call as well.
+    in the box, and the candidates are rolled out by the world model's own
+    ``rollout(obs, actions, propagation=)`` (see :mod:`torchrl_cady.world_models.rollout`): how
+    the model steps (masks, members, fused kernels) is the model's business, not the planner's.
 
     Planning runs on the device of the model (the planner's buffers follow it, and
     ``planner.to(device)`` moves both); observations may come from another device, and the
@@ -207,9 +114,10 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
     for their meaning.
 
     Args:
-        world_model: a module with ``predict(obs, action, mask=None) -> (next_obs, loc, scale)``
-            (our world models), or any TensorDict module reading ``observation`` / ``action``
-            and writing ``("next", "observation")`` (through :class:`TensorDictPredictor`, slower).
+        world_model: a module with ``rollout`` (our world models) or only
+            ``predict(obs, action, mask=None) -> (next_obs, loc, scale)``, or any TensorDict module
+            reading ``observation`` / ``action`` and writing ``("next", "observation")`` (through
+            :class:`~torchrl_cady.world_models.TensorDictPredictor`, slower).
         reward_fn: batched objective ``reward_fn(obs, action, next_obs) -> [...]``.
         termination_fn: optional batched ``termination_fn(obs, action, next_obs) -> bool [...]``.
         action_spec: the env's (bounded) action spec; the bounds are its ``space.low/high``.
@@ -223,7 +131,6 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         propagation: ``"sample"`` (default) rolls out the model's sampled next state,
             ``"mean"`` its predictive mean.
         obs_key, action_key, plan_key, init_key: TensorDict keys.
-        presample_masks: draw the horizon's causal masks in one call (see above). Default True.
         num_threads: CPU threads while planning (torch's setting is restored afterwards). The
             many small tensors of a rollout run fastest on one thread; two can be 10-50x slower
             on a small, busy machine. ``None`` keeps torch's setting. Default 1.
@@ -266,7 +173,6 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         action_key: NestedKey = "action",
         plan_key: NestedKey = "plan",
         init_key: NestedKey | None = "is_init",
-        presample_masks: bool = True,
         num_threads: int | None = 1,
     ) -> None:
         super().__init__()
@@ -280,14 +186,13 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
             raise TypeError(f"termination_fn must be callable or None, got {type(termination_fn).__name__}")
         if not 0.0 <= float(noise_correlation) < 1.0:
             raise ValueError(f"noise_correlation must lie in [0, 1), got {noise_correlation}")
-        if propagation not in ("sample", "mean"):
-            raise ValueError(f"propagation must be 'sample' or 'mean', got {propagation!r}")
+        check_propagation(propagation)
         self.world_model = world_model
         # not a second submodule: it is the world model itself, or an adapter around it
-        self.__dict__["predictor"] = as_predictor(world_model)
+        self.__dict__["predictor"] = as_world_model(world_model)
         self.reward_fn, self.termination_fn = reward_fn, termination_fn
         self.obs_key, self.action_key, self.plan_key, self.init_key = obs_key, action_key, plan_key, init_key
-        self.propagation, self._output_index = propagation, 0 if propagation == "sample" else 1
+        self.propagation = propagation
         self.noise_correlation = float(noise_correlation)
         self.num_threads = None if num_threads is None else _positive_int("num_threads", num_threads)
 
@@ -321,8 +226,6 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         if model_tensor is not None:  # plan where the model lives
             for name in ("action_low", "action_high", "action_mid", "action_scale", "initial_std", "noise_filter"):
                 setattr(self, name, getattr(self, name).to(model_tensor.device))
-        structure = getattr(self.predictor, "structure", None)
-        self.__dict__["_mask_structure"] = structure if presample_masks and isinstance(structure, CausalStructure) else None
         plan = plan_key if isinstance(plan_key, tuple) else (plan_key,)
         self.in_keys = [obs_key, plan_key] + ([init_key] if init_key is not None else [])
         self.out_keys = [action_key, ("next", *plan)]
@@ -454,10 +357,9 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
 
     def _optimize(self, obs: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
         start = self._start_states(obs, self.population)  # built once, shared by every iteration
-        step = self._step_function()
         for _ in range(self.iterations):
             actions = self._sample(mean, std)
-            returns = self._evaluate(actions, start, step)
+            returns = self._evaluate(actions, start)
             mean, std = self._refit(mean, std, actions, returns)
         return mean
 
@@ -469,26 +371,10 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
             noise = torch.einsum("ts,nksp->nktp", self.noise_filter.to(noise.dtype), noise)
         return noise.mul_(std.unsqueeze(1)).add_(mean.unsqueeze(1)).clamp_(-1.0, 1.0)
 
-    def _step_function(self):
-        """``step(state, action, mask, noise, out)`` writing the next states into ``out``, and
-        whether it needs presampled noise: the model's fused ``rollout_step`` (CADY) when it has
-        one, else a wrapper of its ``predict``. Taken once per planner call."""
-        make = getattr(self.predictor, "rollout_step", None)
-        fused = make(self.propagation) if callable(make) else None
-        if fused is not None:
-            return fused, self.propagation == "sample"
-        predict, index = self.predictor.predict, self._output_index
-
-        def step(state, action, mask, noise, out):
-            return out.copy_((predict(state, action) if mask is None else predict(state, action, mask))[index])
-
-        return step, False
-
-    def _evaluate(self, actions: torch.Tensor, start: torch.Tensor, step=None) -> torch.Tensor:
+    def _evaluate(self, actions: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
         """Mean return over particles ``[N, K]`` of normalised candidates ``[N, K, H, p]``.
 
-        ``start`` ``[N * K * particles, n]`` holds the start state of every rollout; ``step`` is
-        :meth:`_step_function`'s pair (taken here when not given).
+        ``start`` ``[N * K * particles, n]`` holds the start state of every rollout.
         """
         n_envs, population, horizon, p = actions.shape
         rollouts = start.shape[0]
@@ -496,14 +382,7 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         if self.particles > 1:
             raw = raw.unsqueeze(3).expand(horizon, n_envs, population, self.particles, p)
         raw = raw.reshape(horizon, rollouts, p)
-        step, needs_noise = step if step is not None else self._step_function()
-        # one call each for the whole horizon: masks (0/1 in the model's dtype) and noise
-        masks = None if self._mask_structure is None else self._mask_structure.sample((horizon, rollouts), dtype=start.dtype)
-        noise = torch.randn(horizon, *start.shape, dtype=start.dtype, device=start.device) if needs_noise else None
-        states = start.new_empty(horizon + 1, *start.shape)  # [H + 1, rollouts, n]
-        states[0] = start
-        for t in range(horizon):
-            step(states[t], raw[t], None if masks is None else masks[t], None if noise is None else noise[t], states[t + 1])
+        states = self.predictor.rollout(start, raw, propagation=self.propagation)  # [H + 1, rollouts, n]
         before, after = states[:-1], states[1:]
         rewards = self._as_steps("reward_fn", self.reward_fn(before, raw, after), horizon, rollouts)
         if self.termination_fn is not None:
@@ -531,3 +410,15 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
             f"particles={self.particles}, action_dim={self.action_dim}, plan_key={self.plan_key!r}"
         )
 
+
+
+def __getattr__(name: str):
+    # Names that moved to torchrl_cady.world_models in 0.2 keep working, with a warning.
+    moved = {"TensorDictPredictor": "TensorDictPredictor", "as_predictor": "as_world_model"}
+    if name in moved:
+        warnings.warn(f"torchrl_cady.planners.{name} moved to torchrl_cady.world_models.{moved[name]}",
+                      DeprecationWarning, stacklevel=2)
+        from ..world_models import rollout
+
+        return getattr(rollout, moved[name])
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

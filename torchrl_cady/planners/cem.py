@@ -30,7 +30,7 @@ class CEMPlanner(MPCPlanner):
 
     Args:
         world_model: a model with ``predict(obs, action, mask=None)`` (rolled out directly), or a
-            TensorDict world model (through :class:`~torchrl_cady.planners.TensorDictPredictor`).
+            TensorDict world model (through :class:`~torchrl_cady.world_models.TensorDictPredictor`).
         reward_fn: batched ``reward_fn(obs, action, next_obs) -> [...]``, maximised.
         termination_fn: optional batched ``termination_fn(obs, action, next_obs) -> bool [...]``.
         action_spec: the env's bounded action spec (``env.action_spec``).
@@ -45,7 +45,7 @@ class CEMPlanner(MPCPlanner):
         particles: model rollouts per candidate, scored by their mean return. Default 1.
         min_std: floor of the sampling std, in action units. Default 0 (mbrl-lib).
         plan_key: TensorDict key of the warm-start plan. Default ``"cem_plan"``.
-        **kwargs: ``propagation``, ``noise_correlation``, keys, ``presample_masks`` and ``num_threads``, see
+        **kwargs: ``propagation``, ``noise_correlation``, keys and ``num_threads``, see
             :class:`~torchrl_cady.planners.MPCPlanner`.
 
     Example:

@@ -6,7 +6,7 @@ import math
 import torch
 from torch import nn
 
-from .base import MPCPlanner, RewardFn, action_bounds
+from .base import MPCPlanner, RewardFn
 
 __all__ = ["MPPIPlanner"]
 
@@ -54,7 +54,7 @@ class MPPIPlanner(MPCPlanner):
         noise_correlation: in ``[0, 1)``. Default 0.4 (the paper's beta 0.6, see above).
         particles: model rollouts per candidate. Default 1.
         plan_key: TensorDict key of the warm-start plan. Default ``"mppi_plan"``.
-        **kwargs: ``propagation``, keys, ``presample_masks`` and ``num_threads``, see
+        **kwargs: ``propagation``, keys and ``num_threads``, see
             :class:`~torchrl_cady.planners.MPCPlanner`.
 
     Example:
@@ -96,7 +96,6 @@ class MPPIPlanner(MPCPlanner):
         noise_std = torch.as_tensor(noise_std, dtype=torch.float32)
         if not (torch.isfinite(noise_std).all() and (noise_std > 0).all()):
             raise ValueError(f"noise_std must be positive and finite, got {noise_std.tolist()}")
-        low, high = action_bounds(action_spec, kwargs.get("action_key", "action"))
         super().__init__(
             world_model,
             reward_fn,
@@ -106,13 +105,14 @@ class MPPIPlanner(MPCPlanner):
             population=population,
             iterations=iterations,
             particles=particles,
-            initial_std=noise_std / ((high - low) / 2),
+            initial_std=1.0,  # set below in normalised units, once the base has read the bounds
             noise_correlation=noise_correlation,
             plan_key=plan_key,
             **kwargs,
         )
         self.inverse_temperature = float(inverse_temperature)
         self.noise_std = noise_std
+        self.initial_std.copy_(noise_std.to(self.initial_std) / self.action_scale)
 
     def _refit(self, mean, std, actions, returns):
         best = returns.amax(-1, keepdim=True)

@@ -9,17 +9,42 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 
 from .common import Normalizer, check_finite, gaussian_nll
+from .rollout import RolloutMixin
 
-__all__ = ["GaussianWorldModel"]
+__all__ = ["GaussianWorldModel", "WorldModelBase"]
 
 
-class GaussianWorldModel(TensorDictModuleBase):
+class WorldModelBase(RolloutMixin, TensorDictModuleBase):
+    """The TensorDict boundary over a tensor-level ``predict`` (and ``rollout``, see
+    :mod:`torchrl_cady.world_models.rollout`).
+
+    ``forward`` reads ``obs_key``, ``action_key`` and, when the model has a ``mask_key`` and the
+    tensordict holds it, an explicit causal mask; it writes the three outputs of ``predict``
+    (sample, predictive mean, predictive std) under ``out_keys``. Subclasses set those attributes
+    and ``in_keys`` / ``out_keys`` and implement ``predict``.
+    """
+
+    mask_key: NestedKey | None = None
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        missing = [k for k in self.in_keys if k not in tensordict.keys(include_nested=True)]
+        if missing:
+            raise KeyError(f"{type(self).__name__} needs keys {missing}, the tensordict has {list(tensordict.keys(True, True))}")
+        obs, action = tensordict.get(self.obs_key), tensordict.get(self.action_key)
+        mask = tensordict.get(self.mask_key, None) if self.mask_key is not None else None
+        sample, loc, scale = self.predict(obs, action, mask)
+        for key, value in zip(self.out_keys, (sample, loc, scale)):
+            tensordict.set(key, value)
+        return tensordict
+
+
+class GaussianWorldModel(WorldModelBase):
     """Base of the world models: a Gaussian over the next state, learned as a normalised delta.
 
     Subclasses implement :meth:`normalized_forward`, a plain-tensor function from normalised
     inputs to the mean and bounded log-variance of the normalised delta. This class adds the
-    normalisers, the tensor-level :meth:`predict` that planners and integrated gradients call,
-    and the TensorDict boundary.
+    normalisers, the tensor-level :meth:`predict` (one step), ``rollout`` (many steps: a loop
+    over :meth:`predict` unless a subclass does better) and the TensorDict boundary.
 
     TensorDict keys (all configurable):
 
@@ -111,17 +136,6 @@ class GaussianWorldModel(TensorDictModuleBase):
         scale = torch.exp(0.5 * logvar).mul_(out.std)
         noise = torch.randn(mean.shape, device=mean.device, dtype=mean.dtype, generator=generator)
         return torch.addcmul(loc, scale, noise), loc, scale
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        missing = [k for k in self.in_keys if k not in tensordict.keys(include_nested=True)]
-        if missing:
-            raise KeyError(f"{type(self).__name__} needs keys {missing}, the tensordict has {list(tensordict.keys(True, True))}")
-        obs, action = tensordict.get(self.obs_key), tensordict.get(self.action_key)
-        mask = tensordict.get(self.mask_key, None) if self.mask_key is not None else None
-        sample, loc, scale = self.predict(obs, action, mask)
-        for key, value in zip(self.out_keys, (sample, loc, scale)):
-            tensordict.set(key, value)
-        return tensordict
 
     def num_parameters(self) -> int:
         """Trainable parameters (buffers such as normalisers and fixed bounds do not count)."""

@@ -7,9 +7,10 @@ from typing import Sequence
 import torch
 from torch import nn
 
-from ..causal.structure import CausalStructure, _as_names
+from ..causal.structure import MASK_MODES, CausalStructure, _as_names
 from .base import GaussianWorldModel
 from .common import ACTIVATIONS, soft_clamp_logvar
+from .rollout import check_propagation, check_rollout_shapes
 
 __all__ = ["CADYWorldModel", "CADY_PRESETS"]
 
@@ -57,9 +58,15 @@ class CADYWorldModel(GaussianWorldModel):
             model still predicts every state variable.
         min_logvar, max_logvar: fixed bounds of the normalised log-variance (PETS: -10, 0.5),
             stored as buffers, so they are not trainable parameters.
+        mask_mode: how the model draws its own masks when none is given, one of
+            :data:`~torchrl_cady.causal.MASK_MODES`: ``"sample"`` (the paper: a fresh
+            ``M ~ Bernoulli(p)`` per row and call, in fitting, :meth:`predict` and
+            :meth:`rollout` alike), ``"most_likely"`` (the fixed graph ``p > 0.5``: the paper's
+            fixed-graph ablation), ``"expected"`` (``p`` itself as soft gates, nothing drawn) or
+            ``"full"`` (every edge). Read by fitting and by every planner, since both call the
+            model; settable later (``model.mask_mode = "most_likely"``).
         mask_key: the TensorDict key of an explicit mask ``[..., n + p, n]``; when present it is
-            used instead of a sample (how :class:`CausalMaskSampler` and the fixed-graph ablation
-            plug in).
+            used instead of the mask mode's (how :class:`CausalMaskSampler` plugs in).
         members: independently initialised copies of the whole model (encoder and decoders)
             held side by side and trained together, one batched product per layer for all of
             them; default 1, the paper's single model. With ``members > 1``,
@@ -93,6 +100,7 @@ class CADYWorldModel(GaussianWorldModel):
         encoder_inputs: Sequence[str | int] | None = None,
         min_logvar: float = -10.0,
         max_logvar: float = 0.5,
+        mask_mode: str = "sample",
         mask_key="causal_mask",
         members: int = 1,
         **kwargs,
@@ -116,6 +124,7 @@ class CADYWorldModel(GaussianWorldModel):
         if not min_logvar < max_logvar:
             raise ValueError(f"min_logvar ({min_logvar}) must be below max_logvar ({max_logvar})")
         self.structure = structure
+        self.mask_mode = mask_mode
         self.encoder_kind, self.activation_name, self.members = encoder, activation, int(members)
         names = state_names + action_names
         self.register_buffer("encoder_index", torch.as_tensor(self._resolve(encoder_inputs, names), dtype=torch.long))
@@ -163,6 +172,22 @@ class CADYWorldModel(GaussianWorldModel):
         return cls(state_names, action_names, **{**CADY_PRESETS[preset], **overrides})
 
     @property
+    def mask_mode(self) -> str:
+        """How masks are drawn when none is given (see the class docstring)."""
+        return self._mask_mode
+
+    @mask_mode.setter
+    def mask_mode(self, value: str) -> None:
+        if value not in MASK_MODES:
+            raise ValueError(f"mask_mode must be one of {MASK_MODES}, got {value!r}")
+        self._mask_mode = value
+
+    def own_masks(self, batch_shape, dtype: torch.dtype) -> torch.Tensor:
+        """The masks of :attr:`mask_mode` for ``batch_shape`` rows: ``[*batch_shape, n + p, n]`` drawn
+        for ``"sample"``; one broadcastable ``[n + p, n]`` mask for the fixed modes."""
+        return self.structure.masks(batch_shape, mode=self.mask_mode, dtype=dtype, expand=False)
+
+    @property
     def state_names(self) -> tuple[str, ...]:
         return self.structure.state_names
 
@@ -181,10 +206,10 @@ class CADYWorldModel(GaussianWorldModel):
         return x * self.encoder_weight + self.encoder_bias
 
     def normalized_forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Mean and log-variance of the normalised delta; ``mask`` ``[..., n + p, n]`` or a fresh sample."""
+        """Mean and log-variance of the normalised delta; ``mask`` ``[..., n + p, n]`` or the mask mode's."""
         batch = x.shape[:-1]
         if mask is None:
-            mask = self.structure.sample(batch)
+            mask = self.own_masks(batch, x.dtype)
         elif mask.shape[-2:] != self.structure.probs.shape:
             raise ValueError(
                 f"causal mask must end in [n_inputs, n_outputs] = {list(self.structure.probs.shape)}, got {list(mask.shape)}"
@@ -220,11 +245,53 @@ class CADYWorldModel(GaussianWorldModel):
         mean, raw = h.unbind(-1)
         return mean, soft_clamp_logvar(raw, self.min_logvar, self.max_logvar)
 
+    def attributed_mean(self, x: torch.Tensor) -> torch.Tensor:
+        """What Integrated Gradients attributes: the normalised mean delta ``[B, n]`` from normalised
+        inputs ``[B, n + p]`` with every edge present (side-by-side members: their mean)."""
+        ones = torch.ones(self.structure.probs.shape, dtype=x.dtype, device=x.device)
+        mean = self.normalized_forward(x, ones)[0]
+        return mean.mean(-2) if self.members > 1 else mean
+
+    def rollout(self, obs: torch.Tensor, actions: torch.Tensor, *, propagation: str = "sample") -> torch.Tensor:
+        """Imagined states ``[H + 1, R, n]`` from ``obs`` ``[R, n]`` under ``actions`` ``[H, R, p]``.
+
+        The horizon's masks are drawn in one call in the :attr:`mask_mode` (one independent mask
+        per row and step for ``"sample"``, one fixed mask otherwise), and so is the horizon's
+        noise for ``propagation="sample"``; the steps run through :meth:`rollout_step` where it
+        pays, else through :meth:`predict`. ``propagation`` only says what a step moves to (the
+        sample or the mean): it never changes which masks are drawn. With autograd on, the steps
+        go through :meth:`predict`, so gradients flow through the imagined states.
+
+        Example:
+            >>> model = CADYWorldModel.from_preset("cartpole", 4, 1)
+            >>> with torch.no_grad():
+            ...     states = model.rollout(torch.zeros(6, 4), torch.zeros(3, 6, 1))
+            >>> states.shape
+            torch.Size([4, 6, 4])
+        """
+        index = check_propagation(propagation)
+        check_rollout_shapes(obs, actions)
+        horizon, rows = actions.shape[:2]
+        masks = self.own_masks((horizon, rows), obs.dtype)
+        fixed = masks.dim() == 2
+        states = obs.new_empty(horizon + 1, *obs.shape)
+        states[0] = obs
+        step = None if torch.is_grad_enabled() else self.rollout_step(propagation)  # the fused step has no autograd
+        if step is None:
+            for t in range(horizon):
+                states[t + 1] = self.predict(states[t], actions[t], masks if fixed else masks[t])[index]
+            return states
+        noise = torch.randn(horizon, *obs.shape, dtype=obs.dtype, device=obs.device) if index == 0 else None
+        for t in range(horizon):
+            step(states[t], actions[t], masks if fixed else masks[t], None if noise is None else noise[t], states[t + 1])
+        return states
+
     def rollout_step(self, propagation: str = "sample"):
         """The planners' step function for the current weights, or ``None`` where it does not pay.
 
         ``step(obs, action, mask, noise, out) -> out`` maps rows ``obs`` ``[R, n]``, ``action``
-        ``[R, p]`` and masks ``[R, n + p, n]`` to the next states ``[R, n]``, written into ``out``:
+        ``[R, p]`` and masks ``[R, n + p, n]`` (or one mask ``[n + p, n]`` for every row) to the
+        next states ``[R, n]``, written into ``out``:
         :meth:`predict`'s sample for the standard-normal ``noise`` ``[R, n]`` given
         (``propagation="sample"``), or its mean (``"mean"``, ``noise`` ignored). The numbers are
         :meth:`predict`'s, in about half the kernels and without per-call checks: the input
@@ -235,8 +302,7 @@ class CADYWorldModel(GaussianWorldModel):
         parameter or buffer changes. ``None`` with ``members > 1`` or more than
         :attr:`BLOCK_DIAGONAL_MAX_OUTPUTS` outputs: use :meth:`predict` there.
         """
-        if propagation not in ("sample", "mean"):
-            raise ValueError(f"propagation must be 'sample' or 'mean', got {propagation!r}")
+        check_propagation(propagation)
         if self.members > 1 or self.state_dim > self.BLOCK_DIAGONAL_MAX_OUTPUTS:
             return None
         tensors = (*self.parameters(), *self.buffers())
@@ -277,7 +343,9 @@ class CADYWorldModel(GaussianWorldModel):
         def step(obs, action, mask, noise, out_):
             if select is not None:
                 mask = mask.index_select(-2, select)
-            h = torch.addmm(b, obs, w_obs).addmm_(action, w_act).mul_(mask.transpose(-1, -2).reshape(obs.shape[0], -1))
+            gate = mask.transpose(-1, -2)
+            gate = gate.reshape(-1) if gate.dim() == 2 else gate.reshape(obs.shape[0], -1)
+            h = torch.addmm(b, obs, w_obs).addmm_(action, w_act).mul_(gate)
             for lw, lb in hidden:
                 h = act(torch.addmm(lb, h, lw))
             y = torch.addmm(last_b, h, last_w)

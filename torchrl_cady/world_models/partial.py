@@ -4,14 +4,14 @@ from __future__ import annotations
 from typing import Sequence
 
 import torch
-from tensordict.nn import TensorDictModuleBase
 
-from .base import GaussianWorldModel
+from .base import GaussianWorldModel, WorldModelBase
+from .rollout import check_rollout_shapes
 
 __all__ = ["PartialStateModel"]
 
 
-class PartialStateModel(TensorDictModuleBase):
+class PartialStateModel(WorldModelBase):
     """Wraps a world model of the state entries ``modelled_index``; every other entry stays as it is.
 
     Some observations carry entries that never change within an episode (Pusher's goal). Learning
@@ -85,9 +85,6 @@ class PartialStateModel(TensorDictModuleBase):
         self.in_keys = list(world_model.in_keys)
         self.out_keys = list(world_model.out_keys)
 
-    # GaussianWorldModel's TensorDict boundary: it needs only the keys above and predict.
-    forward = GaussianWorldModel.forward
-
     # --- the inner model's pieces ---------------------------------------------------------------
     @property
     def action_dim(self) -> int:
@@ -97,6 +94,15 @@ class PartialStateModel(TensorDictModuleBase):
     def structure(self):
         """The inner model's causal structure, over the modelled entries and the actions."""
         return self.world_model.structure
+
+    @property
+    def mask_mode(self) -> str:
+        """The inner model's mask mode (CADY), settable here."""
+        return self.world_model.mask_mode
+
+    @mask_mode.setter
+    def mask_mode(self, value: str) -> None:
+        self.world_model.mask_mode = value
 
     @property
     def input_normalizer(self):
@@ -144,6 +150,17 @@ class PartialStateModel(TensorDictModuleBase):
         sample, loc, scale = self.world_model.predict(self.modelled_entries(obs), action, mask, generator=generator)
         index = self.modelled_index
         return obs.index_copy(-1, index, sample), obs.index_copy(-1, index, loc), torch.zeros_like(obs).index_copy(-1, index, scale)
+
+    def rollout(self, obs: torch.Tensor, actions: torch.Tensor, *, propagation: str = "sample") -> torch.Tensor:
+        """The inner model's rollout of the modelled entries; the others stay at ``obs``'s values."""
+        check_rollout_shapes(obs, actions)
+        inner = self.world_model.rollout(self.modelled_entries(obs), actions, propagation=propagation)
+        states = obs.unsqueeze(0).expand(inner.shape[0], *obs.shape).clone()
+        return states.index_copy_(-1, self.modelled_index, inner)
+
+    def attributed_mean(self, x: torch.Tensor) -> torch.Tensor:
+        """The inner model's attributed function (see ``CADYWorldModel.attributed_mean``)."""
+        return self.world_model.attributed_mean(x)
 
     def extra_repr(self) -> str:
         return f"state_dim={self.state_dim}, modelled_index={self.modelled_index.tolist()}"
