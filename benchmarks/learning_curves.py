@@ -72,9 +72,9 @@ def planner_ms(overrides: list[str], calls: int = 3) -> float:
 
     cfg = compose(["progress=false", *overrides])
     torch.set_num_threads(cfg.threads)
-    task = U.task_functions(cfg.task.name)
+    task = U.resolve_task(cfg)
     _, model = U.make_world_models(cfg, task)
-    env = U.make_env(cfg, seed=0)
+    env = task.make_env(device=cfg.device, seed=0)
     planner = U.make_planner(cfg, model, task, env.action_spec)
     obs = env.reset()["observation"]
     env.close()

@@ -20,8 +20,8 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
 import utils_cady_mbrl as U
-from torchrl_cady import estimate_causal_structure, fit_world_model
-from torchrl_cady.world_models.training import as_transitions
+from torchrl_cady import fit_cady, fit_world_model
+from torchrl_cady.world_models import as_transitions
 
 CONFIG_DIR = str(Path(__file__).parent / "config")
 
@@ -41,7 +41,8 @@ def train(cfg: DictConfig) -> dict:
     torch.set_num_threads(cfg.threads)
     if not cfg.progress:
         logging.getLogger("torchrl").setLevel(logging.WARNING)  # quiet storage-initialisation INFO lines
-    task = U.task_functions(cfg.task.name)
+    task = U.resolve_task(cfg)
+    truth = task.truth()
     U.seed_everything(cfg.seed)  # model initialisation; each trial reseeds below
     f_c, f_d = U.make_world_models(cfg, task)
     buffer = U.make_replay_buffer(cfg.task.random_steps + cfg.trials * cfg.task.max_steps)  # the whole run, nothing evicted
@@ -75,7 +76,7 @@ def train(cfg: DictConfig) -> dict:
         # One explicit seeding point per trial: a resumed run replays exactly what it skipped.
         U.seed_everything(cfg.seed * 1_000_003 + trial)
         generator = torch.Generator().manual_seed(cfg.seed * 1_000_003 + trial)
-        env = U.make_env(cfg, seed=cfg.seed * 1_000_003 + trial)
+        env = task.make_env(device=cfg.device, seed=cfg.seed * 1_000_003 + trial)
         t0 = time.perf_counter()
         row = {"trial": trial}
         if trial == 0:
@@ -83,27 +84,24 @@ def train(cfg: DictConfig) -> dict:
             plan_ms = float("nan")
         else:
             fit_kw = dict(epochs=cfg.fit.epochs, batch_size=cfg.fit.batch_size, lr=cfg.fit.lr, tol=cfg.fit.tol,
-                          weight_decay=cfg.fit.weight_decay, generator=generator, progress=False)
-            data = buffer[:]  # read the replay buffer once per trial for both fits and the attributions
+                          weight_decay=cfg.fit.weight_decay)
             if f_c is not None:  # CADY: fit f^C, estimate p from its attributions, then fit f^D
-                fit_c = fit_world_model(f_c, data, optimizer=fits["c"], **fit_kw)
-                fits["c"] = fit_c.optimizer
-                structure = estimate_causal_structure(f_c, data["observation"], data["action"], steps=cfg.model.ig_steps,
-                                                      rho_min=cfg.model.rho_min, max_samples=cfg.model.ig_samples, generator=generator)
-                f_d.structure.set_probs(structure.probs)
-                row["model/fit_epochs_c"] = fit_c.epochs
-            fit_d = fit_world_model(f_d, data, optimizer=fits["d"], **fit_kw)
-            fits["d"] = fit_d.optimizer
+                estimate = dict(steps=cfg.model.ig_steps, rho_min=cfg.model.rho_min, max_samples=cfg.model.ig_samples)
+                result = fit_cady(f_c, f_d, buffer, fit=fit_kw, estimate=estimate, optimizers=(fits["c"], fits["d"]),
+                                  generator=generator)
+                fit_d = result.dynamics
+                fits["c"], fits["d"] = result.contribution.optimizer, fit_d.optimizer
+                row["model/fit_epochs_c"] = result.contribution.epochs
+            else:
+                fit_d = fit_world_model(f_d, buffer, optimizer=fits["d"], generator=generator, progress=False, **fit_kw)
+                fits["d"] = fit_d.optimizer
             row.update({"model/fit_epochs_d": fit_d.epochs, "model/train_nll_d": fit_d.train_losses[-1],
                         "time/fit_s": time.perf_counter() - t0})
-            if f_c is not None and task["true_graph"] is not None:
-                truth = task["true_graph"]
+            if f_c is not None and truth is not None:
                 row["causal/auroc"] = f_d.structure.auroc(truth)
-                if task["weak_edges"]:  # true edges too small to identify near upright
-                    identifiable = torch.ones_like(truth)
-                    identifiable[tuple(zip(*task["weak_edges"]))] = False
-                    row["causal/auroc_identifiable"] = f_d.structure.auroc(truth, identifiable)
-                row["causal/shd"] = f_d.structure.shd(task["true_graph"])
+                if task.weak_edges:  # true edges too small to identify near upright
+                    row["causal/auroc_identifiable"] = f_d.structure.auroc(truth, task.identifiable_edges())
+                row["causal/shd"] = f_d.structure.shd(truth)
             planner = U.make_planner(cfg, f_d, task, env.action_spec)
             t1 = time.perf_counter()
             with tqdm(total=cfg.task.max_steps, desc=f"trial {trial} steps", leave=False, disable=not cfg.progress) as bar:
@@ -112,7 +110,7 @@ def train(cfg: DictConfig) -> dict:
             row.update(evaluate(f_d, episode))
             if f_c is not None:
                 png = run_dir / f"structure_trial{trial:02d}.png"
-                f_d.structure.plot(png, truth=task["true_graph"], title=f"{cfg.task.name}, trial {trial}")
+                f_d.structure.plot(png, truth=truth, title=f"{cfg.task.name}, trial {trial}")
                 U.log_image(logger, "causal/structure", png, trial)
         env.close()
         buffer.extend(episode)
@@ -139,7 +137,7 @@ def train(cfg: DictConfig) -> dict:
 
     U.plot_learning_curve(rows, run_dir / "learning_curve.png", f"{cfg.model.name} on {cfg.task.name}, seed {cfg.seed}")
     if f_c is not None:
-        f_d.structure.plot(run_dir / "structure.png", truth=task["true_graph"], title=f"final structure, {cfg.task.name}")
+        f_d.structure.plot(run_dir / "structure.png", truth=truth, title=f"final structure, {cfg.task.name}")
     if logger is not None and type(logger).__name__ == "WandbLogger":
         logger.experiment.finish()
     return {"rows": rows, "returns": [r["train/return"] for r in rows], "run_dir": str(run_dir),

@@ -44,8 +44,8 @@ def perturbation_cells(cfg: DictConfig, device: torch.device) -> list[dict]:
             trained[name] = R.load_trained(run_dir, device)
         train_cfg, task, _ = next(iter(trained.values()))
         max_steps = train_cfg.task.max_steps
-        names = task["state_names"]
-        index = task["modelled_index"] if task["modelled_index"] is not None else range(task["state_dim"])
+        names = task.state_names
+        index = task.modelled_index if task.modelled_index is not None else range(task.observation_dim)
         variables = list(p.frozen_variables) if p.frozen_variables is not None else list(range(len(names)))
         conditions = {"nominal": p.nominal_reps, **{f"frozen_{index[v]}": p.frozen_reps for v in variables}, "noise": p.noise_reps}
         fixed_conditions = p.fixed_conditions if p.fixed_conditions is not None else list(conditions)
@@ -61,7 +61,7 @@ def perturbation_cells(cfg: DictConfig, device: torch.device) -> list[dict]:
                 if model_name.endswith("_fixed"):  # the paper's ablation: f^D with its most likely graph
                     model = copy.deepcopy(f_d)
                     model.mask_mode = "most_likely"
-                env = U.make_env(run_cfg, seed)
+                env = task.make_env(device=run_cfg.device, seed=seed)
                 planner = R.make_eval_planner(run_cfg, model, task, env.action_spec, p.planner.get(base))
                 transform = R.perturbation(condition, max_steps=max_steps, fraction=p.frozen_fraction,
                                            variance=p.noise_variance, seed=seed)

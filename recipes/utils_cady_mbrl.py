@@ -10,77 +10,55 @@ import numpy as np
 import torch
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 from torchrl.envs.utils import RandomPolicy
 
-import torchrl_cady.envs as envs
 from torchrl_cady import CADYWorldModel, CausalStructure, PETSWorldModel
-from torchrl_cady.world_models import PartialStateModel
+from torchrl_cady.envs import TaskSpec, get_task
 from torchrl_cady.planners import CEMPlanner, MPPIPlanner
 
 
-# --- tasks -------------------------------------------------------------------------------------
-def task_functions(task_name: str) -> dict:
-    """Reward, termination, variable names and (when known) the true graph of a task's env."""
-    if task_name == "cartpole":
-        return dict(
-            reward_fn=envs.cartpole_reward, termination_fn=envs.cartpole_termination,
-            state_names=envs.CARTPOLE_STATE_NAMES, action_names=envs.CARTPOLE_ACTION_NAMES,
-            true_graph=envs.cartpole_true_graph(), weak_edges=envs.CARTPOLE_WEAK_EDGES,
-            state_dim=len(envs.CARTPOLE_STATE_NAMES), modelled_index=None,
-        )
-    if task_name == "pusher":
-        return dict(
-            reward_fn=envs.pusher_reward, termination_fn=None,
-            state_names=envs.PUSHER_DYNAMIC_STATE_NAMES, action_names=envs.PUSHER_ACTION_NAMES,
-            # the goal (3 dims) is constant within an episode: passed through, not modelled
-            true_graph=None, weak_edges=(), state_dim=len(envs.PUSHER_STATE_NAMES), modelled_index=envs.PUSHER_DYNAMIC_INDEX,
-        )
-    raise ValueError(f"unknown task {task_name!r}; choose cartpole or pusher")
+# --- tasks, models, planner -------------------------------------------------------------------
+def resolve_task(cfg) -> TaskSpec:
+    """The task's spec: ``task.spec`` (a Hydra ``_target_`` node: a user's own TaskSpec from their
+    own package) when given, else the registered ``task.name``."""
+    if cfg.task.get("spec") is not None:
+        from hydra.utils import instantiate
+
+        task = instantiate(cfg.task.spec)
+        if not isinstance(task, TaskSpec):
+            raise TypeError(f"task.spec must build a TaskSpec, got {type(task).__name__}")
+        return task
+    return get_task(cfg.task.name)
 
 
-def make_env(cfg, seed: int):
-    env = GymEnv(cfg.task.env_id, device=cfg.device)  # the device of the env's outputs
-    if cfg.task.name == "pusher":
-        env = TransformedEnv(env, DoubleToFloat())  # MuJoCo observations arrive as float64
-    env.set_seed(seed)
-    return env
-
-
-# --- models ------------------------------------------------------------------------------------
-def make_world_models(cfg, task: dict):
+def make_world_models(cfg, task: TaskSpec):
     """``(f^C, f^D)``: CADY's fully wired contribution model and its dynamics model (p = 0.5 at
     first); for PETS there is no contribution model, ``(None, ensemble)``."""
-    names = dict(state_names=task["state_names"], action_names=task["action_names"])
-
-    def place(model):
-        if task["modelled_index"] is not None:
-            model = PartialStateModel(model, task["state_dim"], task["modelled_index"])
-        return model.to(cfg.device)
-
+    names = dict(state_names=task.state_names, action_names=task.action_names)
     if cfg.model.name == "pets":
-        n, p = len(names["state_names"]), len(names["action_names"])
-        return None, place(PETSWorldModel.from_preset(cfg.model.preset, n, p, propagation=cfg.model.propagation))
+        n, p = len(task.state_names), len(task.action_names)
+        return None, task.wrap_model(PETSWorldModel.from_preset(cfg.model.preset, n, p, propagation=cfg.model.propagation)).to(cfg.device)
     if cfg.model.name != "cady":
         raise ValueError(f"unknown model {cfg.model.name!r}; choose cady or pets")
     kwargs = dict(activation=cfg.model.activation, encoder=cfg.model.encoder)
     f_c = CADYWorldModel.from_preset(cfg.task.preset, *names.values(), structure=CausalStructure.full(**names),
                                      members=cfg.model.get("contribution_members", 1), **kwargs)  # 1: configs before the option
     f_d = CADYWorldModel.from_preset(cfg.task.preset, *names.values(), **kwargs)
-    return place(f_c), place(f_d)
+    return task.wrap_model(f_c).to(cfg.device), task.wrap_model(f_d).to(cfg.device)
 
 
-def make_planner(cfg, model, task: dict, action_spec):
+MPPI_KEYS = ("inverse_temperature", "noise_std", "noise_correlation")  # the planner's own defaults otherwise
+
+
+def make_planner(cfg, model, task: TaskSpec, action_spec):
     p = cfg.planner
     common = dict(horizon=p.horizon, population=p.population, iterations=p.iterations, particles=p.particles)
     if p.name == "cem":
-        return CEMPlanner(model, task["reward_fn"], task["termination_fn"], action_spec,
+        return CEMPlanner(model, task.reward_fn, task.termination_fn, action_spec,
                           elite_ratio=p.elite_ratio, alpha=p.alpha, min_std=p.min_std, **common)
     if p.name == "mppi":
-        # gamma (inverse temperature), sigma (noise std) and the noise's time correlation
-        return MPPIPlanner(model, task["reward_fn"], task["termination_fn"], action_spec,
-                           inverse_temperature=p.get("inverse_temperature", 0.9), noise_std=p.get("noise_std", 0.5),
-                           noise_correlation=p.get("noise_correlation", 0.4), **common)
+        return MPPIPlanner(model, task.reward_fn, task.termination_fn, action_spec,
+                           **{k: p[k] for k in MPPI_KEYS if k in p}, **common)
     raise ValueError(f"unknown planner {p.name!r}; choose cem or mppi")
 
 

@@ -25,7 +25,7 @@ from torchrl.envs import Compose, GymEnv, TransformedEnv
 
 import utils_cady_mbrl as U
 import torchrl_cady.envs as envs
-from torchrl_cady import CADYWorldModel, CausalStructure, PETSWorldModel, estimate_causal_structure, fit_world_model
+from torchrl_cady import CADYWorldModel, CausalStructure, PETSWorldModel, fit_cady, fit_world_model
 from torchrl_cady.envs.diff_drive import wrap_angle
 
 RECIPE_CONFIG_DIR = Path(__file__).resolve().parent / "config"
@@ -88,7 +88,7 @@ def load_trained(run_dir: Path, device: torch.device):
     ``device``; the config's device becomes the CPU, where the real envs step."""
     cfg = OmegaConf.load(run_dir / "config.yaml")
     cfg.device = "cpu"
-    task = U.task_functions(cfg.task.name)
+    task = U.resolve_task(cfg)
     _, f_d = U.make_world_models(cfg, task)
     f_d.load_state_dict(torch.load(run_dir / "checkpoint.pt", map_location="cpu", weights_only=False)["f_d"])
     return cfg, task, f_d.to(device).eval()
@@ -227,12 +227,11 @@ def fit_diff_drive_model(kind: str, data: TensorDictBase, cfg: DictConfig, seed:
     if kind == "cady":
         f_c = CADYWorldModel.from_preset("diff_drive", *DIFF_DRIVE_NAMES.values(),
                                          structure=CausalStructure.full(**DIFF_DRIVE_NAMES)).to(device)
-        fit_world_model(f_c, data, generator=g, progress=False, **fit)
         ig = cfg.diff_drive.ig
-        structure = estimate_causal_structure(f_c, data["observation"], data["action"], steps=ig.steps,
-                                              max_samples=ig.samples, rho_min=ig.rho_min, generator=g)
-        model.structure.set_probs(structure.probs)
-    fit_world_model(model, data, generator=g, progress=False, **fit)
+        fit_cady(f_c, model, data, fit=fit, estimate=dict(steps=ig.steps, max_samples=ig.samples, rho_min=ig.rho_min),
+                 generator=g)
+    else:
+        fit_world_model(model, data, generator=g, progress=False, **fit)
     return model.eval()
 
 

@@ -9,6 +9,7 @@ from gymnasium.utils.env_checker import check_env
 
 import torchrl_cady.envs as envs
 from torchrl_cady.envs import (
+    CARTPOLE_TASK,
     CARTPOLE_ENV_ID,
     CARTPOLE_WEAK_EDGES,
     THETA_THRESHOLD_RADIANS,
@@ -172,7 +173,7 @@ def test_true_graph_matches_jacobian_sparsity():
     graph = cartpole_true_graph()
     assert graph.shape == (5, 4) and graph.dtype == torch.bool
     assert int(graph.sum()) == 8
-    assert ContinuousCartPoleEnv.true_graph().equal(graph)
+    assert CARTPOLE_TASK.truth().equal(graph) and CARTPOLE_TASK.weak_edges == CARTPOLE_WEAK_EDGES
     for i, j in CARTPOLE_WEAK_EDGES:
         assert graph[i, j] and i == 3
 
@@ -191,12 +192,11 @@ def test_true_graph_matches_jacobian_sparsity():
         assert jac0[i, j].abs() < 1e-12
 
 
-def test_env_exposes_its_functions_and_names():
-    assert ContinuousCartPoleEnv.dynamics_fn is cartpole_dynamics
-    assert ContinuousCartPoleEnv.reward_fn is cartpole_reward
-    assert ContinuousCartPoleEnv.termination_fn is cartpole_termination
-    assert ContinuousCartPoleEnv.state_names == ("x", "x_dot", "theta", "theta_dot")
-    assert ContinuousCartPoleEnv.action_names == ("force",)
+def test_task_spec_names_the_env_functions():
+    assert CARTPOLE_TASK.reward_fn is cartpole_reward
+    assert CARTPOLE_TASK.termination_fn is cartpole_termination
+    assert CARTPOLE_TASK.state_names == ("x", "x_dot", "theta", "theta_dot")
+    assert CARTPOLE_TASK.action_names == ("force",)
 
 
 def test_render_rgb_array():

@@ -11,6 +11,7 @@ from torchrl_cady.envs.diff_drive import (
     DIFF_DRIVE_ACTION_NAMES,
     DIFF_DRIVE_ENV_ID,
     DIFF_DRIVE_STATE_NAMES,
+    DIFF_DRIVE_TASK,
     MISSIONS,
     OMEGA_MAX,
     DiffDriveEnv,
@@ -83,9 +84,8 @@ def test_registration_spaces_and_names():
         np.array([-1.0, -math.pi / 3], np.float32), np.array([1.0, math.pi / 3], np.float32), dtype=np.float32
     )
     assert base.observation_space.shape == (3,) and base.observation_space.dtype == np.float32
-    assert DIFF_DRIVE_STATE_NAMES == ("x", "y", "theta") == DiffDriveEnv.state_names
-    assert DIFF_DRIVE_ACTION_NAMES == ("v", "omega") == DiffDriveEnv.action_names
-    assert DiffDriveEnv.dynamics_fn is diff_drive_dynamics
+    assert DIFF_DRIVE_STATE_NAMES == ("x", "y", "theta") == DIFF_DRIVE_TASK.state_names
+    assert DIFF_DRIVE_ACTION_NAMES == ("v", "omega") == DIFF_DRIVE_TASK.action_names
     assert gymnasium.make(DIFF_DRIVE_ENV_ID, mission="mission2").unwrapped.mission is MISSIONS["mission2"]
 
 
@@ -147,7 +147,7 @@ def test_true_graph_matches_jacobian_sparsity(terrain):
     jac = torch.autograd.functional.jacobian(delta, point)  # [output, input]
     assert torch.equal(jac.T.abs() > 1e-9, graph)
     if not terrain:
-        assert torch.equal(DiffDriveEnv.true_graph(), graph)
+        assert torch.equal(DIFF_DRIVE_TASK.truth(), graph)
         # rows x, y, theta, v, omega; columns dx, dy, dtheta
         assert graph[[2, 3], 0].all() and graph[[2, 3], 1].all() and graph[4, 2] and int(graph[:, 2].sum()) == 1
 

@@ -1,5 +1,9 @@
 """Environments with their batched torch reward, termination and ground-truth graphs.
 
+Tasks are data: :class:`TaskSpec` says what an env is to the library (its variables, batched
+reward and termination, true graph) and :data:`TASKS` / :func:`get_task` is the registry that
+recipes, benchmarks and tests read.
+
 Importing this package registers ``torchrl_cady/ContinuousCartPole-v0`` (200-step limit) and
 ``torchrl_cady/DiffDrive-v0`` (a differential-drive robot on waypoint missions) with gymnasium;
 importing it again is harmless. Perturbations (frozen sensor, observation noise, control gains)
@@ -8,11 +12,13 @@ package adds its reward as a batched torch function and its variable layout.
 """
 import gymnasium
 
+from torchrl_cady.envs.task import TaskSpec
 from torchrl_cady.envs.cartpole import (
     CARTPOLE_ACTION_NAMES,
     CARTPOLE_ENV_ID,
     CARTPOLE_MAX_EPISODE_STEPS,
     CARTPOLE_STATE_NAMES,
+    CARTPOLE_TASK,
     CARTPOLE_WEAK_EDGES,
     THETA_THRESHOLD_RADIANS,
     X_THRESHOLD,
@@ -26,6 +32,7 @@ from torchrl_cady.envs.diff_drive import (
     DIFF_DRIVE_ACTION_NAMES,
     DIFF_DRIVE_ENV_ID,
     DIFF_DRIVE_STATE_NAMES,
+    DIFF_DRIVE_TASK,
     MISSIONS,
     DiffDriveEnv,
     DiffDriveObjective,
@@ -46,11 +53,20 @@ from torchrl_cady.envs.pusher import (
     PUSHER_GOAL_INDEX,
     PUSHER_MAX_EPISODE_STEPS,
     PUSHER_STATE_NAMES,
+    PUSHER_TASK,
     pusher_reward,
     pusher_termination,
 )
+from torchrl_cady.envs.registry import TASKS, get_task, register_task
 
 __all__ = [
+    "TaskSpec",
+    "TASKS",
+    "get_task",
+    "register_task",
+    "CARTPOLE_TASK",
+    "PUSHER_TASK",
+    "DIFF_DRIVE_TASK",
     "DIFF_DRIVE_ACTION_NAMES",
     "DIFF_DRIVE_ENV_ID",
     "DIFF_DRIVE_STATE_NAMES",

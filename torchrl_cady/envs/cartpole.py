@@ -27,6 +27,8 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from .task import TaskSpec
+
 __all__ = [
     "CARTPOLE_ACTION_NAMES",
     "CARTPOLE_ENV_ID",
@@ -47,6 +49,7 @@ __all__ = [
     "cartpole_reward",
     "cartpole_termination",
     "cartpole_true_graph",
+    "CARTPOLE_TASK",
 ]
 
 CARTPOLE_ENV_ID = "torchrl_cady/ContinuousCartPole-v0"
@@ -191,7 +194,7 @@ class ContinuousCartPoleEnv(gymnasium.Env):
 
     Stepping calls :func:`cartpole_dynamics`, :func:`cartpole_reward` and
     :func:`cartpole_termination` on float32 tensors, so the env and any planner that uses
-    ``reward_fn`` / ``termination_fn`` / ``dynamics_fn`` agree to the bit. Episodes are not
+    them (through :data:`CARTPOLE_TASK`) agree to the bit. Episodes are not
     truncated here; ``gymnasium.make(CARTPOLE_ENV_ID)`` adds the 200-step limit.
 
     Args:
@@ -208,14 +211,6 @@ class ContinuousCartPoleEnv(gymnasium.Env):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
-
-    state_names = CARTPOLE_STATE_NAMES
-    action_names = CARTPOLE_ACTION_NAMES
-    dynamics_fn = staticmethod(cartpole_dynamics)
-    reward_fn = staticmethod(cartpole_reward)
-    termination_fn = staticmethod(cartpole_termination)
-    true_graph = staticmethod(cartpole_true_graph)
-    weak_edges = CARTPOLE_WEAK_EDGES
 
     def __init__(self, render_mode: str | None = None) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -279,3 +274,11 @@ class ContinuousCartPoleEnv(gymnasium.Env):
         dist = np.linalg.norm(rel - t[..., None] * seg, axis=-1)
         frame[dist <= 5.0] = (202, 152, 101)
         return frame
+
+
+#: The cartpole as a task (:class:`~torchrl_cady.envs.TaskSpec`): the registry's ``"cartpole"``.
+CARTPOLE_TASK = TaskSpec(
+    name="cartpole", env_id=CARTPOLE_ENV_ID, state_names=CARTPOLE_STATE_NAMES, action_names=CARTPOLE_ACTION_NAMES,
+    reward_fn=cartpole_reward, termination_fn=cartpole_termination, true_graph=cartpole_true_graph,
+    weak_edges=CARTPOLE_WEAK_EDGES, preset="cartpole",
+)

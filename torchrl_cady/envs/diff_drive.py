@@ -61,10 +61,13 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from .task import TaskSpec
+
 __all__ = [
     "DIFF_DRIVE_ACTION_NAMES",
     "DIFF_DRIVE_DT",
     "DIFF_DRIVE_ENV_ID",
+    "DIFF_DRIVE_TASK",
     "DIFF_DRIVE_STATE_NAMES",
     "MISSIONS",
     "OMEGA_MAX",
@@ -441,10 +444,6 @@ class DiffDriveEnv(gymnasium.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    state_names = DIFF_DRIVE_STATE_NAMES
-    action_names = DIFF_DRIVE_ACTION_NAMES
-    dynamics_fn = staticmethod(diff_drive_dynamics)
-    true_graph = staticmethod(diff_drive_true_graph)
 
     def __init__(
         self,
@@ -644,3 +643,11 @@ def register_diff_drive() -> None:
     """
     if DIFF_DRIVE_ENV_ID not in gymnasium.registry:
         gymnasium.register(id=DIFF_DRIVE_ENV_ID, entry_point="torchrl_cady.envs.diff_drive:DiffDriveEnv")
+
+
+#: The wheeled robot as a task, for system identification (its waypoint objective is a mission's:
+#: see :class:`DiffDriveObjective`): the registry's ``"diff_drive"``.
+DIFF_DRIVE_TASK = TaskSpec(
+    name="diff_drive", env_id=DIFF_DRIVE_ENV_ID, state_names=DIFF_DRIVE_STATE_NAMES,
+    action_names=DIFF_DRIVE_ACTION_NAMES, true_graph=diff_drive_true_graph, preset="diff_drive",
+)

@@ -18,6 +18,8 @@ from __future__ import annotations
 import gymnasium
 import torch
 
+from .task import TaskSpec
+
 __all__ = [
     "PUSHER_ACTION_NAMES",
     "PUSHER_DYNAMIC_INDEX",
@@ -28,6 +30,7 @@ __all__ = [
     "PUSHER_STATE_NAMES",
     "pusher_reward",
     "pusher_termination",
+    "PUSHER_TASK",
 ]
 
 PUSHER_ENV_ID = "Pusher-v5"
@@ -118,3 +121,10 @@ def pusher_termination(obs: torch.Tensor, action: torch.Tensor, next_obs: torch.
         tensor([False,  True])
     """
     return ~torch.isfinite(next_obs).all(dim=-1)
+
+
+#: Pusher-v5 as a task: the 20 dynamic entries are modelled, the goal is passed through.
+PUSHER_TASK = TaskSpec(
+    name="pusher", env_id=PUSHER_ENV_ID, state_names=PUSHER_DYNAMIC_STATE_NAMES, action_names=PUSHER_ACTION_NAMES,
+    reward_fn=pusher_reward, termination_fn=None, float64=True, observation_names=PUSHER_STATE_NAMES, preset="pusher",
+)

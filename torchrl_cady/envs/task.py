@@ -1,0 +1,178 @@
+"""A task as data: everything the library, the recipes and the benchmarks need to know about an env.
+
+A :class:`TaskSpec` names the env (a gymnasium id, or a factory of a torchrl env) and the
+transforms it needs, the variables (which entries of the flat observation are modelled and which
+are passed through unchanged, as Pusher's goal is), the batched torch reward and termination the
+planners score with, and the true causal graph where it is known. It holds no hyperparameters:
+those belong to recipes. Dimensions still come from the env's specs; the names here must agree
+with them, which :meth:`TaskSpec.make_env` checks.
+
+The registry (:mod:`torchrl_cady.envs.registry`) maps a name to its spec; a user's own task needs
+no registration at all: build a ``TaskSpec`` and pass it wherever a task name is accepted.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping
+
+import torch
+from tensordict.utils import NestedKey
+from torchrl.envs import CatTensors, Compose, DoubleToFloat, EnvBase, GymEnv, Transform, TransformedEnv
+
+from ..world_models.partial import PartialStateModel
+
+__all__ = ["TaskSpec"]
+
+TransitionFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """One task: its env, its variables, its objective and (when known) its causal graph.
+
+    Args:
+        name: the registry name (also used in run folders and logs).
+        env_id: the gymnasium id, made with torchrl's ``GymEnv``; or give ``make_base_env``.
+        state_names: the modelled state variables, in the order of the flat observation.
+        action_names: the action variables.
+        reward_fn: batched ``reward_fn(obs, action, next_obs) -> [...]`` on full flat
+            observations, equal to the env's own reward (tested step by step); ``None`` for a task
+            used only for system identification.
+        termination_fn: batched ``termination_fn(obs, action, next_obs) -> bool [...]`` or None.
+        env_kwargs: keyword arguments of the env's constructor.
+        make_base_env: ``make_base_env(device=..., **env_kwargs) -> EnvBase`` instead of ``env_id``.
+        float64: whether the env emits float64 observations (MuJoCo): a ``DoubleToFloat`` is added.
+        observation_keys: the observation entries concatenated, in this order, into the flat
+            ``"observation"`` the models see (a dict observation such as ``observation`` and
+            ``desired_goal``); one key that is ``"observation"`` means no flattening.
+        observation_names: the names of every entry of the flat observation, when some are not
+            modelled; default ``state_names`` (all modelled). Entries not in ``state_names`` are
+            passed through unchanged by the world model (``PartialStateModel``).
+        true_graph: ``true_graph() -> bool [n + p, n]`` (``[input, output]`` over the modelled
+            states) where the dynamics are known.
+        weak_edges: ``(input, output)`` true edges too weak to identify from typical data.
+        success_key: the env's ``info`` entry that says an episode succeeded (logged when set).
+        preset: the paper's CADY architecture for this task (``CADY_PRESETS``), if it has one.
+        transforms: factories of further torchrl transforms, applied last, in order.
+
+    Example:
+        >>> spec = TaskSpec("toy", "torchrl_cady/ContinuousCartPole-v0", ("x", "x_dot", "theta", "theta_dot"),
+        ...                 ("force",))
+        >>> env = spec.make_env(seed=0)
+        >>> env.observation_spec["observation"].shape, spec.modelled_index is None
+        (torch.Size([4]), True)
+    """
+
+    name: str
+    env_id: str | None
+    state_names: tuple[str, ...]
+    action_names: tuple[str, ...]
+    reward_fn: TransitionFn | None = None
+    termination_fn: TransitionFn | None = None
+    env_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    make_base_env: Callable[..., EnvBase] | None = None
+    float64: bool = False
+    observation_keys: tuple[NestedKey, ...] = ("observation",)
+    observation_names: tuple[str, ...] | None = None
+    true_graph: Callable[[], torch.Tensor] | None = None
+    weak_edges: tuple[tuple[int, int], ...] = ()
+    success_key: str | None = None
+    preset: str | None = None
+    transforms: tuple[Callable[[], Transform], ...] = ()
+
+    def __post_init__(self) -> None:
+        for name in ("state_names", "action_names", "observation_keys", "weak_edges", "transforms"):
+            object.__setattr__(self, name, tuple(getattr(self, name)))
+        if self.observation_names is not None:
+            object.__setattr__(self, "observation_names", tuple(self.observation_names))
+        if (self.env_id is None) == (self.make_base_env is None):
+            raise ValueError(f"task {self.name!r}: give exactly one of env_id and make_base_env")
+        if not self.state_names or not self.action_names:
+            raise ValueError(f"task {self.name!r}: state_names and action_names must be non-empty")
+        names = self.state_names + self.action_names
+        if len(set(names)) != len(names):
+            raise ValueError(f"task {self.name!r}: a variable name is used twice in {names}")
+        missing = [s for s in self.state_names if s not in self.all_observation_names]
+        if missing:
+            raise ValueError(f"task {self.name!r}: state names {missing} are not in observation_names")
+        for name in ("reward_fn", "termination_fn", "true_graph", "make_base_env"):
+            value = getattr(self, name)
+            if value is not None and not callable(value):
+                raise TypeError(f"task {self.name!r}: {name} must be callable or None, got {type(value).__name__}")
+        n, p = len(self.state_names), len(self.action_names)
+        for i, j in self.weak_edges:
+            if not (0 <= i < n + p and 0 <= j < n):
+                raise ValueError(f"task {self.name!r}: weak edge {(i, j)} is outside the [{n + p}, {n}] graph")
+
+    # --- variables ------------------------------------------------------------------------------
+    @property
+    def all_observation_names(self) -> tuple[str, ...]:
+        """Names of every entry of the flat observation (modelled or passed through)."""
+        return self.observation_names if self.observation_names is not None else self.state_names
+
+    @property
+    def observation_dim(self) -> int:
+        return len(self.all_observation_names)
+
+    @property
+    def modelled_index(self) -> tuple[int, ...] | None:
+        """Positions of the modelled states in the flat observation; ``None`` when all are modelled."""
+        if self.all_observation_names == self.state_names:
+            return None
+        return tuple(self.all_observation_names.index(s) for s in self.state_names)
+
+    def truth(self) -> torch.Tensor | None:
+        """The true graph ``[n + p, n]`` (bool), or ``None`` where it is unknown."""
+        if self.true_graph is None:
+            return None
+        graph = torch.as_tensor(self.true_graph()).bool()
+        shape = (len(self.state_names) + len(self.action_names), len(self.state_names))
+        if tuple(graph.shape) != shape:
+            raise ValueError(f"task {self.name!r}: true_graph() has shape {list(graph.shape)}, expected {list(shape)}")
+        return graph
+
+    def identifiable_edges(self) -> torch.Tensor:
+        """Bool ``[n + p, n]``: every entry but the weak edges (the ones an AUROC can fairly score)."""
+        keep = torch.ones(len(self.state_names) + len(self.action_names), len(self.state_names), dtype=torch.bool)
+        for i, j in self.weak_edges:
+            keep[i, j] = False
+        return keep
+
+    # --- env ------------------------------------------------------------------------------------
+    def make_env(self, *, device: str | torch.device = "cpu", seed: int | None = None, **env_kwargs) -> EnvBase:
+        """The torchrl env: the base env, float64 cast, flattening, then the extra transforms.
+
+        Keyword arguments override :attr:`env_kwargs`. The flat observation's size is checked
+        against :attr:`all_observation_names` and the action's against :attr:`action_names`.
+        """
+        kwargs = {**self.env_kwargs, **env_kwargs}
+        if self.make_base_env is not None:
+            env = self.make_base_env(device=device, **kwargs)
+        else:
+            env = GymEnv(self.env_id, device=device, **kwargs)
+        transforms: list[Transform] = []
+        if self.float64:
+            transforms.append(DoubleToFloat())  # MuJoCo observations arrive as float64
+        if tuple(self.observation_keys) != ("observation",):
+            transforms.append(CatTensors(list(self.observation_keys), out_key="observation", del_keys=False))
+        transforms += [make() for make in self.transforms]
+        if transforms:
+            env = TransformedEnv(env, Compose(*transforms))
+        obs_dim = env.observation_spec["observation"].shape[-1]
+        act_dim = env.action_spec.shape[-1]
+        if (obs_dim, act_dim) != (self.observation_dim, len(self.action_names)):
+            raise ValueError(
+                f"task {self.name!r}: the env has observation dim {obs_dim} and action dim {act_dim}, the spec names "
+                f"{self.observation_dim} observation entries and {len(self.action_names)} actions"
+            )
+        if seed is not None:
+            env.set_seed(seed)
+        return env
+
+    def wrap_model(self, model):
+        """``model`` (of the modelled states) presented on the full observation: a
+        :class:`~torchrl_cady.world_models.PartialStateModel` when some entries pass through."""
+        if self.modelled_index is None:
+            return model
+        return PartialStateModel(model, self.observation_dim, list(self.modelled_index))
+

@@ -1,0 +1,92 @@
+"""The paper's two-phase procedure in one call: fit f^C, estimate the structure, fit f^D.
+
+It sits above :mod:`~torchrl_cady.world_models` and :mod:`~torchrl_cady.causal`, the two things it
+joins, so that neither has to know the other's fitting.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import ReplayBuffer
+
+from .causal import CausalStructure, estimate_causal_structure
+from .world_models import FitResult, fit_world_model
+
+__all__ = ["CADYFit", "fit_cady"]
+
+
+@dataclass
+class CADYFit:
+    """What :func:`fit_cady` did: the estimated structure and both fits (their optimisers too)."""
+
+    structure: CausalStructure
+    contribution: FitResult
+    dynamics: FitResult | None
+
+
+def fit_cady(
+    contribution_model,
+    dynamics_model,
+    data: TensorDictBase | ReplayBuffer,
+    *,
+    fit: Mapping[str, Any] | None = None,
+    estimate: Mapping[str, Any] | None = None,
+    optimizers: tuple[torch.optim.Optimizer | None, torch.optim.Optimizer | None] = (None, None),
+    generator: torch.Generator | None = None,
+    progress: bool = False,
+) -> CADYFit:
+    """Fit ``f^C`` on ``data``, estimate ``p`` from its attributions, then fit ``f^D`` under ``p``.
+
+    1. :func:`~torchrl_cady.world_models.fit_world_model` on the fully wired ``contribution_model``;
+    2. :func:`~torchrl_cady.causal.estimate_causal_structure` on it, and
+       ``dynamics_model.structure.set_probs(p)``;
+    3. :func:`~torchrl_cady.world_models.fit_world_model` on ``dynamics_model``, which draws its
+       masks from ``p`` in its own mask mode.
+
+    Pass the previous call's optimisers (``result.contribution.optimizer``,
+    ``result.dynamics.optimizer``) to warm-start both fits, as the MBRL recipe does every trial.
+
+    Args:
+        contribution_model: ``f^C``, a :class:`~torchrl_cady.world_models.CADYWorldModel` built with
+            ``structure=CausalStructure.full(...)``.
+        dynamics_model: ``f^D``, a CADY model over the same variables; ``None`` stops after step 2.
+        data: transitions: a TensorDict or a torchrl replay buffer (read once).
+
+    Keyword Args:
+        fit: keyword arguments of both fits (``epochs``, ``batch_size``, ``lr``, ...).
+        estimate: keyword arguments of the estimate (``steps``, ``rho_min``, ``max_samples``, ...).
+        optimizers: ``(f^C's, f^D's)`` optimisers to continue with, or ``None`` each.
+        generator: the RNG of the splits, the shuffling and the attributed subset.
+        progress: tqdm bars over the epochs of each fit.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> from torchrl_cady.world_models import CADYWorldModel
+        >>> g = torch.Generator().manual_seed(0)
+        >>> obs, act = torch.randn(128, 2, generator=g), torch.randn(128, 1, generator=g)
+        >>> data = TensorDict({"observation": obs, "action": act,
+        ...                    ("next", "observation"): obs + 0.1 * act.expand(128, 2)}, [128])
+        >>> names = dict(state_names=["x", "v"], action_names=["u"])
+        >>> f_c = CADYWorldModel(**names, structure=CausalStructure.full(**names))
+        >>> f_d = CADYWorldModel(**names)
+        >>> result = fit_cady(f_c, f_d, data, fit=dict(epochs=2), generator=g)
+        >>> bool(torch.equal(f_d.structure.probs, result.structure.probs)), result.dynamics.epochs
+        (True, 2)
+    """
+    fit, estimate = dict(fit or {}), dict(estimate or {})
+    if isinstance(data, ReplayBuffer):
+        if len(data) == 0:
+            raise ValueError("the replay buffer is empty")
+        data = data[:]  # read once, for both fits and the attributions
+    contribution = fit_world_model(contribution_model, data, optimizer=optimizers[0], generator=generator,
+                                   progress=progress, **fit)
+    structure = estimate_causal_structure(contribution_model, data, generator=generator, **estimate)
+    dynamics = None
+    if dynamics_model is not None:
+        dynamics_model.structure.set_probs(structure.probs)
+        dynamics = fit_world_model(dynamics_model, data, optimizer=optimizers[1], generator=generator,
+                                   progress=progress, **fit)
+    return CADYFit(structure, contribution, dynamics)
