@@ -5,6 +5,8 @@ from typing import Callable
 
 import numpy as np
 import torch
+from tensordict import TensorDictBase
+from torchrl.data import ReplayBuffer
 
 from .structure import CausalStructure
 
@@ -137,11 +139,11 @@ def _observations_and_actions(data) -> tuple[torch.Tensor, torch.Tensor]:
     """``(obs, action)`` of a TensorDict or replay buffer of transitions."""
     if isinstance(data, torch.Tensor):
         raise TypeError("estimate_causal_structure(model, obs, action): pass the actions too, or a TensorDict / replay buffer")
-    if hasattr(data, "storage") and callable(getattr(data, "__getitem__", None)) and not hasattr(data, "batch_size"):
+    if isinstance(data, ReplayBuffer):
         if len(data) == 0:
             raise ValueError("the replay buffer is empty")
         data = data[:]
-    if not hasattr(data, "batch_size"):
+    if not isinstance(data, TensorDictBase):
         raise TypeError(f"expected tensors, a TensorDict or a torchrl ReplayBuffer, got {type(data).__name__}")
     missing = [k for k in ("observation", "action") if k not in data.keys(include_nested=True)]
     if missing:
