@@ -41,9 +41,12 @@ def make_world_models(cfg, task: TaskSpec):
     if cfg.model.name != "cady":
         raise ValueError(f"unknown model {cfg.model.name!r}; choose cady or pets")
     kwargs = dict(activation=cfg.model.activation, encoder=cfg.model.encoder)
+    if cfg.model.get("hidden_sizes") is not None:
+        kwargs["hidden_sizes"] = tuple(cfg.model.hidden_sizes)
     f_c = CADYWorldModel.from_preset(cfg.task.preset, *names.values(), structure=CausalStructure.full(**names),
                                      members=cfg.model.get("contribution_members", 1), **kwargs)  # 1: configs before the option
-    f_d = CADYWorldModel.from_preset(cfg.task.preset, *names.values(), **kwargs)
+    f_d = CADYWorldModel.from_preset(cfg.task.preset, *names.values(), mask_mode=cfg.model.get("mask_mode", "sample"),
+                                     **kwargs)
     return task.wrap_model(f_c).to(cfg.device), task.wrap_model(f_d).to(cfg.device)
 
 

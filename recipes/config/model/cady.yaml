@@ -2,6 +2,8 @@
 name: cady
 activation: silu     # the paper names none; PETS (mbrl-lib) uses SiLU
 encoder: dense       # the paper's Linear(n+p, n+p); per_feature makes a masked edge exactly inert
+mask_mode: sample    # how f^D draws its masks (fitting and planning): sample (the paper) | most_likely | expected | full
+hidden_sizes: null   # f^D's and f^C's decoder widths; null: the task's preset
 contribution_members: 1  # the paper's single f^C; K > 1 fits K copies side by side, p from their mean
                          # (5 helps the 64-epoch estimate on random data, not this recipe: docs/recipes.md)
 rho_min: 0.02        # the paper's clip bound of the edge probabilities
