@@ -2,6 +2,7 @@
 
     python benchmarks/compute.py            # counts only, a few seconds
     python benchmarks/compute.py --time     # also times predict on a [500, 20] batch, one thread
+    python benchmarks/compute.py --smoke    # CI: the counts and the timing on a [50, 2] batch
 
 Models: CADY from its presets (cartpole 3 x 3, pusher 3 x 13, diff_drive 2 x 20 reading theta, v,
 omega) and PETS as the paper's 5 members x 3 hidden layers of 200 on all three robots.
@@ -10,8 +11,12 @@ Three counts per model, each for one input (batch of one):
 
 - matrix products, measured: ``torch.utils.flop_counter.FlopCounterMode`` around the call. It
   sees only matrix products (mm, addmm, bmm, baddbmm, einsum), at 2 FLOPs per multiply-add, and
-  not the bias of ``addmm``/``baddbmm``. ``macs`` = its FLOPs / 2, checked against the
-  architecture.
+  not the bias of ``addmm``/``baddbmm``. Counted twice: ``matmul_flops_reference`` on the
+  reference path (autograd on, as in training: CADY runs each decoder as its own product) and
+  ``matmul_flops_fused`` on the inference path (no grad: CADY's decoders run as one
+  block-diagonal product per layer, whose zero blocks the counter sees too). ``macs`` = the
+  reference FLOPs / 2, checked exactly against the architecture; ``matmul_flops`` = the
+  reference count.
 - element-wise work, counted from the architecture with one rule for both models: one op per
   bias add, per activation (SiLU counts as one), per mask multiply, per random number drawn and
   per arithmetic op around them; six per soft-clamped log-variance (two softplus, four add/sub);
@@ -25,7 +30,10 @@ Three counts per model, each for one input (batch of one):
 CADY's call is ``predict`` (mask sampling included). PETS is counted twice: ``pets_ts1`` is the
 ``predict`` of TS1 propagation, one member per input; ``pets_all`` is the forward of all members
 for the input (``member_forward`` plus input normalisation, no sampling), what mbrl-lib's ensemble
-forward does. The last line printed is one JSON object with every count.
+forward does. The last line printed is one JSON object: per robot (``cartpole``, ``pusher``,
+``diff_drive``) and model (``cady``, ``pets_ts1``, ``pets_all``) ``params``, ``matmul_flops``,
+``matmul_flops_reference``, ``matmul_flops_fused``, ``macs``, ``elementwise``, ``ops``,
+``paper_rule``; with ``--time``, ``timing_ms_1thread`` (median ms per call) and ``timing_batch``.
 """
 from __future__ import annotations
 
@@ -117,12 +125,18 @@ def pets_costs(model: PETSWorldModel, members: str) -> dict:
 
 
 def _entry(model, macs: int, call, elementwise: dict, *, paper_rule: int) -> dict:
+    # Autograd on selects the plain per-decoder products (the architecture as written, what
+    # training runs); off, the block-diagonal inference path of CADYWorldModel.
+    with torch.enable_grad():
+        reference = matmul_flops(call)
     with torch.no_grad():
-        flops = matmul_flops(call)
-    if flops != 2 * macs:
-        raise AssertionError(f"{type(model).__name__}: FlopCounterMode saw {flops} FLOPs, the architecture has {macs} multiply-adds")
+        fused = matmul_flops(call)
+    if reference != 2 * macs:
+        raise AssertionError(f"{type(model).__name__}: FlopCounterMode saw {reference} FLOPs on the reference path, "
+                             f"the architecture has {macs} multiply-adds")
     total = sum(elementwise.values())
-    return {"params": model.num_parameters(), "matmul_flops": flops, "macs": macs, "elementwise": elementwise,
+    return {"params": model.num_parameters(), "matmul_flops": reference, "matmul_flops_reference": reference,
+            "matmul_flops_fused": fused, "macs": macs, "elementwise": elementwise,
             "elementwise_total": total, "ops": macs + total, "paper_rule": paper_rule}
 
 
@@ -169,7 +183,8 @@ def time_predict(batch=(500, 20), reps: int = 20) -> dict:
 
 
 def print_table(results: dict) -> None:
-    head = f"{'robot':<11}{'model':<10}{'params':>10}{'paper':>10}{'mm FLOPs':>11}{'MACs':>10}{'elem.':>8}{'MACs+elem':>11}{'paper rule':>12}{'paper FLOPs':>13}"
+    head = (f"{'robot':<11}{'model':<10}{'params':>10}{'paper':>10}{'mm FLOPs':>11}{'fused mm':>10}{'MACs':>10}{'elem.':>8}"
+            f"{'MACs+elem':>11}{'paper rule':>12}{'paper FLOPs':>13}")
     print(head)
     print("-" * len(head))
     for robot, r in results.items():
@@ -178,7 +193,8 @@ def print_table(results: dict) -> None:
                 ("PETS TS1", r["pets_ts1"], paper["pets_params"], None),
                 ("PETS all", r["pets_all"], paper["pets_params"], paper["pets_flops"])]
         for k, (name, c, p_params, p_flops) in enumerate(rows):
-            print(f"{robot if k == 0 else '':<11}{name:<10}{c['params']:>10,}{p_params:>10,}{c['matmul_flops']:>11,}{c['macs']:>10,}"
+            print(f"{robot if k == 0 else '':<11}{name:<10}{c['params']:>10,}{p_params:>10,}{c['matmul_flops_reference']:>11,}"
+                  f"{c['matmul_flops_fused']:>10,}{c['macs']:>10,}"
                   f"{c['elementwise_total']:>8,}{c['ops']:>11,}{c['paper_rule']:>12,}{'' if p_flops is None else f'{p_flops:,}':>13}")
         ratio = r["cady_over_pets"]
         print(f"{'':<11}PETS / CADY: params x{1 / ratio['params']:.0f} (paper x{1 / ratio['paper_params']:.0f}), "
@@ -195,14 +211,16 @@ def print_table(results: dict) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--time", action="store_true", help="also time predict on a [500, 20] batch, one thread")
+    parser.add_argument("--smoke", action="store_true", help="CI check: the counts, and --time on a [50, 2] batch, 3 calls")
     args = parser.parse_args()
     torch.manual_seed(0)
     results = {robot: measure(robot) for robot in ROBOTS}
     print_table(results)
-    if args.time:
-        timing = time_predict()
-        print("\npredict, batch 500 x 20, one thread, median ms: " + ", ".join(f"{k} {v}" for k, v in timing.items()))
-        results["timing_ms_500x20_1thread"] = timing
+    if args.time or args.smoke:
+        batch, reps = ((50, 2), 3) if args.smoke else ((500, 20), 20)
+        timing = time_predict(batch, reps)
+        print(f"\npredict, batch {batch[0]} x {batch[1]}, one thread, median ms: " + ", ".join(f"{k} {v}" for k, v in timing.items()))
+        results["timing_ms_1thread"], results["timing_batch"] = timing, list(batch)
     print(json.dumps(results))
 
 
