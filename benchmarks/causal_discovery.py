@@ -10,13 +10,17 @@ copies fitted side by side (default 5; ``--members 1`` is the paper's single f^C
 estimated from their mean prediction. Cartpole uses the paper's 5-3-3-3-2 decoders; the
 wheeled robot reads all five inputs (x, y, theta, v, omega) through decoders 5-20-20-2, not the
 position-dropping ``diff_drive`` preset, so that the graph search has the x and y rows to reject.
-Prints p beside the truth, a table of scores, writes heatmap PNGs, and ends with one JSON line.
+Prints p beside the truth, a table of scores, writes heatmap PNGs (into ``--out``), and ends with
+one JSON line: ``env``, ``members``, ``auroc_median``, ``auroc_identifiable_min``, ``weak_edges_p``,
+``shd_median``, ``seconds``. ``--smoke`` (CI): 1 seed, 200 transitions, 1 epoch, 2 members, heatmaps in
+a fresh temporary folder unless ``--out`` is given.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import statistics
+import tempfile
 import time
 from pathlib import Path
 
@@ -78,8 +82,12 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=64, help="f^C's maximum epochs (the paper's 64)")
     parser.add_argument("--batch-size", type=int, default=8, help="the paper's 8")
     parser.add_argument("--members", type=int, default=5, help="copies of f^C fitted side by side (1: the paper's)")
-    parser.add_argument("--out", default="benchmarks/out")
+    parser.add_argument("--out", default=None, help="heatmap folder (default benchmarks/out)")
+    parser.add_argument("--smoke", action="store_true", help="CI check: tiny sizes, seconds")
     args = parser.parse_args()
+    if args.smoke:
+        args.seeds, args.transitions, args.epochs, args.members = 1, 200, 1, 2
+    args.out = args.out or (tempfile.mkdtemp(prefix="causal_discovery_smoke_") if args.smoke else "benchmarks/out")
     torch.set_num_threads(1)
     task = TASKS[args.env]
     start = time.perf_counter()

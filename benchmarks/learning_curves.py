@@ -17,7 +17,13 @@ Writes the figure (mean over seeds with a min-max band, individual seeds faint, 
 tutorial's returns dashed) and a CSV (model, seed, trial, return, plan_ms, wall_s). Prints a
 table of return by trial and one of planning cost: in-run wall ms per action (shared machine,
 so contended) and the CPU ms of one planner call timed in isolation, PETS at mbrl-lib's full
-setting included. The last line is one JSON object.
+setting included. The last line is one JSON object (``cady_returns_mean_by_trial``,
+``pets_returns_mean_by_trial``, their ``_min_by_trial``, ``first_mean_200``, ``cady_plan_ms``,
+``pets_plan_ms``, ``plan_cpu_ms_isolated``, the settings, wall times, ``seeds``, ``trials``, ...).
+
+``--smoke`` (CI): 1 seed, 1 trial of the recipe shrunk by ``recipe_cartpole.SMOKE_OVERRIDES``, PETS
+planning with population 30; runs, figure and CSV in a fresh temporary folder unless ``--out``
+(and ``--figure``, ``--csv``) are given, so the committed figure and CSV are never touched.
 """
 from __future__ import annotations
 
@@ -26,6 +32,7 @@ import csv
 import json
 import math
 import sys
+import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -34,7 +41,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from recipe_cartpole import RECIPES, run  # noqa: E402
+from recipe_cartpole import RECIPES, SMOKE_CADY_OVERRIDES, SMOKE_OVERRIDES, run  # noqa: E402
 
 MODELS = ("cady", "pets")
 #: mbrl-lib's PETS tutorial on cartpole (REFERENCE section 4): returns of planner trials 1..10.
@@ -232,15 +239,25 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--trials", type=int, default=10)
     parser.add_argument("--jobs", type=int, default=1, help="runs in parallel processes (one torch thread each)")
-    parser.add_argument("--out", default="runs/learning_curves")
+    parser.add_argument("--out", default=None, help="run folders (default runs/learning_curves)")
     parser.add_argument("--pets-population", type=int, default=200)
     parser.add_argument("--pets-particles", type=int, default=5)
-    parser.add_argument("--figure", default="docs/figures/learning_curves_cartpole.png")
-    parser.add_argument("--csv", default="docs/results/learning_curves_cartpole.csv")
+    parser.add_argument("--figure", default=None, help="default docs/figures/learning_curves_cartpole.png")
+    parser.add_argument("--csv", default=None, help="default docs/results/learning_curves_cartpole.csv")
+    parser.add_argument("--smoke", action="store_true", help="CI check: 1 seed, 1 tiny trial, outputs under --out")
     parser.add_argument("overrides", nargs="*", help="Hydra overrides for both models, e.g. planner.horizon=10")
     args = parser.parse_args()
-    result = learning_curves(args.seeds, args.trials, args.out, overrides=args.overrides, jobs=args.jobs,
-                             pets={"population": args.pets_population, "particles": args.pets_particles},
+    overrides, cady_overrides = args.overrides, []
+    if args.smoke:
+        args.seeds, args.trials, args.pets_population = 1, 1, 30
+        overrides, cady_overrides = [*SMOKE_OVERRIDES, *args.overrides], SMOKE_CADY_OVERRIDES
+        args.out = args.out or tempfile.mkdtemp(prefix="learning_curves_smoke_")
+        args.figure, args.csv = args.figure or f"{args.out}/learning_curves.png", args.csv or f"{args.out}/learning_curves.csv"
+    args.out = args.out or "runs/learning_curves"
+    args.figure = args.figure or "docs/figures/learning_curves_cartpole.png"
+    args.csv = args.csv or "docs/results/learning_curves_cartpole.csv"
+    result = learning_curves(args.seeds, args.trials, args.out, overrides=overrides, cady_overrides=cady_overrides,
+                             jobs=args.jobs, pets={"population": args.pets_population, "particles": args.pets_particles},
                              figure=args.figure, csv_path=args.csv)
     print_tables(result)
     print(f"figure: {args.figure}; csv: {args.csv}; runs: {args.out}/<model>/seed<k>/")

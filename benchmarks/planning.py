@@ -8,7 +8,9 @@ CADY out through its fused ``rollout_step``; torchrl's planner drives the same m
 runs without autograd), with ``top_k`` = our elite count. The batch row
 plans 32 envs in one call and reports time per env.
 
-Run:  python benchmarks/planning.py   (about a minute). The last line is one JSON object.
+Run:  python benchmarks/planning.py   (about a minute). The last line is one JSON object:
+``ours_cem_ms``, ``torchrl_cem_ms``, ``speedup``, ``ours_mppi_ms``, ``batch32_ms_per_env``.
+``--smoke`` (CI) runs the same code at population 50, horizon 4, 2 iterations, in seconds.
 """
 from __future__ import annotations
 
@@ -64,7 +66,12 @@ def main() -> dict:
     parser.add_argument("--repeats", type=int, default=20, help="timed calls of each of our planners")
     parser.add_argument("--torchrl-repeats", type=int, default=5, help="timed calls of torchrl's planner (= rounds)")
     parser.add_argument("--batch", type=int, default=32)
+    parser.add_argument("--smoke", action="store_true", help="CI check: tiny sizes, one round, seconds")
     args = parser.parse_args()
+    if args.smoke:
+        args.repeats, args.torchrl_repeats = 1, 1
+    settings = dict(population=50, horizon=4, iterations=2, particles=1) if args.smoke else \
+        dict(population=500, horizon=15, iterations=5, particles=1)
 
     # --- seeding and threads ------------------------------------------------------------------
     torch.manual_seed(0)
@@ -76,12 +83,11 @@ def main() -> dict:
     real = GymEnv(CARTPOLE_ENV_ID)
     real.set_seed(0)
     with torch.no_grad():
-        data = real.rollout(1000, break_when_any_done=False)  # random actions, auto-reset
+        data = real.rollout(200 if args.smoke else 1000, break_when_any_done=False)  # random actions, auto-reset
     model = CADYWorldModel.from_preset("cartpole", CARTPOLE_STATE_NAMES, CARTPOLE_ACTION_NAMES)
     model.fit_normalizers(data["observation"], data["action"], data["next", "observation"])
     model.eval()
 
-    settings = dict(population=500, horizon=15, iterations=5, particles=1)
     fns = (cartpole_reward, cartpole_termination, real.action_spec)
     cem = CEMPlanner(model, *fns, elite_ratio=0.1, **settings)
     mppi = MPPIPlanner(model, *fns, **settings)
@@ -89,7 +95,8 @@ def main() -> dict:
 
     imagined = ModelEnv(model, real, cartpole_reward, cartpole_termination)
     theirs = TorchRLCEMPlanner(
-        imagined, planning_horizon=15, optim_steps=5, num_candidates=500, top_k=cem.num_elites
+        imagined, planning_horizon=settings["horizon"], optim_steps=settings["iterations"],
+        num_candidates=settings["population"], top_k=cem.num_elites,
     )
 
     def torchrl_call():
@@ -116,13 +123,15 @@ def main() -> dict:
     batch_ms = timed["batch"] / args.batch
     cpu["batch"] /= args.batch
     with torch.inference_mode():
-        obs, action = torch.zeros(500, 4), torch.zeros(500, 1)
-        mask, noise, out = model.structure.sample((500,)), torch.randn(500, 4), torch.empty(500, 4)
+        states, reps = settings["population"], 2 if args.smoke else 200
+        obs, action = torch.zeros(states, 4), torch.zeros(states, 1)
+        mask, noise, out = model.structure.sample((states,)), torch.randn(states, 4), torch.empty(states, 4)
         step = model.rollout_step("sample")
         step_cpu = interleaved_ms({"predict": lambda: model.predict(obs, action, mask),
-                                   "step": lambda: step(obs, action, mask, noise, out)}, {"predict": 200, "step": 200}, 3)[1]
+                                   "step": lambda: step(obs, action, mask, noise, out)}, {"predict": reps, "step": reps}, 3)[1]
         predict_ms, step_ms = step_cpu["predict"], step_cpu["step"]
 
+    calls = settings["horizon"] * settings["iterations"]
     result = {
         "ours_cem_ms": round(ours_cem, 3),
         "torchrl_cem_ms": round(torchrl_cem, 3),
@@ -136,15 +145,15 @@ def main() -> dict:
         ("ours MPPIPlanner", "B=1", ours_mppi, cpu["ours_mppi"]),
         ("ours CEMPlanner", f"B={args.batch}, per env", batch_ms, cpu["batch"]),
     ]
-    print(f"CADY cartpole preset ({model.num_parameters()} parameters), population 500, horizon 15, "
-          f"5 iterations, 1 particle, {torch.get_num_threads()} thread")
+    print(f"CADY cartpole preset ({model.num_parameters()} parameters), population {settings['population']}, "
+          f"horizon {settings['horizon']}, {settings['iterations']} iterations, 1 particle, {torch.get_num_threads()} thread")
     print(f"{'planner':34s} {'batch':16s} {'median ms / action':>20s} {'(CPU ms)':>10s}")
     for name, batch, value, value_cpu in rows:
         print(f"{name:34s} {batch:16s} {value:20.2f} {value_cpu:10.2f}")
     print(f"speedup of ours over torchrl's CEM: {result['speedup']:.1f}x wall, "
-          f"{cpu['torchrl_cem'] / cpu['ours_cem']:.1f}x CPU. One model step on 500 states: predict "
+          f"{cpu['torchrl_cem'] / cpu['ours_cem']:.1f}x CPU. One model step on {states} states: predict "
           f"{1e3 * predict_ms:.0f} us of CPU, the fused rollout_step our planners use {1e3 * step_ms:.0f} us, "
-          f"so the 75 sequential model calls take {75 * step_ms:.1f} ms of ours")
+          f"so the {calls} sequential model calls take {calls * step_ms:.1f} ms of ours")
     print(json.dumps(result))
     return result
 

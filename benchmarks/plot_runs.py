@@ -5,23 +5,40 @@
 
 Reads each run folder's ``metrics.json`` (written by ``recipes/cady_mbrl.py``), prints the return
 of every trial per run with the median, the mean return over the trial window per run, and the
-per-trial timings; plots median and min-max band; the last line is one JSON object.
+per-trial timings; plots median and min-max band; the last line is one JSON object
+(``returns_median_by_trial``, ``window_mean``, ``trial_s``, ``plan_ms_median``).
+
+``--smoke`` (CI), with no run folders: makes one tiny Cartpole recipe run of 2 trials
+(``recipe_cartpole.SMOKE_OVERRIDES``) beside ``--out`` (default: a fresh temporary folder) and
+summarises it over the window 1-2.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import statistics
+import sys
+import tempfile
 from pathlib import Path
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("runs", nargs="+", type=Path)
-    parser.add_argument("--out", type=Path, required=True, help="PNG path")
+    parser.add_argument("runs", nargs="*", type=Path)
+    parser.add_argument("--out", type=Path, default=None, help="PNG path")
     parser.add_argument("--title", default="")
     parser.add_argument("--window", nargs=2, type=int, default=None, help="first and last trial to average")
+    parser.add_argument("--smoke", action="store_true", help="CI check: summarise a tiny recipe run made here")
     args = parser.parse_args()
+    if args.smoke and not args.runs:
+        args.out = args.out or Path(tempfile.mkdtemp(prefix="plot_runs_smoke_")) / "runs.png"
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from recipe_cartpole import SMOKE_CADY_OVERRIDES, SMOKE_OVERRIDES, run
+
+        run(0, 2, [*SMOKE_OVERRIDES, *SMOKE_CADY_OVERRIDES], str(args.out.parent / "smoke_runs"))
+        args.runs, args.window = [args.out.parent / "smoke_runs" / "seed0"], args.window or [1, 2]
+    if not args.runs or args.out is None:
+        parser.error("give run folders and --out (or --smoke)")
     rows = {run: json.loads((run / "metrics.json").read_text()) for run in args.runs}
     trials = min(len(r) for r in rows.values())
     returns = {run: [r[t]["train/return"] for t in range(trials)] for run, r in rows.items()}

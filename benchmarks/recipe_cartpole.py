@@ -5,7 +5,9 @@
 Each seed is one full run of ``recipes/cady_mbrl.py`` (in-process, logger none unless
 overridden, run folders under ``runs/bench_cartpole/``). Prints per-trial returns and timings
 per seed and their medians; the last line is one JSON object with ``returns_median_by_trial``
-(index 0 = the random trial 0), ``auroc_final`` (one per seed) and ``wall_s_median``.
+(index 0 = the random trial 0), ``auroc_final`` and ``auroc_identifiable_final`` (one per seed) and
+``wall_s_median``. ``--smoke`` (CI): 1 seed, 1 trial, the recipe shrunk by :data:`SMOKE_OVERRIDES`
+and :data:`SMOKE_CADY_OVERRIDES`, run folders in a fresh temporary folder unless ``--out`` is given.
 """
 from __future__ import annotations
 
@@ -13,10 +15,15 @@ import argparse
 import json
 import statistics
 import sys
+import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
+#: The recipe at tiny sizes, for the benchmarks' ``--smoke`` runs (any model; CADY's own below).
+SMOKE_OVERRIDES = ["task.random_steps=40", "task.max_steps=20", "planner.horizon=4", "planner.iterations=2",
+                   "planner.population=30", "fit.epochs=1"]
+SMOKE_CADY_OVERRIDES = ["model.ig_samples=100", "model.ig_steps=4"]
 
 
 def run(seed: int, trials: int, overrides: list[str], out: str) -> dict:
@@ -39,9 +46,14 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--trials", type=int, default=10)
     parser.add_argument("--jobs", type=int, default=1, help="seeds run in parallel processes (one torch thread each)")
-    parser.add_argument("--out", default="runs/bench_cartpole")
+    parser.add_argument("--out", default=None, help="run folders (default runs/bench_cartpole)")
+    parser.add_argument("--smoke", action="store_true", help="CI check: 1 seed, 1 tiny trial, seconds")
     parser.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. fit=paper")
     args = parser.parse_args()
+    if args.smoke:
+        args.seeds, args.trials = 1, 1
+        args.overrides = [*SMOKE_OVERRIDES, *SMOKE_CADY_OVERRIDES, *args.overrides]
+    args.out = args.out or (tempfile.mkdtemp(prefix="recipe_cartpole_smoke_") if args.smoke else "runs/bench_cartpole")
     with ProcessPoolExecutor(args.jobs) as pool:
         runs = list(pool.map(run, range(args.seeds), [args.trials] * args.seeds,
                              [args.overrides] * args.seeds, [args.out] * args.seeds))

@@ -7,10 +7,7 @@ from pathlib import Path
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 sys.path.insert(0, str(BENCHMARKS))
 import learning_curves  # noqa: E402
-
-TINY = ["task.random_steps=40", "task.max_steps=20", "planner.horizon=4", "planner.iterations=2",
-        "planner.population=30", "fit.epochs=1"]
-CADY_TINY = ["model.ig_samples=100", "model.ig_steps=4"]
+from recipe_cartpole import SMOKE_CADY_OVERRIDES as CADY_TINY, SMOKE_OVERRIDES as TINY  # noqa: E402
 
 
 def test_learning_curves_tiny_and_resume(tmp_path):

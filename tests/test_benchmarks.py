@@ -1,0 +1,111 @@
+"""Every script in benchmarks/ runs in its ``--smoke`` mode, as a user runs it.
+
+Each smoke run is a subprocess of this interpreter (the project's venv) from the repository root,
+with wandb offline: it must exit 0, end its output with one JSON line holding the script's
+documented keys with finite numbers, write its files under the temporary ``--out`` given, and
+leave the committed results in docs/ untouched.
+"""
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+MODEL_KEYS = ("params", "matmul_flops", "matmul_flops_reference", "matmul_flops_fused", "macs", "ops", "paper_rule")
+COMPUTE_KEYS = [f"{robot}.{model}.{key}" for robot in ("cartpole", "pusher", "diff_drive")
+                for model in ("cady", "pets_ts1", "pets_all") for key in MODEL_KEYS]
+
+
+def compute_figures(result, out):
+    cartpole = result["cartpole"]
+    assert cartpole["cady"]["params"] == 230 and cartpole["pets_all"]["params"] == 416_048
+    assert cartpole["cady"]["matmul_flops_reference"] == 2 * cartpole["cady"]["macs"] == 362
+
+
+def heatmap_written(result, out):
+    assert (out / "cartpole_seed0.png").stat().st_size > 0
+
+
+def figure_and_csv_written(result, out):
+    assert (out / "learning_curves.png").stat().st_size > 0
+    assert (out / "learning_curves.csv").read_text().startswith("model,seed,trial,return,plan_ms,wall_s")
+    assert (out / "cady" / "seed0" / "metrics.json").exists() and (out / "pets" / "seed0" / "metrics.json").exists()
+
+
+def run_folder_written(result, out):
+    assert len(json.loads((out / "seed0" / "metrics.json").read_text())) == 2  # trial 0 + 1 planner trial
+
+
+def plot_written(result, out):
+    assert (out / "runs.png").stat().st_size > 0
+    assert len(result["returns_median_by_trial"]) == 3
+
+
+# script: (arguments after --smoke, keys of the last JSON line (dotted = nested), further check)
+SMOKES = {
+    "compute.py": ([], [*COMPUTE_KEYS, "timing_ms_1thread.cady", "timing_batch"], compute_figures),
+    "planning.py": ([], ["ours_cem_ms", "torchrl_cem_ms", "speedup", "ours_mppi_ms", "batch32_ms_per_env"], None),
+    "causal_discovery.py": (["--out", "{out}"], ["env", "members", "auroc_median", "auroc_identifiable_min",
+                                                 "weak_edges_p", "shd_median", "seconds"], heatmap_written),
+    "recipe_cartpole.py": (["--out", "{out}"], ["returns_median_by_trial", "auroc_final", "auroc_identifiable_final",
+                                                "wall_s_median"], run_folder_written),
+    "learning_curves.py": (["--out", "{out}"], [
+        "cady_returns_mean_by_trial", "pets_returns_mean_by_trial", "cady_returns_min_by_trial",
+        "pets_returns_min_by_trial", "first_mean_200", "cady_plan_ms", "pets_plan_ms", "plan_cpu_ms_isolated.cady",
+        "plan_cpu_ms_isolated.pets", "plan_cpu_ms_isolated.pets_full", "cady_settings", "pets_settings", "run_wall_s",
+        "wall_s", "seeds", "trials", "device"], figure_and_csv_written),
+    "plot_runs.py": (["--out", "{out}/runs.png"], ["returns_median_by_trial", "window_mean", "trial_s",
+                                                   "plan_ms_median"], plot_written),
+}
+
+
+def numbers(value, path=""):
+    """``(path, number)`` of every number inside a JSON value."""
+    if isinstance(value, dict):
+        for key, item in value.items():
+            yield from numbers(item, f"{path}.{key}")
+    elif isinstance(value, list):
+        for k, item in enumerate(value):
+            yield from numbers(item, f"{path}[{k}]")
+    elif isinstance(value, (int, float)) and not isinstance(value, bool):
+        yield path, value
+
+
+def snapshot(folder: Path) -> dict:
+    return {p: (p.stat().st_mtime_ns, p.stat().st_size) for p in folder.rglob("*") if p.is_file()}
+
+
+def test_every_benchmark_has_a_smoke_test():
+    assert sorted(p.name for p in (ROOT / "benchmarks").glob("*.py")) == sorted(SMOKES)
+
+
+@pytest.mark.parametrize("script", list(SMOKES))
+def test_benchmark_smoke(script, tmp_path):
+    arguments, keys, check = SMOKES[script]
+    out = tmp_path / "out"
+    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
+    before = snapshot(ROOT / "docs")
+    proc = subprocess.run(
+        [sys.executable, f"benchmarks/{script}", "--smoke", *(a.format(out=out) for a in arguments)],
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=180,
+    )
+    assert proc.returncode == 0, f"{script} --smoke failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}"
+    lines = proc.stdout.strip().splitlines()
+    assert len(lines) > 1, "no table before the JSON line"
+    result = json.loads(lines[-1])
+    for key in keys:
+        value = result
+        for part in key.split("."):
+            assert isinstance(value, dict) and part in value, f"{script}: JSON lacks {key!r}"
+            value = value[part]
+    found = list(numbers(result))
+    assert found, f"{script}: no number in the JSON line"
+    for path, number in found:
+        assert math.isfinite(number), f"{script}: {path} = {number}"
+    assert snapshot(ROOT / "docs") == before, f"{script} --smoke changed files under docs/"
+    if check is not None:
+        check(result, out)
