@@ -17,6 +17,7 @@ Each experiment ends with a CSV, a markdown table and a PNG in ``report_dir``.
 """
 from __future__ import annotations
 
+import copy
 import math
 import time
 from pathlib import Path
@@ -43,8 +44,8 @@ def perturbation_cells(cfg: DictConfig, device: torch.device) -> list[dict]:
             trained[name] = R.load_trained(run_dir, device)
         train_cfg, task, _ = next(iter(trained.values()))
         max_steps = train_cfg.task.max_steps
-        names = task["state_names"]
-        index = task["modelled_index"] if task["modelled_index"] is not None else range(task["state_dim"])
+        names = task.state_names
+        index = task.modelled_index if task.modelled_index is not None else range(task.observation_dim)
         variables = list(p.frozen_variables) if p.frozen_variables is not None else list(range(len(names)))
         conditions = {"nominal": p.nominal_reps, **{f"frozen_{index[v]}": p.frozen_reps for v in variables}, "noise": p.noise_reps}
         fixed_conditions = p.fixed_conditions if p.fixed_conditions is not None else list(conditions)
@@ -56,8 +57,11 @@ def perturbation_cells(cfg: DictConfig, device: torch.device) -> list[dict]:
             seed = cfg.seed * 1000 + 100 + rep  # the same seeds for every model and condition
 
             def episode():
-                model = R.FixedGraphModel(f_d, f_d.structure.most_likely()) if model_name.endswith("_fixed") else f_d
-                env = U.make_env(run_cfg, seed)
+                model = f_d
+                if model_name.endswith("_fixed"):  # the paper's ablation: f^D with its most likely graph
+                    model = copy.deepcopy(f_d)
+                    model.mask_mode = "most_likely"
+                env = task.make_env(device=run_cfg.device, seed=seed)
                 planner = R.make_eval_planner(run_cfg, model, task, env.action_spec, p.planner.get(base))
                 transform = R.perturbation(condition, max_steps=max_steps, fraction=p.frozen_fraction,
                                            variance=p.noise_variance, seed=seed)
