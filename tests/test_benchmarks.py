@@ -79,8 +79,13 @@ def snapshot(folder: Path) -> dict:
     return {p: (p.stat().st_mtime_ns, p.stat().st_size) for p in folder.rglob("*") if p.is_file()}
 
 
+#: modules the benchmarks import, not scripts: each has tests of its own
+HELPERS = {"seed_stats.py": "tests/test_seed_stats.py"}
+
+
 def test_every_benchmark_has_a_smoke_test():
-    assert sorted(p.name for p in (ROOT / "benchmarks").glob("*.py")) == sorted(SMOKES)
+    assert sorted(p.name for p in (ROOT / "benchmarks").glob("*.py")) == sorted([*SMOKES, *HELPERS])
+    assert all((ROOT / test).exists() for test in HELPERS.values())
 
 
 @pytest.mark.parametrize("script", list(SMOKES))
