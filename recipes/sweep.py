@@ -14,10 +14,8 @@ completed, skipped and failed runs, with the errors) into ``sweep_dir``.
 """
 from __future__ import annotations
 
-import contextlib
 import itertools
 import json
-import logging
 import os
 import re
 import socket
@@ -26,23 +24,19 @@ import traceback
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
-from unittest import mock
 
 import hydra
 import numpy as np
 import ray
-import ray._private.ray_constants as ray_constants
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from omegaconf import DictConfig, OmegaConf
 
 import cady_mbrl
 import utils_cady_mbrl as U
+from ray_loopback import ray_session
 
 RECIPES_DIR = str(Path(__file__).resolve().parent)
-LOOPBACK = "127.0.0.1"
-_PROXY_VARS = ("http_proxy", "HTTP_PROXY", "https_proxy", "HTTPS_PROXY")
-_CLOSED_PORT = f"http://{LOOPBACK}:9"  # discard: normally closed, so a request fails at once, on this machine
 
 
 # --- the grid ----------------------------------------------------------------------------------
@@ -160,61 +154,6 @@ def execute_run(config: dict, sweep_id: str, fail_on_purpose: bool = False) -> d
 def attempts_in(run: Run, sweep_id: str) -> int:
     path = run.run_dir / "attempts.json"
     return sum(a["sweep"] == sweep_id for a in json.loads(path.read_text())) if path.exists() else 0
-
-
-# --- Ray ---------------------------------------------------------------------------------------
-@contextlib.contextmanager
-def _environ(values: dict):
-    saved = {k: os.environ.get(k) for k in values}
-    os.environ.update(values)
-    try:
-        yield
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                del os.environ[k]
-            else:
-                os.environ[k] = v
-
-
-@contextlib.contextmanager
-def ray_session(address: str | None = None, *, num_cpus: int | None = None, object_store_mb: int = 100):
-    """Ray for a sweep: with ``address=None`` a new local Ray on this machine, bound to 127.0.0.1;
-    otherwise the running cluster at ``address`` (``auto`` on one of its nodes). Shut down on exit,
-    unless Ray was already initialised, which leaves it to its owner."""
-    if ray.is_initialized():
-        yield
-        return
-    # The runs import the recipe modules from this folder, on whichever node they land.
-    worker_env = {"PYTHONPATH": os.pathsep.join(filter(None, [RECIPES_DIR, os.environ.get("PYTHONPATH")]))}
-    overlay, loopback_only = {"RAY_USAGE_STATS_ENABLED": "0"}, contextlib.nullcontext()
-    if address is None:
-        # Ray's processes inherit the overlay when ray.init starts them. Without the cluster flag
-        # (read by Ray on import, so patched here too: torchrl imports Ray first) Ray swaps
-        # 127.0.0.1 for the machine's address and its servers listen on every interface. The
-        # proxy: Ray's dashboard process, started even with include_dashboard=False, asks the cloud
-        # metadata endpoints (169.254.169.254, metadata.google.internal) which cloud it is on, usage
-        # stats or not; pointed at a closed loopback port, nothing leaves the machine. The runs get
-        # the machine's own proxy settings back through the runtime_env.
-        overlay |= {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "no_proxy": "", "NO_PROXY": ""}
-        overlay |= {k: _CLOSED_PORT for k in _PROXY_VARS}
-        worker_env |= {k: os.environ.get(k, "") for k in (*_PROXY_VARS, "no_proxy", "NO_PROXY")}
-        loopback_only = mock.patch.object(ray_constants, "ENABLE_RAY_CLUSTER", False)
-    quiet = dict(configure_logging=True, logging_level=logging.WARNING, log_to_driver=True)
-    with _environ(overlay), loopback_only:
-        if address is None:
-            ray.init(address="local", num_cpus=num_cpus or os.cpu_count(), include_dashboard=False,
-                     _node_ip_address=LOOPBACK, object_store_memory=object_store_mb * 2**20,
-                     runtime_env={"env_vars": worker_env}, **quiet)
-            if ray.util.get_node_ip_address() != LOOPBACK:
-                ray.shutdown()
-                raise RuntimeError(f"the local Ray took {ray.util.get_node_ip_address()} as its address, not 127.0.0.1")
-        else:
-            ray.init(address=address, runtime_env={"env_vars": worker_env}, **quiet)
-    try:
-        yield
-    finally:
-        ray.shutdown()
 
 
 def _error_text(err: Exception) -> str:
