@@ -22,7 +22,6 @@ setting included. The last line is one JSON object.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import sys
@@ -34,7 +33,8 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from recipe_cartpole import RECIPES, run  # noqa: E402
+from recipe_cartpole import run  # noqa: E402  (it puts recipes/ on the path)
+import utils_cady_mbrl as U  # noqa: E402
 
 MODELS = ("cady", "pets")
 #: mbrl-lib's PETS tutorial on cartpole (REFERENCE section 4): returns of planner trials 1..10.
@@ -54,23 +54,13 @@ def run_model(model: str, seed: int, trials: int, overrides: list[str], out: str
     return {"model": model, **result}
 
 
-def compose(overrides: list[str]):
-    from hydra import compose as hydra_compose, initialize_config_dir
-
-    with initialize_config_dir(config_dir=str(RECIPES / "config"), version_base=None):
-        return hydra_compose(config_name="cartpole", overrides=overrides)
-
-
 def planner_ms(overrides: list[str], calls: int = 3) -> float:
     """Milliseconds of one warm-started planner call from a reset state, timed alone.
 
     CPU: process time of this one-thread process, so other jobs on the machine do not count.
     The model is freshly built: planning cost does not depend on the weights.
     """
-    sys.path.insert(0, str(RECIPES))
-    import utils_cady_mbrl as U
-
-    cfg = compose(["progress=false", *overrides])
+    cfg = U.compose_recipe("cartpole", ["progress=false", *overrides])
     torch.set_num_threads(cfg.threads)
     task = U.resolve_task(cfg)
     _, model = U.make_world_models(cfg, task)
@@ -108,24 +98,14 @@ def summarise(runs: list[dict], trials: int) -> dict:
 
 
 def write_csv(runs: list[dict], path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["model", "seed", "trial", "return", "plan_ms", "wall_s"])
-        for r in runs:
-            for row in r["rows"]:
-                plan_ms = row["time/plan_ms_per_action"]
-                writer.writerow([r["model"], r["seed"], row["trial"], f"{row['train/return']:.2f}",
-                                 "" if math.isnan(plan_ms) else f"{plan_ms:.2f}", f"{row['time/wall_s']:.2f}"])
+    rows = [{"model": r["model"], "seed": r["seed"], "trial": row["trial"], "return": f"{row['train/return']:.2f}",
+             "plan_ms": "" if math.isnan(ms := row["time/plan_ms_per_action"]) else f"{ms:.2f}",
+             "wall_s": f"{row['time/wall_s']:.2f}"} for r in runs for row in r["rows"]]
+    U.write_table(rows, path.with_suffix(""), formats=["csv"])
 
 
 def plot(summary: dict, labels: dict, path: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4.2))
+    fig, ax = U.pyplot().subplots(figsize=(7, 4.2))
     for model, color in zip(MODELS, ("tab:blue", "tab:orange")):
         s = summary[model]
         x = np.arange(s["mean"].size)
@@ -143,10 +123,7 @@ def plot(summary: dict, labels: dict, path: Path, title: str) -> None:
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower right")
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    U.save_figure(fig, path, dpi=130)
 
 
 def learning_curves(seeds: int = 3, trials: int = 10, out: str = "runs/learning_curves", *,
@@ -170,8 +147,8 @@ def learning_curves(seeds: int = 3, trials: int = 10, out: str = "runs/learning_
     summary = summarise(runs, trials)
     cpu_ms = {m: planner_ms([*overrides, *model_overrides(m, pets, cady_overrides)]) for m in MODELS}
     cpu_ms["pets_full"] = planner_ms([*overrides, *model_overrides("pets", PETS_FULL)])
-    pets_cfg = compose([*overrides, *model_overrides("pets", pets)])
-    cady_cfg = compose(overrides)
+    pets_cfg = U.compose_recipe("cartpole", [*overrides, *model_overrides("pets", pets)])
+    cady_cfg = U.compose_recipe("cartpole", overrides)
     pets_settings = {**{k: pets_cfg.planner[k] for k in ("population", "particles", "horizon", "iterations")},
                      "propagation": pets_cfg.model.propagation, "ensemble": "5 x 3 x 200",
                      "mbrl_lib_tutorial": PETS_FULL}

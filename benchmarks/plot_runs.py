@@ -12,7 +12,11 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import sys
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
+import utils_cady_mbrl as U  # noqa: E402
 
 
 def main() -> None:
@@ -36,32 +40,29 @@ def main() -> None:
         print(f"mean return of trials {lo}-{hi}: {({k: round(v, 1) for k, v in window.items()})}, "
               f"median over runs {statistics.median(window.values()):.1f}")
     trial_s = {run.name: [round(x["time/trial_s"], 1) for x in r[:trials]] for run, r in rows.items()}
-    plan_ms = {run.name: statistics.median(x["time/plan_ms_per_action"] for x in r[1:trials]) for run, r in rows.items()}
+    plan_ms = {run.name: statistics.median(x["time/plan_ms_per_action"] for x in r[1:trials])
+               for run, r in rows.items()}
     for run in rows:
-        print(f"{run.name}: {sum(trial_s[run.name]):.0f} s over the trials, median planning {plan_ms[run.name]:.0f} ms per action")
+        print(f"{run.name}: {sum(trial_s[run.name]):.0f} s over the trials, "
+              f"median planning {plan_ms[run.name]:.0f} ms per action")
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 3.6))
+    fig, ax = U.pyplot().subplots(figsize=(6, 3.6))
     xs = range(trials)
     for run in rows:
         ax.plot(xs, returns[run], color="tab:blue", alpha=0.25, lw=1)
-    ax.fill_between(xs, [min(v[t] for v in returns.values()) for t in xs], [max(v[t] for v in returns.values()) for t in xs],
-                    color="tab:blue", alpha=0.15, label="min-max over runs")
+    ax.fill_between(xs, [min(v[t] for v in returns.values()) for t in xs],
+                    [max(v[t] for v in returns.values()) for t in xs], color="tab:blue", alpha=0.15,
+                    label="min-max over runs")
     ax.plot(xs, median, color="tab:blue", marker="o", label=f"median of {len(rows)} runs")
     ax.set_xlabel("trial (0 = random actions)")
     ax.set_ylabel("episode return")
     ax.set_title(args.title)
     ax.grid(alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.out, dpi=120)
+    U.save_figure(fig, args.out)
     print(f"figure: {args.out}")
-    print(json.dumps({"returns_median_by_trial": median, "window_mean": window, "trial_s": trial_s, "plan_ms_median": plan_ms}))
+    print(json.dumps({"returns_median_by_trial": median, "window_mean": window, "trial_s": trial_s,
+                      "plan_ms_median": plan_ms}))
 
 
 if __name__ == "__main__":

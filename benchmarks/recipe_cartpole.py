@@ -17,19 +17,14 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
+sys.path.insert(0, str(RECIPES))
+import cady_mbrl  # noqa: E402
+import utils_cady_mbrl as U  # noqa: E402
 
 
 def run(seed: int, trials: int, overrides: list[str], out: str) -> dict:
-    sys.path.insert(0, str(RECIPES))
-    from hydra import compose, initialize_config_dir
-
-    import cady_mbrl
-
-    with initialize_config_dir(config_dir=str(RECIPES / "config"), version_base=None):
-        cfg = compose(config_name="cartpole", overrides=[
-            f"seed={seed}", f"trials={trials}", "logger.backend=none", "progress=false",
-            f"run_dir={out}/seed{seed}", *overrides,
-        ])
+    cfg = U.compose_recipe("cartpole", [f"seed={seed}", f"trials={trials}", "logger.backend=none", "progress=false",
+                                        f"run_dir={out}/seed{seed}", *overrides])
     rows = cady_mbrl.train(cfg)["rows"]
     return {"seed": seed, "rows": rows}
 

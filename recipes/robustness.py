@@ -137,9 +137,8 @@ def perturbation_report(rows: list[dict], cfg: DictConfig) -> dict:
         R.write_report(ablation, list(ablation[0]), report / stem.replace("perturbation", "fixed_graph"),
                        "(b) Fixed most likely graph vs the distribution",
                        "Relative change of the mean return, same seeds and perturbations.")
-    plt = R.pyplot()
     tasks = list(dict.fromkeys(r["task"] for r in rows))
-    fig, axes = plt.subplots(1, len(tasks), figsize=(6 * len(tasks), 3.6), squeeze=False)
+    fig, axes = U.pyplot().subplots(1, len(tasks), figsize=(6 * len(tasks), 3.6), squeeze=False)
     for ax, task_name in zip(axes[0], tasks):
         conds = [s["condition"] for s in summary if s["task"] == task_name and s["model"] == models[0] and s["condition"] != "nominal"]
         series = {m: [100 * stats_pd(summary, task_name, m, c) for c in conds] for m in models}
@@ -147,9 +146,7 @@ def perturbation_report(rows: list[dict], cfg: DictConfig) -> dict:
         R.grouped_bars(ax, [labels.get(c, c.replace("_", " ")) for c in conds], series)
         ax.set_ylabel("PD of the return [%]")
         ax.set_title(f"{task_name}: degradation vs nominal")
-    fig.tight_layout()
-    fig.savefig(report / f"{stem}.png", dpi=120)
-    plt.close(fig)
+    U.save_figure(fig, report / f"{stem}.png")
     return {"rows": summary, "table": table, "ablation": ablation}
 
 
@@ -205,9 +202,8 @@ def intervention_report(rows: list[dict], cfg: DictConfig) -> dict:
             f"after: [{k1}, {total}) before fine-tuning; finetuned: [{k1}, {total}) after fine-tuning on [{k0}, {k1}). "
             f"Mean over {c.seeds} seeds.")
     R.write_report(summary, list(summary[0]), Path(cfg.report_dir) / "intervention", "(c) Control-gain interventions", note)
-    plt = R.pyplot()
     schedules = list(dict.fromkeys(r["gains"] for r in rows))
-    fig, axes = plt.subplots(1, len(schedules), figsize=(3.4 * len(schedules), 3.4), squeeze=False, sharey=True)
+    fig, axes = U.pyplot().subplots(1, len(schedules), figsize=(3.4 * len(schedules), 3.4), squeeze=False, sharey=True)
     for ax, gains in zip(axes[0], schedules):
         series = {k.removeprefix("mse_"): [next(s[k] for s in summary if (s["gains (v x omega)"], s["model"]) == (gains, m))
                                            for m in c.models] for k in metrics}
@@ -215,9 +211,7 @@ def intervention_report(rows: list[dict], cfg: DictConfig) -> dict:
         ax.set_yscale("log")
         ax.set_title(f"gains v x omega = {gains}", fontsize=9)
     axes[0][0].set_ylabel("one-step MSE")
-    fig.tight_layout()
-    fig.savefig(Path(cfg.report_dir) / "intervention.png", dpi=120)
-    plt.close(fig)
+    U.save_figure(fig, Path(cfg.report_dir) / "intervention.png")
     return {"rows": summary}
 
 
@@ -267,7 +261,7 @@ def navigation_report(rows: list[dict], cfg: DictConfig) -> dict:
             f"{envs.diff_drive.DIFF_DRIVE_DT} s), Gaussian observation noise of the given variance on x, y, theta; "
             f"{n.reps} episodes per cell. Time is averaged over successful episodes only.")
     R.write_report(summary, list(summary[0]), Path(cfg.report_dir) / "navigation", "(d) Navigation under observation noise", note)
-    plt = R.pyplot()
+    plt = U.pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
     x = [max(v, 1e-3) for v in n.noise_variances]  # variance 0 drawn at 1e-3 on the log axis
     for m in n.models:
@@ -279,9 +273,7 @@ def navigation_report(rows: list[dict], cfg: DictConfig) -> dict:
             ax.set_ylabel(key)
             ax.grid(alpha=0.3)
     axes[0].legend()
-    fig.tight_layout()
-    fig.savefig(Path(cfg.report_dir) / "navigation.png", dpi=120)
-    plt.close(fig)
+    U.save_figure(fig, Path(cfg.report_dir) / "navigation.png")
     # the true paths of the first episode of every cell
     fig, axes = plt.subplots(len(n.models), len(n.noise_variances), figsize=(2.2 * len(n.noise_variances), 2.3 * len(n.models)),
                              squeeze=False)
@@ -295,9 +287,7 @@ def navigation_report(rows: list[dict], cfg: DictConfig) -> dict:
                 ax.plot(path[:, 0], path[:, 1], lw=0.8, color="tab:green" if r["success"] else "tab:red")
             ax.set_title(f"{m}, var {variance}", fontsize=8)
             ax.set_aspect("equal", adjustable="datalim")
-    fig.tight_layout()
-    fig.savefig(Path(cfg.report_dir) / "navigation_paths.png", dpi=110)
-    plt.close(fig)
+    U.save_figure(fig, Path(cfg.report_dir) / "navigation_paths.png", dpi=110)
     return {"rows": summary}
 
 

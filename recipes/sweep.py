@@ -28,15 +28,11 @@ from pathlib import Path
 import hydra
 import numpy as np
 import ray
-from hydra import compose, initialize_config_dir
-from hydra.core.global_hydra import GlobalHydra
 from omegaconf import DictConfig, OmegaConf
 
 import cady_mbrl
 import utils_cady_mbrl as U
 from ray_loopback import ray_session
-
-RECIPES_DIR = str(Path(__file__).resolve().parent)
 
 
 # --- the grid ----------------------------------------------------------------------------------
@@ -80,13 +76,6 @@ def slug(overrides: list[str]) -> str:
     return re.sub(r"[^\w.\-]", "-", "_".join(o.replace("=", "-") for o in overrides)) or "default"
 
 
-def compose_recipe(name: str, overrides: list[str]) -> DictConfig:
-    if GlobalHydra.instance().is_initialized():  # inside this script's Hydra main: the same config folder
-        return compose(config_name=name, overrides=overrides)
-    with initialize_config_dir(config_dir=str(Path(RECIPES_DIR) / "config"), version_base=None):
-        return compose(config_name=name, overrides=overrides)
-
-
 def plan_runs(cfg: DictConfig) -> list[Run]:
     """Every run of the sweep: ``overrides``, then one grid point, then ``seed=<k>``, on ``recipe``.
     Progress bars are off: those of parallel runs would interleave in the driver's output."""
@@ -94,7 +83,7 @@ def plan_runs(cfg: DictConfig) -> list[Run]:
     runs = []
     for point in grid_points(OmegaConf.to_container(cfg.grid, resolve=True)):
         for seed in cfg.seeds:
-            recipe = compose_recipe(cfg.recipe, ["progress=false", *cfg.overrides, *point, f"seed={seed}"])
+            recipe = U.compose_recipe(cfg.recipe, ["progress=false", *cfg.overrides, *point, f"seed={seed}"])
             recipe.run_dir = str(sweep_dir / slug(point) / f"seed{seed}")
             runs.append(Run(slug(point), int(seed), OmegaConf.to_container(recipe, resolve=True)))
     if len({r.name for r in runs}) < len(runs):
@@ -228,13 +217,9 @@ def _spread(values: list[float]) -> dict:
 
 
 def plot_returns(curves: dict, path: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
     import matplotlib.ticker
 
-    fig, ax = plt.subplots(figsize=(5.5, 3.5))
+    fig, ax = U.pyplot().subplots(figsize=(5.5, 3.5))
     for config, by_trial in sorted(curves.items()):
         trials = sorted(by_trial)
         stats = [_spread(by_trial[t]) for t in trials]
@@ -248,9 +233,7 @@ def plot_returns(curves: dict, path: Path, title: str) -> None:
     ax.grid(alpha=0.3)
     if curves:
         ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    U.save_figure(fig, path)
 
 
 @hydra.main(config_path="config", config_name="sweep", version_base=None)

@@ -1,10 +1,14 @@
-"""Builders for the CADY model-based RL recipe: envs, models, planner, logger, checkpoints."""
+"""Builders for the CADY model-based RL recipe (envs, models, planner, logger, checkpoints), and the
+config, table and figure helpers that every recipe and benchmark shares."""
 from __future__ import annotations
 
+import csv
+import io
 import json
 import os
 import random
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 import torch
@@ -169,31 +173,64 @@ def seed_everything(seed: int) -> None:
     random.seed(seed)
 
 
+# --- configs, tables and figures: shared by the recipes and the benchmarks ------------------------
+CONFIG_DIR = Path(__file__).resolve().parent / "config"
+
+
+def compose_recipe(config_name: str, overrides: Sequence[str] = ()):
+    """The recipe config ``config/<config_name>.yaml`` with Hydra ``overrides``, inside a Hydra app
+    (whose config folder is this one: the recipes' scripts) or outside one."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    if GlobalHydra.instance().is_initialized():
+        return compose(config_name=config_name, overrides=list(overrides))
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base=None):
+        return compose(config_name=config_name, overrides=list(overrides))
+
+
+def write_table(rows: list[dict], stem: Path, formats: Sequence[str] = ("csv", "json")) -> None:
+    """``rows`` as ``<stem>.csv`` (a column per key, in first-seen order) and ``<stem>.json``, each
+    written atomically; the folder is created."""
+    stem = Path(stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    if "csv" in formats:
+        buffer = io.StringIO()
+        writer = csv.DictWriter(buffer, fieldnames=list(dict.fromkeys(k for row in rows for k in row)))
+        writer.writeheader()
+        writer.writerows(rows)
+        atomic_write_text(buffer.getvalue(), stem.parent / f"{stem.name}.csv")
+    if "json" in formats:
+        atomic_write_text(json.dumps(rows, indent=1), stem.parent / f"{stem.name}.json")
+
+
 def write_metrics(rows: list[dict], run_dir: Path) -> None:
-    import csv
-    import io
-
-    keys = list(dict.fromkeys(k for row in rows for k in row))
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=keys)
-    writer.writeheader()
-    writer.writerows(rows)
-    atomic_write_text(buffer.getvalue(), run_dir / "metrics.csv")
-    atomic_write_text(json.dumps(rows, indent=1), run_dir / "metrics.json")
+    write_table(rows, run_dir / "metrics")
 
 
-def plot_learning_curve(rows: list[dict], path: Path, title: str) -> None:
+def pyplot():
+    """matplotlib's pyplot on the Agg backend (figures to files, no display)."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5, 3.2))
+    return plt
+
+
+def save_figure(fig, path: Path, dpi: int = 120) -> None:
+    """``fig`` laid out tightly, written to ``path`` (the folder is created) and closed."""
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    pyplot().close(fig)
+
+
+def plot_learning_curve(rows: list[dict], path: Path, title: str) -> None:
+    fig, ax = pyplot().subplots(figsize=(5, 3.2))
     ax.plot([r["trial"] for r in rows], [r["train/return"] for r in rows], marker="o")
     ax.set_xlabel("trial (0 = random actions)")
     ax.set_ylabel("episode return")
     ax.set_title(title)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)

@@ -8,8 +8,6 @@ stopped and a finished cell is never run twice.
 from __future__ import annotations
 
 import copy
-import csv
-import io
 import json
 import math
 import re
@@ -27,9 +25,6 @@ import utils_cady_mbrl as U
 import torchrl_cady.envs as envs
 from torchrl_cady import CADYWorldModel, CausalStructure, PETSWorldModel, fit_cady, fit_world_model
 from torchrl_cady.envs.diff_drive import wrap_angle
-
-RECIPE_CONFIG_DIR = Path(__file__).resolve().parent / "config"
-
 
 def pick_device(name: str) -> torch.device:
     """``"auto"``: the GPU when there is one, else the CPU."""
@@ -60,22 +55,11 @@ class CellStore:
 
 
 # --- models of the model-based RL recipe -------------------------------------------------------
-def compose_recipe(config_name: str, overrides: Sequence[str]) -> DictConfig:
-    """The config of ``recipes/cady_mbrl.py`` for ``overrides``, inside or outside a Hydra app."""
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-
-    if GlobalHydra.instance().is_initialized():
-        return compose(config_name=config_name, overrides=list(overrides))
-    with initialize_config_dir(config_dir=str(RECIPE_CONFIG_DIR), version_base=None):
-        return compose(config_name=config_name, overrides=list(overrides))
-
-
 def train_with_recipe(task_name: str, overrides: Sequence[str], run_dir: Path, device: torch.device) -> Path:
     """Train with ``cady_mbrl.train`` into ``run_dir`` unless a finished run is there (a cut one resumes)."""
     import cady_mbrl
 
-    cfg = compose_recipe(task_name, [*overrides, f"run_dir={run_dir}", "resume=true", "logger.backend=csv",
+    cfg = U.compose_recipe(task_name, [*overrides, f"run_dir={run_dir}", "resume=true", "logger.backend=csv",
                                      "progress=false", f"device={device.type}"])
     metrics = run_dir / "metrics.json"
     if not (metrics.exists() and json.loads(metrics.read_text())[-1]["trial"] >= cfg.trials):
@@ -324,13 +308,7 @@ def std(values) -> float:
 
 def write_report(rows: list[dict], columns: Sequence[str], stem: Path, title: str, note: str = "") -> str:
     """``stem.csv`` (every column of ``rows``) and ``stem.md`` (``columns``); returns the markdown."""
-    stem.parent.mkdir(parents=True, exist_ok=True)
-    keys = list(dict.fromkeys(k for row in rows for k in row))
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=keys)
-    writer.writeheader()
-    writer.writerows(rows)
-    U.atomic_write_text(buffer.getvalue(), stem.with_suffix(".csv"))
+    U.write_table(rows, stem, formats=["csv"])
 
     def fmt(v):
         if isinstance(v, float):
@@ -344,15 +322,6 @@ def write_report(rows: list[dict], columns: Sequence[str], stem: Path, title: st
     text = "\n".join(lines) + "\n"
     U.atomic_write_text(text, stem.with_suffix(".md"))
     return text
-
-
-def pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def grouped_bars(ax, groups: Sequence[str], series: dict[str, Sequence[float]], errors: dict | None = None) -> None:
