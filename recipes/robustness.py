@@ -168,9 +168,9 @@ def intervention_cells(cfg: DictConfig, device: torch.device) -> list[dict]:
 
         def cell():
             if (gains, s) not in episodes:
-                mission = R.random_mission(seed, max_steps=total, **d.mission)
-                env = R.with_transforms(R.diff_drive_env(mission), envs.ControlGain(list(gains), start_step=k0))
-                episodes[gains, s] = R.drive(env, R.PurePursuit(**d.controller, seed=seed), total, seed)
+                mission = envs.random_mission(seed, max_steps=total, **d.mission)
+                env = R.with_transforms(envs.make_mission_env(mission), envs.ControlGain(list(gains), start_step=k0))
+                episodes[gains, s] = R.run_episode(env, envs.PurePursuit(**d.controller, seed=seed), total, seed)
             ep = episodes[gains, s]
             if ep.numel() != total:
                 raise RuntimeError(f"the intervention episode ended after {ep.numel()} of {total} steps: add waypoints")
@@ -218,21 +218,25 @@ def intervention_report(rows: list[dict], cfg: DictConfig) -> dict:
 # --- (d): navigation under observation noise ---------------------------------------------------
 def navigation_cells(cfg: DictConfig, device: torch.device) -> list[dict]:
     n = cfg.navigation
-    models = R.diff_drive_models(cfg, n.models, device)
-    mission = envs.MISSIONS[n.mission]
-    max_steps = n.max_steps or mission.max_steps
+    # The observation carries the active waypoint, which the models pass through; noise is on x, y, theta only.
+    task = envs.diff_drive_mission_task(n.mission)
+    fitted = R.diff_drive_models(cfg, [m for m in n.models if m != "truth"], device)
+    models = {"truth": envs.DiffDriveKinematics(observe_target=True),
+              **{kind: task.wrap_model(model).to(device) for kind, model in fitted.items()}}
+    max_steps = n.max_steps or envs.MISSIONS[n.mission].max_steps
     store, rows = R.CellStore(Path(cfg.out_dir) / "navigation" / "cells"), []
     cells = [(v, r, m) for v in n.noise_variances for r in range(n.reps) for m in n.models]
     for variance, rep, kind in tqdm(cells, desc="navigation episodes", disable=not cfg.progress):
         seed = cfg.seed * 1000 + 700 + rep
 
         def episode():
-            objective = envs.DiffDriveObjective(mission)
-            env = R.diff_drive_env(n.mission)
-            planner = MPPIPlanner(models[kind], objective, objective.termination, env.action_spec, **n.planner)
-            noisy = R.with_transforms(env, envs.ObservationNoise(variance=variance, seed=seed), planner.make_tensordict_primer())
+            env = task.make_env()
+            planner = MPPIPlanner(models[kind], task.reward_fn, task.termination_fn, env.action_spec, **n.planner)
+            noise = [variance if name in task.state_names else 0.0 for name in task.all_observation_names]
+            noisy = R.with_transforms(env, envs.ObservationNoise(variance=noise, seed=seed),
+                                      planner.make_tensordict_primer())
             t0 = time.perf_counter()
-            rollout = R.run_episode(noisy, R.SyncedPlanner(planner, objective), max_steps, seed)
+            rollout = R.run_episode(noisy, planner, max_steps, seed)
             success = bool(rollout["next", "success"][-1])
             return {"success": success, "steps": rollout.numel(),
                     "time_s": rollout.numel() * envs.diff_drive.DIFF_DRIVE_DT if success else float("nan"),

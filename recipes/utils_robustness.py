@@ -1,5 +1,6 @@
 """Pieces of the robustness experiments (``recipes/robustness.py``): cells on disk, trained models,
-episodes on perturbed envs, the wheeled robot's data and models, and the reports.
+episodes on perturbed envs, the wheeled robot's data and models (its env, missions, controller
+and kinematics are the library's, in ``torchrl_cady.envs.diff_drive``), and the reports.
 
 Every experiment is a grid of *cells* (one episode, or one fine-tuning run). Each cell's result is
 one JSON file written atomically (temporary file, then rename), so a killed run resumes where it
@@ -17,14 +18,13 @@ from typing import Callable, Sequence
 import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 from torch import nn
-from torchrl.envs import Compose, GymEnv, TransformedEnv
+from torchrl.envs import Compose, TransformedEnv
 
 import utils_cady_mbrl as U
 import torchrl_cady.envs as envs
 from torchrl_cady import CADYWorldModel, CausalStructure, PETSWorldModel, fit_cady, fit_world_model
-from torchrl_cady.envs.diff_drive import wrap_angle
+
 
 def pick_device(name: str) -> torch.device:
     """``"auto"``: the GPU when there is one, else the CPU."""
@@ -113,81 +113,13 @@ def with_transforms(env, *transforms):
 DIFF_DRIVE_NAMES = dict(state_names=envs.DIFF_DRIVE_STATE_NAMES, action_names=envs.DIFF_DRIVE_ACTION_NAMES)
 
 
-def random_mission(seed: int, *, waypoints: int, arena: float, min_gap: float, reach_radius: float,
-                   max_steps: int) -> envs.Mission:
-    """Waypoints uniform in ``[-arena, arena]^2``, each at least ``min_gap`` from the previous one;
-    the start at the origin with a uniform heading (so the data covers every heading)."""
-    g = torch.Generator().manual_seed(seed)
-    points, last = [], torch.zeros(2)
-    while len(points) < waypoints:
-        p = (torch.rand(2, generator=g) * 2 - 1) * arena
-        if float((p - last).norm()) >= min_gap:
-            points.append(tuple(p.tolist()))
-            last = p
-    heading = float((torch.rand((), generator=g) * 2 - 1) * math.pi)
-    return envs.Mission(points, start=(0.0, 0.0, heading), reach_radius=reach_radius, max_steps=max_steps,
-                        name=f"random{seed}")
-
-
-def diff_drive_env(mission: envs.Mission | str):
-    """The torchrl env of a mission, with ``waypoint_index``, ``target``, ``success`` and
-    ``distance_travelled`` from the info dict in every tensordict."""
-    if isinstance(mission, str):
-        env = GymEnv(envs.DIFF_DRIVE_ENV_ID, mission=mission)
-    else:
-        env = GymEnv(envs.DIFF_DRIVE_ENV_ID, waypoints=mission.waypoints, start=mission.start,
-                     reach_radius=mission.reach_radius, max_steps=mission.max_steps)
-    env.auto_register_info_dict()
-    return env
-
-
-class PurePursuit:
-    """Steers at the env's active waypoint (``target`` in the tensordict) with exploration noise.
-
-    ``v = speed * max(cos e, 0)``, ``omega = turn_gain * e`` for the heading error ``e``, plus
-    Gaussian noise of std ``noise`` on each; with probability ``random_prob`` a uniform random
-    action instead. Clipped to the robot's bounds.
-
-    The env's heading is continuous (never wrapped), and turning the short way to each waypoint
-    would let it drift without bound (to +-12 rad over 4,000 steps): a model would then have to
-    learn ``cos theta`` over many periods. So the desired heading is taken within ``pi`` of a
-    centre ``c`` drawn uniformly in ``[-pi, pi)`` per controller, ``e = c + wrap(bearing - c) -
-    theta``: the robot sometimes turns the long way round, and its heading stays in ``[c - pi,
-    c + pi]``, so data from several seeds covers ``[-2 pi, 2 pi]``.
-    """
-
-    def __init__(self, *, speed: float, turn_gain: float, noise: Sequence[float], random_prob: float, seed: int) -> None:
-        self.speed, self.turn_gain, self.random_prob = float(speed), float(turn_gain), float(random_prob)
-        self.noise = torch.as_tensor(list(noise), dtype=torch.float32)
-        self.high = torch.tensor([envs.diff_drive.V_MAX, envs.diff_drive.OMEGA_MAX])
-        self.generator = torch.Generator().manual_seed(seed)
-        self.centre = float((torch.rand((), generator=self.generator) * 2 - 1) * math.pi)
-
-    def __call__(self, td: TensorDictBase) -> TensorDictBase:
-        obs, target = td["observation"], td["target"]
-        bearing = torch.atan2(target[1] - obs[1], target[0] - obs[0])
-        error = self.centre + wrap_angle(bearing - self.centre) - obs[2]
-        action = torch.stack([self.speed * error.cos().clamp_min(0.0), self.turn_gain * error])
-        action = action + self.noise * torch.randn(2, generator=self.generator)
-        if float(torch.rand((), generator=self.generator)) < self.random_prob:
-            action = (torch.rand(2, generator=self.generator) * 2 - 1) * self.high
-        return td.set("action", torch.maximum(torch.minimum(action, self.high), -self.high))
-
-
-def drive(env, controller: PurePursuit, steps: int, seed: int) -> TensorDictBase:
-    """``steps`` transitions of ``controller`` on ``env`` (fewer if the mission ends first)."""
-    env.set_seed(seed)
-    with torch.no_grad():
-        return env.rollout(steps, controller, break_when_any_done=True)
-
-
 def nominal_data(cfg: DictConfig, seeds: Sequence[int]) -> TensorDictBase:
     """Nominal pure-pursuit transitions, one random mission per seed."""
     d = cfg.diff_drive
     pieces = []
     for seed in seeds:
-        mission = random_mission(seed, max_steps=d.episode_steps, **d.mission)
-        pieces.append(drive(diff_drive_env(mission), PurePursuit(**d.controller, seed=seed), d.episode_steps, seed))
+        env = envs.make_mission_env(envs.random_mission(seed, max_steps=d.episode_steps, **d.mission))
+        pieces.append(run_episode(env, envs.PurePursuit(**d.controller, seed=seed), d.episode_steps, seed))
     return torch.cat(pieces)
 
 
@@ -220,8 +152,7 @@ def fit_diff_drive_model(kind: str, data: TensorDictBase, cfg: DictConfig, seed:
 
 
 def diff_drive_models(cfg: DictConfig, kinds: Sequence[str], device: torch.device) -> dict[str, nn.Module]:
-    """The models fitted on nominal data, cached in ``diff_drive.models_dir`` (fitted once);
-    ``truth`` is the env's own kinematics, a perfect model for reference."""
+    """The models fitted on nominal data, cached in ``diff_drive.models_dir`` (fitted once)."""
     root = Path(cfg.diff_drive.models_dir)
     root.mkdir(parents=True, exist_ok=True)
     data_path = root / "nominal_data.pt"
@@ -232,9 +163,6 @@ def diff_drive_models(cfg: DictConfig, kinds: Sequence[str], device: torch.devic
         U.atomic_save(data, data_path)
     models = {}
     for kind in kinds:
-        if kind == "truth":
-            models[kind] = DiffDriveKinematics()
-            continue
         path = root / f"{kind}.pt"
         model = make_diff_drive_model(kind)
         if path.exists():
@@ -264,32 +192,6 @@ def finetuned(model: nn.Module, data: TensorDictBase, settings: DictConfig, seed
     fit_world_model(model, data.to(next(model.parameters()).device), tol=0.0, fit_normalizers=False,
                     generator=torch.Generator().manual_seed(seed), progress=False, **settings)
     return model.eval()
-
-
-class SyncedPlanner(TensorDictModuleBase):
-    """A planner whose :class:`~torchrl_cady.envs.DiffDriveObjective` follows the env's active
-    waypoint: before every call, ``objective.set_index`` reads ``waypoint_index`` (the real env's
-    info, true even under observation noise) from the tensordict."""
-
-    def __init__(self, planner, objective: envs.DiffDriveObjective, index_key: str = "waypoint_index") -> None:
-        super().__init__()
-        self.planner, self.objective, self.index_key = planner, objective, index_key
-        self.in_keys = [*planner.in_keys, index_key]
-        self.out_keys = list(planner.out_keys)
-
-    def forward(self, td: TensorDictBase) -> TensorDictBase:
-        self.objective.set_index(td.get(self.index_key))
-        return self.planner(td)
-
-
-class DiffDriveKinematics(nn.Module):
-    """The env's own kinematics behind the world-model ``predict`` interface (a perfect model)."""
-
-    state_dim, action_dim = 3, 2
-
-    def predict(self, obs, action, mask=None, *, generator=None):
-        next_obs = envs.diff_drive_dynamics(obs, action)
-        return next_obs, next_obs, torch.zeros_like(next_obs)
 
 
 # --- reports -----------------------------------------------------------------------------------

@@ -1,4 +1,5 @@
-"""Contract and exact-answer tests for the differential-drive env, its missions and objective."""
+"""Contract and exact-answer tests for the differential-drive env, its missions, objective, controller
+and kinematics model."""
 import math
 
 import gymnasium
@@ -7,24 +8,34 @@ import pytest
 import torch
 from gymnasium.utils.env_checker import check_env
 
+from torchrl_cady.envs import ControlGain
 from torchrl_cady.envs.diff_drive import (
     DIFF_DRIVE_ACTION_NAMES,
     DIFF_DRIVE_ENV_ID,
     DIFF_DRIVE_STATE_NAMES,
+    DIFF_DRIVE_TARGET_NAMES,
     DIFF_DRIVE_TASK,
     MISSIONS,
     OMEGA_MAX,
     DiffDriveEnv,
+    DiffDriveKinematics,
     DiffDriveObjective,
     Mission,
+    PurePursuit,
     diff_drive_dynamics,
+    diff_drive_mission_task,
     diff_drive_reward,
+    diff_drive_target_reward,
+    diff_drive_target_termination,
     diff_drive_true_graph,
+    make_mission_env,
     plot_mission,
+    random_mission,
     register_diff_drive,
     terrain_speed_factor,
     wrap_angle,
 )
+from torchrl_cady.world_models import PartialStateModel
 
 register_diff_drive()
 
@@ -36,6 +47,16 @@ def _pure_pursuit(obs, target):
     omega = float(np.clip(2.0 * alpha, -OMEGA_MAX, OMEGA_MAX))
     v = min(math.hypot(dx, dy), 1.0) * max(math.cos(alpha), 0.0)
     return np.array([v, omega], np.float32)
+
+
+def _recorded(actions):
+    """:func:`_pure_pursuit`, appending every action to ``actions``."""
+    return lambda obs, target: actions.append(_pure_pursuit(obs, target)) or actions[-1]
+
+
+def _transitions(states, actions):
+    """``(obs, next_obs, actions)`` tensors of an episode's states ``[T + 1, n]`` and actions."""
+    return torch.as_tensor(states[:-1]), torch.as_tensor(states[1:]), torch.as_tensor(np.stack(actions))
 
 
 def _run(env, policy, seed=0):
@@ -92,7 +113,8 @@ def test_registration_spaces_and_names():
 def test_one_step_matches_hand_derivation():
     x, y, theta, v, omega, dt = 1.0, -2.0, 0.3, 0.6, 0.5, 0.1
     expected = [x + dt * v * math.cos(theta), y + dt * v * math.sin(theta), theta + dt * omega]
-    out = diff_drive_dynamics(torch.tensor([x, y, theta], dtype=torch.float64), torch.tensor([v, omega], dtype=torch.float64))
+    out = diff_drive_dynamics(torch.tensor([x, y, theta], dtype=torch.float64),
+                              torch.tensor([v, omega], dtype=torch.float64))
     assert out.dtype == torch.float64
     np.testing.assert_allclose(out.numpy(), expected, rtol=0, atol=1e-12)
 
@@ -193,7 +215,8 @@ def test_truncated_at_time_limit():
 
 
 def test_objective_matches_env_and_prefers_the_waypoint():
-    objective = DiffDriveObjective("mission1")
+    with pytest.warns(DeprecationWarning, match="observe_target"):
+        objective = DiffDriveObjective("mission1")
     obs = torch.tensor([[1.0, 0.2, 0.0]]).expand(2, 3)
     forward = diff_drive_dynamics(obs, torch.tensor([[1.0, 0.0], [-1.0, 0.0]]))
     scores = objective(obs, None, forward)
@@ -205,7 +228,8 @@ def test_objective_matches_env_and_prefers_the_waypoint():
     env = DiffDriveEnv("mission1")
     obs, info = env.reset(seed=0)
     objective.reset()
-    synced = env.make_objective()
+    with pytest.warns(DeprecationWarning):
+        synced = env.make_objective()
     while True:
         action = _pure_pursuit(obs, info["target"])
         next_obs, reward, terminated, truncated, info = env.step(action)
@@ -219,6 +243,105 @@ def test_objective_matches_env_and_prefers_the_waypoint():
         if terminated or truncated:
             break
     assert terminated and objective.done
+
+
+@pytest.mark.filterwarnings("ignore:.*(symmetric|infinity).*")
+def test_observe_target_appends_the_active_waypoint():
+    from torchrl.envs.utils import check_env_specs
+
+    check_env(DiffDriveEnv("mission2", observe_target=True))
+    env = make_mission_env("mission1", observe_target=True)
+    check_env_specs(env)
+    assert env.observation_spec["observation"].shape == (6,) and len(DIFF_DRIVE_TARGET_NAMES) == 3
+    plain = DiffDriveEnv("mission1")
+    env = DiffDriveEnv("mission1", observe_target=True)
+    obs, info = env.reset(seed=0)
+    state, _ = plain.reset(seed=0)
+    last = len(MISSIONS["mission1"].waypoints) - 1
+    while True:  # the state is unchanged; the target is info's, the flag says it is the last one
+        np.testing.assert_array_equal(obs[:3], state)
+        np.testing.assert_array_equal(obs[3:5], info["target"])
+        assert obs[5] == float(int(info["waypoint_index"]) >= last)
+        action = _pure_pursuit(obs, info["target"])
+        obs, reward, terminated, truncated, info = env.step(action)
+        state, plain_reward, *_ = plain.step(action)
+        assert reward == plain_reward
+        if terminated or truncated:
+            break
+    assert terminated and obs[5] == 1.0
+
+
+@pytest.mark.parametrize("name", ["mission1", "mission2"])
+def test_target_reward_and_termination_match_the_env(name):
+    """Step by step and batched over the episode, as the planners call them."""
+    env, actions = DiffDriveEnv(name, observe_target=True), []
+    states, rewards, _, terminated, _ = _run(env, _recorded(actions))
+    obs, next_obs, actions = _transitions(states, actions)
+    ours = diff_drive_target_reward(obs, actions, next_obs)
+    torch.testing.assert_close(ours, torch.as_tensor(rewards, dtype=torch.float32), atol=1e-5, rtol=0)
+    done = diff_drive_target_termination(obs, actions, next_obs, reach_radius=MISSIONS[name].reach_radius)
+    assert terminated and done.tolist() == [False] * (len(rewards) - 1) + [True]
+    for t in range(len(rewards)):  # one transition at a time, too
+        assert float(diff_drive_target_reward(obs[t], actions[t], next_obs[t])) == pytest.approx(rewards[t], abs=1e-5)
+    # a diverged imagined state terminates; a state-only observation is refused with the fix
+    assert diff_drive_target_termination(obs[:1], None, torch.full((1, 6), float("nan")), reach_radius=0.3).item()
+    with pytest.raises(ValueError, match="observe_target=True"):
+        diff_drive_target_reward(obs[:, :3], actions, next_obs[:, :3])
+
+
+def test_mission_task_passes_the_target_through_the_model():
+    task = diff_drive_mission_task("mission2")
+    assert task.state_names == DIFF_DRIVE_STATE_NAMES and task.modelled_index == (0, 1, 2)
+    assert task.all_observation_names == DIFF_DRIVE_STATE_NAMES + DIFF_DRIVE_TARGET_NAMES
+    assert torch.equal(task.truth(), diff_drive_true_graph()) and task.termination_fn.keywords == {"reach_radius": 0.2}
+    assert int(diff_drive_mission_task("mission1", terrain=0.3).truth().sum()) == 9
+    from torchrl_cady.world_models import CADYWorldModel
+
+    model = task.wrap_model(CADYWorldModel.from_preset("diff_drive", DIFF_DRIVE_STATE_NAMES, DIFF_DRIVE_ACTION_NAMES))
+    assert isinstance(model, PartialStateModel)
+    rollout = task.make_env(seed=0).rollout(3)
+    obs = rollout["observation"]
+    next_obs, _, scale = model.predict(obs, rollout["action"])
+    assert torch.equal(next_obs[:, 3:], obs[:, 3:]) and bool((scale[:, 3:] == 0).all())
+
+
+@pytest.mark.parametrize("observe_target", [False, True])
+def test_kinematics_is_a_perfect_model(observe_target):
+    from tensordict import TensorDict
+
+    env, actions = DiffDriveEnv("mission1", slip=0.1, observe_target=observe_target), []
+    states, *_ = _run(env, _recorded(actions))
+    obs, next_obs, actions = _transitions(states, actions)
+    model = DiffDriveKinematics(observe_target=observe_target, slip=0.1)
+    assert model.state_dim == obs.shape[-1] and model.action_dim == 2
+    predicted, loc, scale = model.predict(obs, actions)
+    # the state exactly as the env steps it; the target held, as every imagined step of a plan holds it
+    torch.testing.assert_close(predicted[:, :3], next_obs[:, :3], atol=1e-6, rtol=0)
+    assert torch.equal(predicted[:, 3:], obs[:, 3:]) and torch.equal(loc, predicted) and not scale.any()
+    states = model.rollout(obs[:1], actions[:5, None])  # the shared rollout, over predict
+    torch.testing.assert_close(states[1:, 0, :3], next_obs[:5, :3], atol=1e-5, rtol=0)
+    td = model(TensorDict(observation=obs, action=actions, batch_size=[len(obs)]))
+    assert torch.equal(td["next", "observation"], predicted)
+
+
+def test_pure_pursuit_reaches_waypoints_and_gains_change_the_motion():
+    mission = random_mission(3, waypoints=5, arena=3.0, min_gap=1.0, reach_radius=0.3, max_steps=400)
+    assert mission == random_mission(3, waypoints=5, arena=3.0, min_gap=1.0, reach_radius=0.3, max_steps=400)
+    gaps = np.linalg.norm(np.diff(np.asarray([(0.0, 0.0), *mission.waypoints]), axis=0), axis=1)
+    assert len(mission.waypoints) == 5 and gaps.min() >= 1.0 and np.abs(mission.waypoints).max() <= 3.0
+    quiet = dict(speed=0.7, turn_gain=1.5, noise=[0.0, 0.0], random_prob=0.0)
+    env = make_mission_env(mission)
+    env.set_seed(0)
+    rollout = env.rollout(400, PurePursuit(**quiet, seed=0), break_when_any_done=True)
+    assert bool(rollout["next", "success"][-1])
+    # under a gain of 0.5 on v the same commands move the robot half as far per step
+    from torchrl.envs import TransformedEnv
+
+    env = TransformedEnv(make_mission_env(mission), ControlGain([0.5, 1.0], start_step=0))
+    env.set_seed(0)
+    slow = env.rollout(5, PurePursuit(**quiet, seed=0), break_when_any_done=True)
+    step = (slow["next", "observation"] - slow["observation"])[:, :2].norm(dim=-1)
+    torch.testing.assert_close(step, 0.05 * slow["action"][:, 0].clamp(-1, 1).abs())
 
 
 def test_reward_function():

@@ -17,7 +17,7 @@ import utils_robustness as R  # noqa: E402
 
 import torchrl_cady.envs as envs  # noqa: E402
 from torchrl_cady import CADYWorldModel, CausalStructure  # noqa: E402
-from torchrl_cady.planners import CEMPlanner, MPPIPlanner  # noqa: E402
+from torchrl_cady.planners import MPPIPlanner  # noqa: E402
 
 
 def config(tmp_path, experiment, *overrides):
@@ -94,24 +94,12 @@ def test_mppi_with_the_true_kinematics_completes_mission1():
     """The navigation planner's settings solve the mission when the model is perfect."""
     with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base=None):
         settings = compose(config_name="robustness").navigation.planner
-    objective = envs.DiffDriveObjective("mission1")
-    env = R.diff_drive_env("mission1")
-    planner = MPPIPlanner(R.DiffDriveKinematics(), objective, objective.termination, env.action_spec, **settings)
-    env = R.with_transforms(env, planner.make_tensordict_primer())
-    rollout = R.run_episode(env, R.SyncedPlanner(planner, objective), 300, seed=0)
+    task = envs.diff_drive_mission_task("mission1")
+    env = task.make_env()
+    model = envs.DiffDriveKinematics(observe_target=True)
+    planner = MPPIPlanner(model, task.reward_fn, task.termination_fn, env.action_spec, **settings)
+    rollout = R.run_episode(R.with_transforms(env, planner.make_tensordict_primer()), planner, 300, seed=0)
     assert bool(rollout["next", "success"][-1]) and rollout.numel() < 200
-
-
-def test_pure_pursuit_reaches_waypoints_and_gains_change_the_motion():
-    mission = R.random_mission(3, waypoints=5, arena=3.0, min_gap=1.0, reach_radius=0.3, max_steps=400)
-    quiet = dict(speed=0.7, turn_gain=1.5, noise=[0.0, 0.0], random_prob=0.0)
-    rollout = R.drive(R.diff_drive_env(mission), R.PurePursuit(**quiet, seed=0), 400, seed=0)
-    assert bool(rollout["next", "success"][-1])
-    # under a gain of 0.5 on v the same commands move the robot half as far per step
-    env = R.with_transforms(R.diff_drive_env(mission), envs.ControlGain([0.5, 1.0], start_step=0))
-    slow = R.drive(env, R.PurePursuit(**quiet, seed=0), 5, seed=0)
-    step = (slow["next", "observation"] - slow["observation"])[:, :2].norm(dim=-1)
-    torch.testing.assert_close(step, 0.05 * slow["action"][:, 0].clamp(-1, 1).abs())
 
 
 def test_cell_store_skips_finished_cells(tmp_path):

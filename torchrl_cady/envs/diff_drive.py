@@ -25,34 +25,42 @@ through ``cos`` and ``sin``, so nothing is lost by keeping it continuous; :func:
 maps it to ``[-pi, pi)`` for controllers and plots, and ``wrap_theta=True`` gives the wrapped
 variant for those who want it.
 
-**Missions and reward.** A mission (:class:`Mission`, :data:`MISSIONS`) is a start pose, a list
-of waypoints visited in order, a reach radius and a time limit in steps. The observation is the
-robot state only; the active waypoint lives in the env (and in ``info``). The reward of a step
-is the negative Euclidean distance from the next position to the waypoint that was active
-during the step (:func:`diff_drive_reward`); a waypoint is reached when the robot's true
-position is within ``reach_radius`` of it, and the next one becomes active. The episode
-terminates (success) when the last waypoint is reached and is truncated at the mission's
+**Missions and reward.** A mission (:class:`Mission`, :data:`MISSIONS`, :func:`random_mission`)
+is a start pose, a list of waypoints visited in order, a reach radius and a time limit in steps.
+The reward of a step is the negative Euclidean distance from the next position to the waypoint
+that was active during the step (:func:`diff_drive_reward`); a waypoint is reached when the
+robot's true position is within ``reach_radius`` of it, and the next one becomes active. The
+episode terminates (success) when the last waypoint is reached and is truncated at the mission's
 ``max_steps``. ``info`` holds ``success``, ``waypoint_index`` (the active waypoint after the
 step, equal to the number of waypoints once done), ``distance_travelled`` (path length in
-metres), ``distance_to_waypoint`` and ``target`` (the active waypoint, the last one once done).
+metres), ``distance_to_waypoint`` and ``target`` (the active waypoint, the last one once done);
+:func:`make_mission_env` is the torchrl env with these entries in every tensordict.
 
-**Planner objective.** A planner scores imagined trajectories with
-:class:`DiffDriveObjective`, a batched ``reward_fn(obs, action, next_obs)`` that reads the
-active waypoint from its own ``index``. The env stays the source of truth: after each real
-step, call ``objective.set_index(info["waypoint_index"])`` (with torchrl's ``GymEnv``,
-``env.auto_register_info_dict()`` puts ``waypoint_index`` in the tensordict) or
-``objective.update(next_obs)``, which advances by the same reach rule the env uses (on the
-observation it is given, so under observation noise prefer the env's index).
-``objective.termination`` is the matching ``termination_fn``.
+**The active waypoint as data.** By default the observation is the robot state ``[x, y,
+theta]``. With ``observe_target=True`` it is ``[x, y, theta, target_x, target_y,
+target_final]``: the active waypoint and a flag that it is the last one
+(:data:`DIFF_DRIVE_TARGET_NAMES`). The target entries are not part of the modelled state nor of
+the true graph: a world model passes them through unchanged, as it does Pusher's goal
+(:func:`diff_drive_mission_task` is the task, whose ``wrap_model`` gives a
+:class:`~torchrl_cady.world_models.PartialStateModel`). A planner then scores imagined
+trajectories with pure batched functions of the observation: :func:`diff_drive_target_reward`
+and :func:`diff_drive_target_termination` (the final waypoint active and reached), equal to the
+env's own reward and termination step by step. Every state of an imagined trajectory carries the
+waypoint active at planning time, as a planner that re-plans every step wants.
+(:class:`DiffDriveObjective`, which kept the active waypoint as mutable state synced from the
+env, is deprecated.)
 
 This module is the single source of truth for the task: :class:`DiffDriveEnv` steps itself with
-:func:`diff_drive_dynamics` and :func:`diff_drive_reward`, and the objective uses the same
-reward and reach test.
+:func:`diff_drive_dynamics` and :func:`diff_drive_reward`, the target reward and termination use
+the same reward and reach test, and :class:`DiffDriveKinematics` is the same dynamics as a
+(perfect) world model. :class:`PurePursuit` is a simple noisy controller that collects data.
 """
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+import warnings
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -60,7 +68,12 @@ import gymnasium
 import numpy as np
 import torch
 from gymnasium import spaces
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torchrl.envs import GymEnv
 
+from ..world_models.base import WorldModelBase
 from .task import TaskSpec
 
 __all__ = [
@@ -69,17 +82,25 @@ __all__ = [
     "DIFF_DRIVE_ENV_ID",
     "DIFF_DRIVE_TASK",
     "DIFF_DRIVE_STATE_NAMES",
+    "DIFF_DRIVE_TARGET_NAMES",
     "MISSIONS",
     "OMEGA_MAX",
     "TERRAIN_WAVELENGTH",
     "V_MAX",
     "DiffDriveEnv",
+    "DiffDriveKinematics",
     "DiffDriveObjective",
     "Mission",
+    "PurePursuit",
     "diff_drive_dynamics",
+    "diff_drive_mission_task",
     "diff_drive_reward",
+    "diff_drive_target_reward",
+    "diff_drive_target_termination",
     "diff_drive_true_graph",
+    "make_mission_env",
     "plot_mission",
+    "random_mission",
     "register_diff_drive",
     "terrain_speed_factor",
     "wrap_angle",
@@ -93,6 +114,10 @@ TERRAIN_WAVELENGTH = 4.0
 
 DIFF_DRIVE_STATE_NAMES = ("x", "y", "theta")
 DIFF_DRIVE_ACTION_NAMES = ("v", "omega")
+#: The entries ``observe_target=True`` appends to the state: the active waypoint and whether it is
+#: the last one (1.0) or not (0.0).
+DIFF_DRIVE_TARGET_NAMES = ("target_x", "target_y", "target_final")
+_TARGET, _FINAL = slice(3, 5), 5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -155,6 +180,38 @@ MISSIONS: dict[str, Mission] = {
         name="mission2",
     ),
 }
+
+
+def random_mission(
+    seed: int, *, waypoints: int, arena: float, min_gap: float, reach_radius: float = 0.3, max_steps: int = 300
+) -> Mission:
+    """A random mission: waypoints uniform in ``[-arena, arena]^2``, each at least ``min_gap`` from
+    the previous one; the start at the origin with a uniform heading (so data covers every heading).
+
+    Args:
+        seed: seed of the mission's own generator (the same seed gives the same mission).
+
+    Keyword Args:
+        waypoints: how many waypoints.
+        arena: half-width of the square the waypoints lie in, metres.
+        min_gap: the least distance between consecutive waypoints (the first from the origin).
+        reach_radius, max_steps: as in :class:`Mission`.
+
+    Example:
+        >>> mission = random_mission(0, waypoints=3, arena=2.0, min_gap=1.0)
+        >>> len(mission.waypoints), mission.name, mission == random_mission(0, waypoints=3, arena=2.0, min_gap=1.0)
+        (3, 'random0', True)
+    """
+    g = torch.Generator().manual_seed(seed)
+    points, last = [], torch.zeros(2)
+    while len(points) < waypoints:
+        p = (torch.rand(2, generator=g) * 2 - 1) * arena
+        if float((p - last).norm()) >= min_gap:
+            points.append(tuple(p.tolist()))
+            last = p
+    heading = float((torch.rand((), generator=g) * 2 - 1) * math.pi)
+    return Mission(points, start=(0.0, 0.0, heading), reach_radius=reach_radius, max_steps=max_steps,
+                   name=f"random{seed}")
 
 
 def wrap_angle(angle):
@@ -282,6 +339,71 @@ def diff_drive_reward(
     return -torch.linalg.vector_norm(next_obs[..., :2] - target, dim=-1)
 
 
+def _check_target_observation(obs: torch.Tensor, name: str) -> None:
+    if obs.shape[-1] != len(DIFF_DRIVE_STATE_NAMES) + len(DIFF_DRIVE_TARGET_NAMES):
+        raise ValueError(
+            f"{name} must end in dimension 6, [x, y, theta, target_x, target_y, target_final], got shape "
+            f"{list(obs.shape)}: make the env with observe_target=True"
+        )
+
+
+def diff_drive_target_reward(obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
+    """The env's reward from observations that carry the target: ``-||next_xy - target||`` with the
+    target that ``obs`` observes (the waypoint active during the step).
+
+    Args:
+        obs: observation before the step ``[..., 6]`` of ``DiffDriveEnv(observe_target=True)``.
+        action: action ``[..., 2]`` (unused; kept for the common signature).
+        next_obs: observation after the step ``[..., 6]``; only its position is read.
+
+    Returns:
+        a float tensor ``[...]``.
+
+    Example:
+        >>> obs = torch.tensor([[0.0, 0.0, 0.0, 3.0, 4.0, 0.0]])
+        >>> diff_drive_target_reward(obs, None, obs)
+        tensor([-5.])
+    """
+    _check_target_observation(obs, "obs")
+    return diff_drive_reward(obs, action, next_obs, obs[..., _TARGET])
+
+
+def diff_drive_target_termination(
+    obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor, *, reach_radius: float
+) -> torch.Tensor:
+    """The env's termination from observations that carry the target: true where ``obs`` observes
+    the final waypoint and ``next_obs`` is within ``reach_radius`` of it, and where ``next_obs`` is
+    not finite (a diverged imagined state).
+
+    ``reach_radius`` is the mission's: bind it with ``functools.partial`` (as
+    :func:`diff_drive_mission_task` does) to get a ``termination_fn(obs, action, next_obs)``. A step
+    that reaches the last two waypoints at once (waypoints closer together than the reach radius)
+    terminates the env but not this function, which sees only the active one.
+
+    Args:
+        obs: observation before the step ``[..., 6]`` of ``DiffDriveEnv(observe_target=True)``.
+        action: action ``[..., 2]`` (unused; kept for the common signature).
+        next_obs: observation after the step ``[..., 6]``.
+
+    Keyword Args:
+        reach_radius: the mission's reach radius in metres.
+
+    Returns:
+        a bool tensor ``[...]``.
+
+    Example:
+        >>> obs = torch.tensor([[0.0, 0.0, 0.0, 1.0, 0.0, 1.0], [0.0, 0.0, 0.0, 1.0, 0.0, 0.0]])
+        >>> next_obs = obs.clone()
+        >>> next_obs[:, 0] = 0.8  # 0.2 m from the target
+        >>> diff_drive_target_termination(obs, None, next_obs, reach_radius=0.3)  # only the final one ends
+        tensor([ True, False])
+    """
+    _check_target_observation(obs, "obs")
+    finite = torch.isfinite(next_obs).all(dim=-1)
+    reached = torch.linalg.vector_norm(next_obs[..., :2] - obs[..., _TARGET], dim=-1) <= reach_radius
+    return (reached & (obs[..., _FINAL] > 0.5)) | ~finite
+
+
 def _advance(xy: torch.Tensor, waypoints: torch.Tensor, index: int, radius: float) -> int:
     """The active waypoint index after the robot reaches ``xy`` (reach rule shared by env and objective)."""
     while index < len(waypoints) and float(torch.linalg.vector_norm(xy - waypoints[index])) <= radius:
@@ -332,6 +454,12 @@ def _resolve_mission(mission: str | Mission) -> Mission:
 class DiffDriveObjective:
     """The planner objective of a mission: ``-distance`` of ``next_obs`` to the active waypoint.
 
+    .. deprecated::
+        It keeps the active waypoint as mutable state that must be synced with the env. Observe the
+        waypoint instead (``DiffDriveEnv(observe_target=True)``, or the task
+        :func:`diff_drive_mission_task`) and plan with the pure functions
+        :func:`diff_drive_target_reward` and :func:`diff_drive_target_termination`.
+
     A batched ``reward_fn(obs, action, next_obs) -> [...]`` for one env: it scores every
     imagined state against the waypoint ``waypoints[index]`` (the last one once the mission is
     done). Keep ``index`` in step with the env after every real step, with :meth:`set_index`
@@ -355,7 +483,14 @@ class DiffDriveObjective:
         (1, [3.0, 3.0])
     """
 
-    def __init__(self, waypoints: str | Mission | Sequence[Sequence[float]], *, reach_radius: float | None = None) -> None:
+    def __init__(
+        self, waypoints: str | Mission | Sequence[Sequence[float]], *, reach_radius: float | None = None
+    ) -> None:
+        warnings.warn(
+            "DiffDriveObjective is deprecated: make the env with observe_target=True (or use "
+            "diff_drive_mission_task) and plan with diff_drive_target_reward and diff_drive_target_termination",
+            DeprecationWarning, stacklevel=2,
+        )
         if isinstance(waypoints, (str, Mission)):
             mission = _resolve_mission(waypoints)
             waypoints = mission.waypoints
@@ -416,7 +551,8 @@ class DiffDriveEnv(gymnasium.Env):
     """A differential-drive robot on a waypoint mission, for gymnasium 1.x.
 
     Observation ``[x, y, theta]`` (float32, unbounded; heading continuous unless
-    ``wrap_theta``); action ``[v, omega]`` in ``[-1, 1] x [-pi/3, pi/3]``. Stepping calls
+    ``wrap_theta``), followed by ``[target_x, target_y, target_final]`` with ``observe_target``;
+    action ``[v, omega]`` in ``[-1, 1] x [-pi/3, pi/3]``. Stepping calls
     :func:`diff_drive_dynamics` and :func:`diff_drive_reward` on float32 tensors. The env
     truncates at the mission's ``max_steps`` itself (``gymnasium.make`` adds no extra limit).
     See the module docstring for the reward, termination and ``info``.
@@ -430,6 +566,8 @@ class DiffDriveEnv(gymnasium.Env):
         slip, terrain, terrain_wavelength, dt, wrap_theta: passed to :func:`diff_drive_dynamics`.
         reset_noise: half-width of a uniform perturbation of the start pose (each of x, y,
             theta) at reset, drawn from the env's seeded RNG. Default 0 (deterministic start).
+        observe_target: append the active waypoint and the final-waypoint flag to the
+            observation (:data:`DIFF_DRIVE_TARGET_NAMES`). Default False.
         render_mode: ``None`` or ``"rgb_array"`` (top-down view of the mission and the path).
 
     Example:
@@ -440,6 +578,8 @@ class DiffDriveEnv(gymnasium.Env):
         >>> obs, reward, terminated, truncated, info = env.step(np.array([1.0, 0.0], np.float32))
         >>> round(reward, 4), terminated, truncated, round(float(info["distance_travelled"]), 4)
         (-2.9, False, False, 0.1)
+        >>> DiffDriveEnv("mission1", observe_target=True).reset(seed=0)[0].tolist()
+        [0.0, 0.0, 0.0, 3.0, 0.0, 0.0]
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -459,6 +599,7 @@ class DiffDriveEnv(gymnasium.Env):
         dt: float = DIFF_DRIVE_DT,
         wrap_theta: bool = False,
         reset_noise: float = 0.0,
+        observe_target: bool = False,
         render_mode: str | None = None,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -482,11 +623,13 @@ class DiffDriveEnv(gymnasium.Env):
             wrap_theta=bool(wrap_theta),
         )
         self.reset_noise = float(reset_noise)
+        self.observe_target = bool(observe_target)
         self.render_mode = render_mode
         self.action_space = spaces.Box(
             np.array([-V_MAX, -OMEGA_MAX], np.float32), np.array([V_MAX, OMEGA_MAX], np.float32), dtype=np.float32
         )
-        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(3,), dtype=np.float32)
+        obs_dim = len(DIFF_DRIVE_STATE_NAMES) + (len(DIFF_DRIVE_TARGET_NAMES) if self.observe_target else 0)
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float32)
         self._waypoints = torch.tensor(self.mission.waypoints, dtype=torch.float32)
         self._state: np.ndarray | None = None
         self.waypoint_index = 0
@@ -510,9 +653,19 @@ class DiffDriveEnv(gymnasium.Env):
         return np.stack(self._path) if self._path else np.zeros((0, 2), np.float32)
 
     def make_objective(self) -> DiffDriveObjective:
-        """A :class:`DiffDriveObjective` for this env's mission, synced to its active waypoint."""
+        """A :class:`DiffDriveObjective` for this env's mission, synced to its active waypoint.
+
+        Deprecated with :class:`DiffDriveObjective`: use ``observe_target=True`` and
+        :func:`diff_drive_target_reward` / :func:`diff_drive_target_termination`.
+        """
         objective = DiffDriveObjective(self.mission.waypoints, reach_radius=self.mission.reach_radius)
         return objective.set_index(self.waypoint_index)
+
+    def _observation(self) -> np.ndarray:
+        if not self.observe_target:
+            return self._state.copy()
+        final = np.float32(self.waypoint_index >= len(self._waypoints) - 1)
+        return np.concatenate([self._state, self.target, [final]]).astype(np.float32)
 
     def _info(self, distance: float) -> dict[str, Any]:
         # numpy scalars, so that torchrl's info reader (env.auto_register_info_dict()) can read them
@@ -535,7 +688,7 @@ class DiffDriveEnv(gymnasium.Env):
         self.waypoint_index, self.num_steps, self.distance_travelled = 0, 0, 0.0
         self._path = [state[:2].copy()]
         distance = float(np.linalg.norm(state[:2] - self.target))
-        return state.copy(), self._info(distance)
+        return self._observation(), self._info(distance)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._state is None:
@@ -553,7 +706,7 @@ class DiffDriveEnv(gymnasium.Env):
         self._state = next_obs.numpy()
         self._path.append(self._state[:2].copy())
         distance = float(np.linalg.norm(self._state[:2] - self.target))
-        return self._state.copy(), reward, terminated, truncated, self._info(distance)
+        return self._observation(), reward, terminated, truncated, self._info(distance)
 
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":
@@ -645,9 +798,168 @@ def register_diff_drive() -> None:
         gymnasium.register(id=DIFF_DRIVE_ENV_ID, entry_point="torchrl_cady.envs.diff_drive:DiffDriveEnv")
 
 
-#: The wheeled robot as a task, for system identification (its waypoint objective is a mission's:
-#: see :class:`DiffDriveObjective`): the registry's ``"diff_drive"``.
+#: The wheeled robot as a task, for system identification (the state is observed; a mission with its
+#: objective is :func:`diff_drive_mission_task`): the registry's ``"diff_drive"``.
 DIFF_DRIVE_TASK = TaskSpec(
     name="diff_drive", env_id=DIFF_DRIVE_ENV_ID, state_names=DIFF_DRIVE_STATE_NAMES,
     action_names=DIFF_DRIVE_ACTION_NAMES, true_graph=diff_drive_true_graph, preset="diff_drive",
 )
+
+
+def make_mission_env(
+    mission: str | Mission = "mission1", *, device: str | torch.device = "cpu", **env_kwargs
+) -> GymEnv:
+    """The torchrl env of a mission, with the ``info`` entries (``success``, ``waypoint_index``,
+    ``distance_travelled``, ``distance_to_waypoint``, ``target``) in every tensordict.
+
+    Args:
+        mission: a name in :data:`MISSIONS` or a :class:`Mission`.
+
+    Keyword Args:
+        device: the env's device.
+        **env_kwargs: further keywords of :class:`DiffDriveEnv` (``observe_target``, ``slip``...).
+
+    Example:
+        >>> env = make_mission_env("mission1", observe_target=True)
+        >>> rollout = env.rollout(2)
+        >>> rollout["observation"].shape, rollout["next", "waypoint_index"].tolist()
+        (torch.Size([2, 6]), [0, 0])
+    """
+    register_diff_drive()
+    env = GymEnv(DIFF_DRIVE_ENV_ID, mission=mission, device=device, **env_kwargs)
+    env.auto_register_info_dict()
+    return env
+
+
+def diff_drive_mission_task(mission: str | Mission = "mission1", **env_kwargs) -> TaskSpec:
+    """The wheeled robot on one mission, as a task a planner can be scored on.
+
+    The observation carries the active waypoint (``observe_target=True``): the modelled state is
+    ``x, y, theta`` and the target entries are passed through (``task.wrap_model(model)`` is a
+    :class:`~torchrl_cady.world_models.PartialStateModel`). The objective is
+    :func:`diff_drive_target_reward` and :func:`diff_drive_target_termination` at the mission's
+    reach radius; ``info`` is in every tensordict (:func:`make_mission_env`).
+
+    Args:
+        mission: a name in :data:`MISSIONS` or a :class:`Mission`.
+        **env_kwargs: further keywords of :class:`DiffDriveEnv` (``terrain`` also sets the graph).
+
+    Example:
+        >>> task = diff_drive_mission_task("mission2")
+        >>> task.modelled_index, task.termination_fn.keywords
+        ((0, 1, 2), {'reach_radius': 0.2})
+        >>> task.make_env(seed=0).observation_spec["observation"].shape
+        torch.Size([6])
+    """
+    mission = _resolve_mission(mission)
+    return TaskSpec(
+        name=f"diff_drive_{mission.name}", env_id=None, make_base_env=make_mission_env,
+        env_kwargs=dict(mission=mission, **env_kwargs, observe_target=True),
+        state_names=DIFF_DRIVE_STATE_NAMES, action_names=DIFF_DRIVE_ACTION_NAMES,
+        observation_names=DIFF_DRIVE_STATE_NAMES + DIFF_DRIVE_TARGET_NAMES,
+        reward_fn=diff_drive_target_reward,
+        termination_fn=functools.partial(diff_drive_target_termination, reach_radius=mission.reach_radius),
+        true_graph=functools.partial(diff_drive_true_graph, terrain=bool(env_kwargs.get("terrain"))),
+        success_key="success", preset="diff_drive",
+    )
+
+
+class DiffDriveKinematics(WorldModelBase):
+    """The env's own kinematics as a world model: a perfect model, for reference.
+
+    :meth:`predict` steps ``x, y, theta`` with :func:`diff_drive_dynamics` and copies every further
+    entry of the observation (the observed target, with ``observe_target=True``); its predictive
+    std is zero. A TensorDict module with the keys of
+    :class:`~torchrl_cady.world_models.GaussianWorldModel`.
+
+    Keyword Args:
+        observe_target: observations of ``DiffDriveEnv(observe_target=True)`` (6 entries) rather
+            than the state (3).
+        **dynamics: keywords of :func:`diff_drive_dynamics` (``dt``, ``slip``, ``terrain``...),
+            to match the env's.
+
+    Example:
+        >>> model = DiffDriveKinematics(observe_target=True)
+        >>> obs = torch.tensor([[0.0, 0.0, 0.0, 3.0, 0.0, 0.0]])
+        >>> next_obs, loc, scale = model.predict(obs, torch.tensor([[1.0, 0.0]]))
+        >>> next_obs
+        tensor([[0.1000, 0.0000, 0.0000, 3.0000, 0.0000, 0.0000]])
+        >>> float(scale.abs().sum()), model.state_dim
+        (0.0, 6)
+    """
+
+    def __init__(self, *, observe_target: bool = False, **dynamics) -> None:
+        super().__init__()
+        self.state_dim = len(DIFF_DRIVE_STATE_NAMES) + (len(DIFF_DRIVE_TARGET_NAMES) if observe_target else 0)
+        self.action_dim = len(DIFF_DRIVE_ACTION_NAMES)
+        self.dynamics = dynamics
+        self.obs_key, self.action_key = "observation", "action"
+        self.in_keys = [self.obs_key, self.action_key]
+        self.out_keys = [("next", "observation"), ("next", "observation_loc"), ("next", "observation_scale")]
+
+    def predict(self, obs, action, mask=None, *, generator=None):
+        """``(next_obs, next_obs, 0)``, each ``[..., state_dim]``; ``mask`` and ``generator`` are unused."""
+        state = diff_drive_dynamics(obs[..., :3], action, **self.dynamics)
+        next_obs = torch.cat([state, obs[..., 3:]], dim=-1)
+        return next_obs, next_obs, torch.zeros_like(next_obs)
+
+
+class PurePursuit(TensorDictModuleBase):
+    """Steers one robot at its active waypoint (``target`` in the tensordict) with exploration noise.
+
+    ``v = speed * max(cos e, 0)``, ``omega = turn_gain * e`` for the heading error ``e``, plus
+    Gaussian noise of std ``noise`` on each; with probability ``random_prob`` a uniform random
+    action instead. Clipped to the robot's bounds. It draws from its own seeded generator.
+
+    The env's heading is continuous (never wrapped), and turning the short way to each waypoint
+    would let it drift without bound (to +-12 rad over 4,000 steps): a model would then have to
+    learn ``cos theta`` over many periods. So the desired heading is taken within ``pi`` of a
+    centre ``c`` drawn uniformly in ``[-pi, pi)`` per controller, ``e = c + wrap(bearing - c) -
+    theta``: the robot sometimes turns the long way round, and its heading stays in ``[c - pi,
+    c + pi]``, so data from several seeds covers ``[-2 pi, 2 pi]``.
+
+    Keyword Args:
+        speed: the forward speed when facing the waypoint, m/s.
+        turn_gain: rad/s of turn per rad of heading error.
+        noise: std of the Gaussian noise on ``(v, omega)``.
+        random_prob: probability of a uniform random action.
+        seed: seed of the controller's generator (and of its heading centre).
+        obs_key, target_key, action_key: TensorDict keys (one env: unbatched entries).
+
+    Example:
+        >>> env = make_mission_env(Mission([(1.0, 0.0)], max_steps=50))
+        >>> controller = PurePursuit(speed=0.7, turn_gain=1.5, noise=[0.0, 0.0], random_prob=0.0, seed=0)
+        >>> _ = env.set_seed(0)
+        >>> bool(env.rollout(50, controller)["next", "success"][-1])
+        True
+    """
+
+    def __init__(
+        self,
+        *,
+        speed: float,
+        turn_gain: float,
+        noise: Sequence[float],
+        random_prob: float,
+        seed: int,
+        obs_key: NestedKey = "observation",
+        target_key: NestedKey = "target",
+        action_key: NestedKey = "action",
+    ) -> None:
+        super().__init__()
+        self.in_keys, self.out_keys = [obs_key, target_key], [action_key]
+        self.speed, self.turn_gain, self.random_prob = float(speed), float(turn_gain), float(random_prob)
+        self.noise = torch.as_tensor(list(noise), dtype=torch.float32)
+        self.high = torch.tensor([V_MAX, OMEGA_MAX])
+        self.generator = torch.Generator().manual_seed(seed)
+        self.centre = float((torch.rand((), generator=self.generator) * 2 - 1) * math.pi)
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        obs, target = td[self.in_keys[0]], td[self.in_keys[1]]
+        bearing = torch.atan2(target[1] - obs[1], target[0] - obs[0])
+        error = self.centre + wrap_angle(bearing - self.centre) - obs[2]
+        action = torch.stack([self.speed * error.cos().clamp_min(0.0), self.turn_gain * error])
+        action = action + self.noise * torch.randn(2, generator=self.generator)
+        if float(torch.rand((), generator=self.generator)) < self.random_prob:
+            action = (torch.rand(2, generator=self.generator) * 2 - 1) * self.high
+        return td.set(self.out_keys[0], torch.maximum(torch.minimum(action, self.high), -self.high))
