@@ -1,6 +1,7 @@
 """Pieces of the robustness experiments (``recipes/robustness.py``): cells on disk, trained models,
 episodes on perturbed envs, the wheeled robot's data and models (its env, missions, controller
-and kinematics are the library's, in ``torchrl_cady.envs.diff_drive``), and the reports.
+and kinematics are the library's, in ``torchrl_cady.envs.diff_drive``). The reports are in
+``robustness_reports.py``.
 
 Every experiment is a grid of *cells* (one episode, or one fine-tuning run). Each cell's result is
 one JSON file written atomically (temporary file, then rename), so a killed run resumes where it
@@ -10,7 +11,6 @@ from __future__ import annotations
 
 import copy
 import json
-import math
 import re
 from pathlib import Path
 from typing import Callable, Sequence
@@ -133,7 +133,9 @@ def make_diff_drive_model(kind: str) -> nn.Module:
     raise ValueError(f"unknown diff-drive model {kind!r}; choose cady, pets or pets_s")
 
 
-def fit_diff_drive_model(kind: str, data: TensorDictBase, cfg: DictConfig, seed: int, device: torch.device) -> nn.Module:
+def fit_diff_drive_model(
+    kind: str, data: TensorDictBase, cfg: DictConfig, seed: int, device: torch.device
+) -> nn.Module:
     """Fit one model on ``data``; CADY as the paper does: f^C, Integrated Gradients, then f^D."""
     fit = OmegaConf.to_container(cfg.diff_drive.fit[kind])
     g = torch.Generator().manual_seed(seed)
@@ -192,47 +194,3 @@ def finetuned(model: nn.Module, data: TensorDictBase, settings: DictConfig, seed
     fit_world_model(model, data.to(next(model.parameters()).device), tol=0.0, fit_normalizers=False,
                     generator=torch.Generator().manual_seed(seed), progress=False, **settings)
     return model.eval()
-
-
-# --- reports -----------------------------------------------------------------------------------
-def mean(values) -> float:
-    values = [v for v in values if v is not None and not (isinstance(v, float) and math.isnan(v))]
-    return sum(values) / len(values) if values else float("nan")
-
-
-def std(values) -> float:
-    values = [v for v in values if v is not None and not math.isnan(v)]
-    if len(values) < 2:
-        return float("nan")
-    m = sum(values) / len(values)
-    return math.sqrt(sum((v - m) ** 2 for v in values) / (len(values) - 1))
-
-
-def write_report(rows: list[dict], columns: Sequence[str], stem: Path, title: str, note: str = "") -> str:
-    """``stem.csv`` (every column of ``rows``) and ``stem.md`` (``columns``); returns the markdown."""
-    U.write_table(rows, stem, formats=["csv"])
-
-    def fmt(v):
-        if isinstance(v, float):
-            return "nan" if math.isnan(v) else f"{v:.4g}"
-        return str(v)
-
-    lines = [f"**{title}**", "", "| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
-    lines += ["| " + " | ".join(fmt(row.get(c, "")) for c in columns) + " |" for row in rows]
-    if note:
-        lines += ["", note]
-    text = "\n".join(lines) + "\n"
-    U.atomic_write_text(text, stem.with_suffix(".md"))
-    return text
-
-
-def grouped_bars(ax, groups: Sequence[str], series: dict[str, Sequence[float]], errors: dict | None = None) -> None:
-    """Bars of each series side by side for every group."""
-    width = 0.8 / max(len(series), 1)
-    for k, (name, values) in enumerate(series.items()):
-        x = [i + (k - (len(series) - 1) / 2) * width for i in range(len(groups))]
-        ax.bar(x, values, width, label=name, yerr=None if errors is None else errors.get(name), capsize=2)
-    ax.set_xticks(range(len(groups)))
-    ax.set_xticklabels(groups, rotation=30, ha="right", fontsize=8)
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3, axis="y")

@@ -1,4 +1,4 @@
-"""The robustness experiments (recipes/robustness.py): reduced runs in-process, resume, and their pieces."""
+"""The robustness experiments (recipes/robustness.py): reduced runs in-process, resume, their pieces and reports."""
 import csv
 import json
 import math
@@ -13,6 +13,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "recipes"))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 import robustness  # noqa: E402
+import robustness_reports  # noqa: E402
 import utils_robustness as R  # noqa: E402
 
 import torchrl_cady.envs as envs  # noqa: E402
@@ -118,9 +119,11 @@ def test_causal_discovery_tasks():
     # the cartpole f^C is exactly the preset model it always was
     names = dict(state_names=cartpole["states"], action_names=cartpole["actions"])
     torch.manual_seed(0)
-    a = CADYWorldModel(cartpole["states"], cartpole["actions"], structure=CausalStructure.full(**names), **cartpole["model"])
+    a = CADYWorldModel(cartpole["states"], cartpole["actions"], structure=CausalStructure.full(**names),
+                       **cartpole["model"])
     torch.manual_seed(0)
-    b = CADYWorldModel.from_preset("cartpole", cartpole["states"], cartpole["actions"], structure=CausalStructure.full(**names))
+    b = CADYWorldModel.from_preset("cartpole", cartpole["states"], cartpole["actions"],
+                                   structure=CausalStructure.full(**names))
     tensors = lambda m: {k: v for k, v in m.state_dict().items() if isinstance(v, torch.Tensor)}  # noqa: E731
     assert tensors(a).keys() == tensors(b).keys()
     assert all(torch.equal(tensors(a)[k], tensors(b)[k]) for k in tensors(a))
@@ -151,7 +154,7 @@ def test_perturbation_report_pd_and_skipped_conditions(tmp_path):
                  **{"return": x}) for m, c, x in cells]
     with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base=None):
         cfg = compose(config_name="robustness", overrides=[f"report_dir={tmp_path}"])
-    out = robustness.perturbation_report(rows, cfg)
+    out = robustness_reports.perturbation_report(rows, cfg)
     pd = {(r["model"], r["condition"]): r["pd"] for r in out["rows"]}
     assert pd["cady", "frozen_2"] == pytest.approx(-0.25) and pd["cady", "noise"] == pytest.approx(-0.05)
     assert pd["pets", "frozen_2"] == pytest.approx(-0.2)  # a negative reference: worse is still negative
