@@ -67,7 +67,9 @@ def action_bounds(action_spec, action_key: NestedKey = "action") -> tuple[torch.
     space = getattr(action_spec, "space", None)
     low, high = getattr(space, "low", None), getattr(space, "high", None)
     if low is None or high is None:
-        raise ValueError(f"the planner needs a bounded action spec (space.low / space.high), got {type(action_spec).__name__}")
+        raise ValueError(
+            f"the planner needs a bounded action spec (space.low / space.high), got {type(action_spec).__name__}"
+        )
     low, high = torch.as_tensor(low), torch.as_tensor(high)
     if low.dim() == 0:
         raise ValueError("the action spec must have at least one dimension (shape [..., action_dim])")
@@ -76,8 +78,11 @@ def action_bounds(action_spec, action_key: NestedKey = "action") -> tuple[torch.
         raise ValueError("action bounds differ across the env batch; one planner needs one action box")
     low, high = low[0].float(), high[0].float()
     huge = torch.finfo(torch.float32).max / 2  # torchrl's Unbounded spec reports +-float max
-    if not (torch.isfinite(low).all() and torch.isfinite(high).all()) or low.abs().max() > huge or high.abs().max() > huge:
-        raise ValueError(f"the planner needs a bounded action spec (finite bounds), got low={low.tolist()} high={high.tolist()}")
+    finite = torch.isfinite(low).all() and torch.isfinite(high).all()
+    if not finite or low.abs().max() > huge or high.abs().max() > huge:
+        raise ValueError(
+            f"the planner needs a bounded action spec (finite bounds), got low={low.tolist()} high={high.tolist()}"
+        )
     if not (high > low).all():
         raise ValueError(f"action bounds must satisfy high > low, got low={low.tolist()} high={high.tolist()}")
     return low, high
@@ -110,8 +115,8 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
     ``planner.to(device)`` moves both); observations may come from another device, and the
     action and plan are returned on theirs. On CPU it runs on ``num_threads`` threads.
 
-    Subclasses implement :meth:`_refit`. Hyperparameters are validated here; see the subclasses
-    for their meaning.
+    Subclasses implement :meth:`_refit` and add their own hyperparameters; the shared ones
+    (below) are documented and validated here, once.
 
     Args:
         world_model: a module with ``rollout`` (our world models) or only
@@ -123,8 +128,10 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         action_spec: the env's (bounded) action spec; the bounds are its ``space.low/high``.
 
     Keyword Args:
-        horizon, population, iterations, particles: sizes of the search (all >= 1,
-            ``population >= 2``).
+        horizon: planned steps. Default 15.
+        population: candidates per iteration (>= 2). Default 500 (the PETS tutorial's).
+        iterations: refits of the sampling distribution per action. Default 5.
+        particles: model rollouts per candidate, scored by their mean return. Default 1.
         initial_std: std of the sampling Gaussian at the start of a call, in normalised units
             (fraction of the half-range), shape ``[p]`` or scalar.
         noise_correlation: ``c`` above, in ``[0, 1)``; ``0`` gives independent steps.
@@ -162,9 +169,9 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         termination_fn: RewardFn | None = None,
         action_spec=None,
         *,
-        horizon: int,
-        population: int,
-        iterations: int,
+        horizon: int = 15,
+        population: int = 500,
+        iterations: int = 5,
         particles: int = 1,
         initial_std: float | torch.Tensor = 0.5,
         noise_correlation: float = 0.0,
@@ -181,7 +188,9 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         self.iterations = _positive_int("iterations", iterations)
         self.particles = _positive_int("particles", particles)
         if not callable(reward_fn):
-            raise TypeError(f"reward_fn must be callable (obs, action, next_obs) -> reward, got {type(reward_fn).__name__}")
+            raise TypeError(
+                f"reward_fn must be callable (obs, action, next_obs) -> reward, got {type(reward_fn).__name__}"
+            )
         if termination_fn is not None and not callable(termination_fn):
             raise TypeError(f"termination_fn must be callable or None, got {type(termination_fn).__name__}")
         if not 0.0 <= float(noise_correlation) < 1.0:
@@ -264,7 +273,8 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         from torchrl.data import Bounded
         from torchrl.envs import TensorDictPrimer
 
-        spec = Bounded(-1.0, 1.0, shape=(self.horizon, self.action_dim), dtype=torch.float32, device=self.action_low.device)
+        spec = Bounded(-1.0, 1.0, shape=(self.horizon, self.action_dim), dtype=torch.float32,
+                       device=self.action_low.device)
         return TensorDictPrimer({self.plan_key: spec}, expand_specs=True)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -281,7 +291,8 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         if plan is not None and self.init_key is not None:
             is_init = tensordict.get(self.init_key, None)
             if is_init is not None:
-                plan = torch.where(is_init.reshape(*batch, 1, 1).bool(), torch.zeros((), dtype=plan.dtype, device=plan.device), plan)
+                zero = torch.zeros((), dtype=plan.dtype, device=plan.device)
+                plan = torch.where(is_init.reshape(*batch, 1, 1).bool(), zero, plan)
         action, next_plan = self.plan(obs, plan)
         tensordict.set(self.action_key, action)
         tensordict.set(("next", *((self.plan_key,) if isinstance(self.plan_key, str) else self.plan_key)), next_plan)

@@ -2,9 +2,10 @@
 from __future__ import annotations
 
 import torch
+from tensordict.utils import NestedKey
 from torch import nn
 
-from .base import MPCPlanner, RewardFn, _positive_int
+from .base import MPCPlanner, RewardFn
 
 __all__ = ["CEMPlanner"]
 
@@ -28,25 +29,17 @@ class CEMPlanner(MPCPlanner):
     :meth:`make_tensordict_primer` (and an ``InitTracker``), which resets the warm start at
     every episode start.
 
-    Args:
-        world_model: a model with ``predict(obs, action, mask=None)`` (rolled out directly), or a
-            TensorDict world model (through :class:`~torchrl_cady.world_models.TensorDictPredictor`).
-        reward_fn: batched ``reward_fn(obs, action, next_obs) -> [...]``, maximised.
-        termination_fn: optional batched ``termination_fn(obs, action, next_obs) -> bool [...]``.
-        action_spec: the env's bounded action spec (``env.action_spec``).
+    The arguments (world model, objective, action spec) and the shared keyword arguments
+    (``horizon``, ``population``, ``iterations``, ``particles``, ``noise_correlation``,
+    ``propagation``, keys, ``num_threads``) are :class:`~torchrl_cady.planners.MPCPlanner`'s.
 
     Keyword Args:
-        population: candidates per iteration (>= 2). Default 500 (PETS tutorial).
         elite_ratio: fraction kept as elites; ``int(elite_ratio * population)`` must be >= 1.
             Default 0.1 (the paper).
-        iterations: refits per action. Default 5.
-        horizon: planned steps. Default 15.
         alpha: weight of the old statistics in the blend. Default 0.1 (the paper).
-        particles: model rollouts per candidate, scored by their mean return. Default 1.
         min_std: floor of the sampling std, in action units. Default 0 (mbrl-lib).
         plan_key: TensorDict key of the warm-start plan. Default ``"cem_plan"``.
-        **kwargs: ``propagation``, ``noise_correlation``, keys and ``num_threads``, see
-            :class:`~torchrl_cady.planners.MPCPlanner`.
+        **kwargs: the shared keyword arguments above.
 
     Example:
         >>> from torchrl.data import Bounded
@@ -64,50 +57,25 @@ class CEMPlanner(MPCPlanner):
         (True, torch.Size([3, 2]))
     """
 
-    def __init__(
-        self,
-        world_model: nn.Module,
-        reward_fn: RewardFn,
-        termination_fn: RewardFn | None = None,
-        action_spec=None,
-        *,
-        population: int = 500,
-        elite_ratio: float = 0.1,
-        iterations: int = 5,
-        horizon: int = 15,
-        alpha: float = 0.1,
-        particles: int = 1,
-        min_std: float = 0.0,
-        plan_key="cem_plan",
-        **kwargs,
-    ) -> None:
-        population = _positive_int("population", population, 2)
+    def __init__(self, world_model: nn.Module, reward_fn: RewardFn, termination_fn: RewardFn | None = None,
+                 action_spec=None, *, elite_ratio: float = 0.1, alpha: float = 0.1, min_std: float = 0.0,
+                 plan_key: NestedKey = "cem_plan", **kwargs) -> None:
         if float(elite_ratio) > 1.0:
             raise ValueError(f"elite_ratio must be at most 1, got {elite_ratio}")
-        num_elites = int(elite_ratio * population)
-        if num_elites < 1:
-            raise ValueError(
-                f"elite count int(elite_ratio * population) = int({elite_ratio} * {population}) = {num_elites}; "
-                "it must be at least 1: raise elite_ratio or population"
-            )
         if not 0.0 <= float(alpha) < 1.0:
             raise ValueError(f"alpha must lie in [0, 1), got {alpha}")
         if float(min_std) < 0:
             raise ValueError(f"min_std must be >= 0, got {min_std}")
         # Initial variance (high - low)^2 / 16 is std (high - low) / 4 = half-range / 2: 0.5 normalised.
         super().__init__(
-            world_model,
-            reward_fn,
-            termination_fn,
-            action_spec,
-            horizon=horizon,
-            population=population,
-            iterations=iterations,
-            particles=particles,
-            initial_std=0.5,
-            plan_key=plan_key,
-            **kwargs,
+            world_model, reward_fn, termination_fn, action_spec, initial_std=0.5, plan_key=plan_key, **kwargs
         )
+        num_elites = int(elite_ratio * self.population)
+        if num_elites < 1:
+            raise ValueError(
+                f"elite count int(elite_ratio * population) = int({elite_ratio} * {self.population}) = {num_elites}; "
+                "it must be at least 1: raise elite_ratio or population"
+            )
         self.num_elites, self.elite_ratio, self.alpha = num_elites, float(elite_ratio), float(alpha)
         self.min_std = float(min_std)
         self.register_buffer("min_std_normalized", self.min_std / self.action_scale)

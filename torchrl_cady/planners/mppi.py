@@ -4,6 +4,7 @@ from __future__ import annotations
 import math
 
 import torch
+from tensordict.utils import NestedKey
 from torch import nn
 
 from .base import MPCPlanner, RewardFn
@@ -39,76 +40,46 @@ class MPPIPlanner(MPCPlanner):
     See :class:`~torchrl_cady.planners.MPCPlanner` for keys and scoring, and
     :class:`~torchrl_cady.planners.CEMPlanner` for use with a collector.
 
-    Args:
-        world_model: a model with ``predict(obs, action, mask=None)``, or a TensorDict world model.
-        reward_fn: batched ``reward_fn(obs, action, next_obs) -> [...]``, maximised.
-        termination_fn: optional batched ``termination_fn(obs, action, next_obs) -> bool [...]``.
-        action_spec: the env's bounded action spec (``env.action_spec``).
+    The arguments (world model, objective, action spec) and the shared keyword arguments
+    (``horizon``, ``population``, ``iterations``, ``particles``, ``propagation``, keys,
+    ``num_threads``) are :class:`~torchrl_cady.planners.MPCPlanner`'s.
 
     Keyword Args:
-        population: candidates per iteration (>= 2). Default 500.
-        iterations: refits per action. Default 5.
-        horizon: planned steps. Default 15.
         inverse_temperature: gamma above, > 0. Default 0.9 (the paper).
         noise_std: sigma above, action units, > 0. Default 0.5 (tuned on the cartpole).
         noise_correlation: in ``[0, 1)``. Default 0.4 (the paper's beta 0.6, see above).
-        particles: model rollouts per candidate. Default 1.
         plan_key: TensorDict key of the warm-start plan. Default ``"mppi_plan"``.
-        **kwargs: ``propagation``, keys and ``num_threads``, see
-            :class:`~torchrl_cady.planners.MPCPlanner`.
+        **kwargs: the shared keyword arguments above.
 
     Example:
-        >>> from torchrl.data import Bounded
+        Four envs planned at once, on a TensorDict world model (any one that writes
+        ``("next", "observation")`` will do; ours are faster, with their own ``rollout``):
+
         >>> from tensordict import TensorDict
-        >>> class Integrator(nn.Module):  # next_obs = obs + action
-        ...     def predict(self, obs, action, mask=None):
-        ...         return obs + action, obs + action, torch.zeros_like(obs)
-        >>> reward = lambda obs, action, next_obs: -(next_obs - 0.3).pow(2).sum(-1)
-        >>> torch.manual_seed(0)  # doctest: +ELLIPSIS
-        <torch._C.Generator object at ...>
-        >>> planner = MPPIPlanner(Integrator(), reward, action_spec=Bounded(-1.0, 1.0, shape=(2,)),
-        ...                       population=500, horizon=3, iterations=5, inverse_temperature=50.0,
-        ...                       noise_std=0.3)
+        >>> from tensordict.nn import TensorDictModule
+        >>> from torchrl.data import Bounded
+        >>> step = TensorDictModule(lambda obs, action: obs + action, in_keys=["observation", "action"],
+        ...                         out_keys=[("next", "observation")])
+        >>> _ = torch.manual_seed(0)
+        >>> planner = MPPIPlanner(step, lambda obs, action, next_obs: -(next_obs - 0.3).pow(2).sum(-1),
+        ...                       action_spec=Bounded(-1.0, 1.0, shape=(2,)), population=500, horizon=3,
+        ...                       iterations=5, inverse_temperature=50.0, noise_std=0.3)
         >>> td = planner(TensorDict(observation=torch.zeros(4, 2), batch_size=[4]))
         >>> td["action"].sub(0.3).abs().max().item() < 0.1
         True
     """
 
-    def __init__(
-        self,
-        world_model: nn.Module,
-        reward_fn: RewardFn,
-        termination_fn: RewardFn | None = None,
-        action_spec=None,
-        *,
-        population: int = 500,
-        iterations: int = 5,
-        horizon: int = 15,
-        inverse_temperature: float = 0.9,
-        noise_std: float | torch.Tensor = 0.5,
-        noise_correlation: float = 0.4,
-        particles: int = 1,
-        plan_key="mppi_plan",
-        **kwargs,
-    ) -> None:
+    def __init__(self, world_model: nn.Module, reward_fn: RewardFn, termination_fn: RewardFn | None = None,
+                 action_spec=None, *, inverse_temperature: float = 0.9, noise_std: float | torch.Tensor = 0.5,
+                 noise_correlation: float = 0.4, plan_key: NestedKey = "mppi_plan", **kwargs) -> None:
         if not (math.isfinite(float(inverse_temperature)) and float(inverse_temperature) > 0):
             raise ValueError(f"inverse_temperature must be positive and finite, got {inverse_temperature}")
         noise_std = torch.as_tensor(noise_std, dtype=torch.float32)
         if not (torch.isfinite(noise_std).all() and (noise_std > 0).all()):
             raise ValueError(f"noise_std must be positive and finite, got {noise_std.tolist()}")
-        super().__init__(
-            world_model,
-            reward_fn,
-            termination_fn,
-            action_spec,
-            horizon=horizon,
-            population=population,
-            iterations=iterations,
-            particles=particles,
-            initial_std=1.0,  # set below in normalised units, once the base has read the bounds
-            noise_correlation=noise_correlation,
-            plan_key=plan_key,
-            **kwargs,
+        super().__init__(  # initial_std is set below in normalised units, once the base has read the bounds
+            world_model, reward_fn, termination_fn, action_spec, initial_std=1.0, noise_correlation=noise_correlation,
+            plan_key=plan_key, **kwargs,
         )
         self.inverse_temperature = float(inverse_temperature)
         self.noise_std = noise_std
@@ -116,9 +87,8 @@ class MPPIPlanner(MPCPlanner):
 
     def _refit(self, mean, std, actions, returns):
         best = returns.amax(-1, keepdim=True)
-        logits = torch.where(
-            torch.isfinite(best), self.inverse_temperature * (returns - best), torch.zeros((), dtype=returns.dtype, device=returns.device)
-        )
+        zero = torch.zeros((), dtype=returns.dtype, device=returns.device)
+        logits = torch.where(torch.isfinite(best), self.inverse_temperature * (returns - best), zero)
         weights = torch.exp(logits)
         weights = weights / weights.sum(-1, keepdim=True)
         return torch.einsum("nk,nkhp->nhp", weights, actions), std
