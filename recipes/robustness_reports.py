@@ -141,7 +141,7 @@ def stats_pd(summary: list[dict], task: str, model: str, condition: str) -> floa
 
 # --- (c): control-gain interventions on the wheeled robot --------------------------------------
 def intervention_report(rows: list[dict], cfg: DictConfig) -> dict:
-    c = cfg.intervention
+    c, report = cfg.intervention, Path(cfg.report_dir)
     metrics = ["mse_before", "mse_after_recent", "mse_after", "mse_finetuned"]
     summary = []
     for gains in dict.fromkeys(r["gains"] for r in rows):
@@ -156,7 +156,6 @@ def intervention_report(rows: list[dict], cfg: DictConfig) -> dict:
             f"(nominal, unseen in training); after_recent: [{k0}, {k1}) under the gains, before fine-tuning (the "
             f"fine-tuning data); after: [{k1}, {total}) before fine-tuning; finetuned: [{k1}, {total}) after "
             f"fine-tuning on [{k0}, {k1}). Mean over {c.seeds} seeds.")
-    report = Path(cfg.report_dir)
     write_report(summary, list(summary[0]), report / "intervention", "(c) Control-gain interventions", note)
     schedules = list(dict.fromkeys(r["gains"] for r in rows))
     fig, axes = U.pyplot().subplots(1, len(schedules), figsize=(3.4 * len(schedules), 3.4), squeeze=False,
@@ -174,7 +173,7 @@ def intervention_report(rows: list[dict], cfg: DictConfig) -> dict:
 
 # --- (d): navigation under observation noise ---------------------------------------------------
 def navigation_report(rows: list[dict], cfg: DictConfig) -> dict:
-    n = cfg.navigation
+    n, report = cfg.navigation, Path(cfg.report_dir)
     summary = []
     for variance in n.noise_variances:
         for m in n.models:
@@ -189,7 +188,6 @@ def navigation_report(rows: list[dict], cfg: DictConfig) -> dict:
             f"{n.max_steps or mission.max_steps} steps of "
             f"{envs.diff_drive.DIFF_DRIVE_DT} s), Gaussian observation noise of the given variance on x, y, theta; "
             f"{n.reps} episodes per cell. Time is averaged over successful episodes only.")
-    report = Path(cfg.report_dir)
     write_report(summary, list(summary[0]), report / "navigation", "(d) Navigation under observation noise", note)
     plt = U.pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
