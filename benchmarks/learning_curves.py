@@ -136,7 +136,8 @@ def learning_curves(seeds: int = 3, trials: int = 10, out: str = "runs/learning_
     overrides = list(overrides)
     if torch.cuda.is_available() and not any(o.startswith("device=") for o in overrides):
         overrides.insert(0, "device=cuda")
-    jobs_args = [(m, s, trials, [*overrides, *model_overrides(m, pets, cady_overrides)], out) for s in range(seeds) for m in MODELS]
+    jobs_args = [(m, s, trials, [*overrides, *model_overrides(m, pets, cady_overrides)], out)
+                 for s in range(seeds) for m in MODELS]
     if jobs > 1:
         with ProcessPoolExecutor(jobs) as pool:
             runs = list(pool.map(run_model, *zip(*jobs_args)))
@@ -160,7 +161,8 @@ def learning_curves(seeds: int = 3, trials: int = 10, out: str = "runs/learning_
     if figure is not None:
         plot(summary, labels, Path(figure),
              f"Cartpole, {seeds} seeds: mean, min-max band, seeds faint\n"
-             f"PETS planner reduced to population {pets['population']}, {pets['particles']} particles (mbrl-lib: 500, 20)")
+             f"PETS planner reduced to population {pets['population']}, {pets['particles']} particles "
+             "(mbrl-lib: 500, 20)")
     if csv_path is not None:
         write_csv(runs, Path(csv_path))
     first_200 = {m: next((t for t, v in enumerate(summary[m]["mean"]) if v >= 200), None) for m in MODELS}
@@ -201,7 +203,8 @@ def print_tables(result: dict) -> None:
     print(f"{'PETS   pop ' + str(p['population']) + ', ' + str(p['particles']) + ' particles (reduced)':<44} "
           f"{result['pets_plan_ms']:>21.1f} {cpu['pets']:>20.1f}")
     print(f"{'PETS   pop 500, 20 particles (mbrl-lib, not run)':<44} {'-':>21} {cpu['pets_full']:>20.1f}")
-    print(f"\nwall time of this call {result['wall_s']:.0f} s; per-run wall (cumulative over resumes): {result['run_wall_s']}")
+    print(f"\nwall time of this call {result['wall_s']:.0f} s; "
+          f"per-run wall (cumulative over resumes): {result['run_wall_s']}")
 
 
 def main() -> None:

@@ -44,18 +44,19 @@ def main() -> None:
     print(f"{'seed':>4} {'trial':>5} {'return':>7} {'AUROC':>6} {'fit s':>6} {'plan ms/act':>11} {'wall s':>7}")
     for r in runs:
         for row in r["rows"]:
-            print(f"{r['seed']:>4} {row['trial']:>5} {row['train/return']:>7.1f} {row.get('causal/auroc', float('nan')):>6.3f} "
-                  f"{row.get('time/fit_s', 0.0):>6.1f} {row['time/plan_ms_per_action']:>11.1f} {row['time/wall_s']:>7.1f}")
+            print(f"{r['seed']:>4} {row['trial']:>5} {row['train/return']:>7.1f} "
+                  f"{row.get('causal/auroc', float('nan')):>6.3f} {row.get('time/fit_s', 0.0):>6.1f} "
+                  f"{row['time/plan_ms_per_action']:>11.1f} {row['time/wall_s']:>7.1f}")
     by_trial = [statistics.median(r["rows"][t]["train/return"] for r in runs) for t in range(args.trials + 1)]
     auroc = [r["rows"][-1].get("causal/auroc") for r in runs]
     auroc_ident = [r["rows"][-1].get("causal/auroc_identifiable") for r in runs]
     wall = statistics.median(r["rows"][-1]["time/wall_s"] for r in runs)
     first_200 = next((t for t, v in enumerate(by_trial) if v >= 200), None)
     print(f"median return by trial: {[round(v, 1) for v in by_trial]}; first median 200 at trial {first_200}")
-    print(f"final AUROC per seed: {[round(a, 3) for a in auroc]} (6 identifiable edges: {[round(a, 3) for a in auroc_ident]}); "
-          f"median wall time {wall:.0f} s per run")
-    print(json.dumps({"returns_median_by_trial": by_trial, "auroc_final": auroc, "auroc_identifiable_final": auroc_ident,
-                      "wall_s_median": wall}))
+    print(f"final AUROC per seed: {[round(a, 3) for a in auroc]} "
+          f"(6 identifiable edges: {[round(a, 3) for a in auroc_ident]}); median wall time {wall:.0f} s per run")
+    print(json.dumps({"returns_median_by_trial": by_trial, "auroc_final": auroc,
+                      "auroc_identifiable_final": auroc_ident, "wall_s_median": wall}))
 
 
 if __name__ == "__main__":

@@ -41,12 +41,14 @@ def make_world_models(cfg, task: TaskSpec):
     names = dict(state_names=task.state_names, action_names=task.action_names)
     if cfg.model.name == "pets":
         n, p = len(task.state_names), len(task.action_names)
-        return None, task.wrap_model(PETSWorldModel.from_preset(cfg.model.preset, n, p, propagation=cfg.model.propagation)).to(cfg.device)
+        ensemble = PETSWorldModel.from_preset(cfg.model.preset, n, p, propagation=cfg.model.propagation)
+        return None, task.wrap_model(ensemble).to(cfg.device)
     if cfg.model.name != "cady":
         raise ValueError(f"unknown model {cfg.model.name!r}; choose cady or pets")
     kwargs = dict(activation=cfg.model.activation, encoder=cfg.model.encoder)
+    members = cfg.model.get("contribution_members", 1)  # 1: configs written before the option
     f_c = CADYWorldModel.from_preset(cfg.task.preset, *names.values(), structure=CausalStructure.full(**names),
-                                     members=cfg.model.get("contribution_members", 1), **kwargs)  # 1: configs before the option
+                                     members=members, **kwargs)
     f_d = CADYWorldModel.from_preset(cfg.task.preset, *names.values(), **kwargs)
     return task.wrap_model(f_c).to(cfg.device), task.wrap_model(f_d).to(cfg.device)
 
@@ -121,9 +123,10 @@ def make_logger(cfg, run_dir: Path, state: dict | None = None):
 
     kwargs = {}
     if backend == "wandb":
-        kwargs["wandb_kwargs"] = {"mode": os.environ.get("WANDB_MODE", cfg.logger.mode), "project": cfg.logger.project, "dir": str(run_dir)}
-    return get_logger(backend, logger_name=str(run_dir / "logs"), experiment_name=f"{cfg.task.name}_{cfg.model.name}_seed{cfg.seed}",
-                      state_dict=state, **kwargs)
+        kwargs["wandb_kwargs"] = {"mode": os.environ.get("WANDB_MODE", cfg.logger.mode), "project": cfg.logger.project,
+                                  "dir": str(run_dir)}
+    return get_logger(backend, logger_name=str(run_dir / "logs"),
+                      experiment_name=f"{cfg.task.name}_{cfg.model.name}_seed{cfg.seed}", state_dict=state, **kwargs)
 
 
 def log_image(logger, name: str, path: Path, step: int) -> None:

@@ -165,7 +165,8 @@ def test_members_are_independent_copies_trained_side_by_side(encoder):
         locs = torch.stack([s.predict(obs, action, ones)[1] for s in singles])
         variances = torch.stack([s.predict(obs, action, ones)[2] for s in singles]).square()
     torch.testing.assert_close(loc, locs.mean(0))
-    torch.testing.assert_close(scale.square(), (variances + locs.square()).mean(0) - locs.mean(0).square(), rtol=1e-4, atol=1e-6)
+    mixture_variance = (variances + locs.square()).mean(0) - locs.mean(0).square()
+    torch.testing.assert_close(scale.square(), mixture_variance, rtol=1e-4, atol=1e-6)
 
 
 def test_members_must_be_a_positive_integer():
@@ -174,7 +175,8 @@ def test_members_must_be_a_positive_integer():
             CADYWorldModel(*CARTPOLE, members=bad)
 
 
-@pytest.mark.parametrize("preset,encoder", [("cartpole", "dense"), ("cartpole", "per_feature"), ("diff_drive", "dense")])
+@pytest.mark.parametrize("preset,encoder",
+                         [("cartpole", "dense"), ("cartpole", "per_feature"), ("diff_drive", "dense")])
 def test_rollout_step_is_predict_with_constants_folded(preset, encoder):
     torch.manual_seed(0)
     states = CARTPOLE[0] if preset == "cartpole" else ["x", "y", "theta"]
@@ -195,7 +197,8 @@ def test_rollout_step_is_predict_with_constants_folded(preset, encoder):
     with torch.no_grad():
         model.weights[-1].add_(0.5)
         _, loc, _ = model.predict(obs, act, mask)
-        torch.testing.assert_close(model.rollout_step("mean")(obs, act, mask, None, torch.empty(300, n)), loc, rtol=1e-5, atol=1e-5)
+        stepped = model.rollout_step("mean")(obs, act, mask, None, torch.empty(300, n))
+        torch.testing.assert_close(stepped, loc, rtol=1e-5, atol=1e-5)
 
 
 def test_rollout_step_absent_where_it_does_not_pay():

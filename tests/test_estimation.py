@@ -3,7 +3,13 @@ import torch
 from tensordict import TensorDict
 from torch import nn
 
-from torchrl_cady.causal import CausalStructure, edge_probabilities, estimate_causal_structure, integrated_gradients, quadrature
+from torchrl_cady.causal import (
+    CausalStructure,
+    edge_probabilities,
+    estimate_causal_structure,
+    integrated_gradients,
+    quadrature,
+)
 from torchrl_cady.world_models import CADYWorldModel, fit_world_model
 
 
@@ -67,13 +73,16 @@ def test_planted_sparse_system_recovered():
     truth = torch.zeros(5, 3, dtype=torch.bool)
     for i, j in [(1, 0), (0, 1), (3, 1), (2, 2), (4, 2)]:
         truth[i, j] = True
-    weights = truth.float() * torch.tensor([[0.0, 0.3, 0.0], [0.2, 0.0, 0.0], [0.0, 0.0, -0.25], [0.0, 0.4, 0.0], [0.0, 0.0, 0.3]])
+    weights = truth.float() * torch.tensor(
+        [[0.0, 0.3, 0.0], [0.2, 0.0, 0.0], [0.0, 0.0, -0.25], [0.0, 0.4, 0.0], [0.0, 0.0, 0.3]]
+    )
     obs = torch.randn(1500, 3, generator=g)
     act = torch.randn(1500, 2, generator=g)
     nxt = obs + torch.cat([obs, act], -1) @ weights + 0.005 * torch.randn(1500, 3, generator=g)
     data = TensorDict({"observation": obs, "action": act, ("next", "observation"): nxt}, [1500])
     names = dict(state_names=["a", "b", "c"], action_names=["u", "w"])
-    fc = CADYWorldModel(names["state_names"], names["action_names"], hidden_sizes=(8, 8), structure=CausalStructure.full(**names))
+    fc = CADYWorldModel(names["state_names"], names["action_names"], hidden_sizes=(8, 8),
+                        structure=CausalStructure.full(**names))
     fit_world_model(fc, data, epochs=15, batch_size=32, progress=False, generator=g)
     s = estimate_causal_structure(fc, obs, act, generator=g)
     assert s.auroc(truth) == 1.0

@@ -10,7 +10,13 @@ from torchrl.envs.utils import check_env_specs
 import torchrl_cady.envs  # noqa: F401  (registers the gymnasium id)
 from torchrl_cady.causal.mask_sampler import CausalMaskSampler
 from torchrl_cady.causal.structure import CausalStructure
-from torchrl_cady.envs import CARTPOLE_ACTION_NAMES, CARTPOLE_ENV_ID, CARTPOLE_STATE_NAMES, cartpole_reward, cartpole_termination
+from torchrl_cady.envs import (
+    CARTPOLE_ACTION_NAMES,
+    CARTPOLE_ENV_ID,
+    CARTPOLE_STATE_NAMES,
+    cartpole_reward,
+    cartpole_termination,
+)
 from torchrl_cady.envs.model_env import ModelEnv
 from torchrl_cady.world_models import CADYWorldModel
 
@@ -125,7 +131,8 @@ def test_transform_model():
 
 
 def test_transform_compose():
-    env = TransformedEnv(cartpole(), Compose(CausalMaskSampler(structure()), CausalMaskSampler(structure(), out_key="other")))
+    samplers = Compose(CausalMaskSampler(structure()), CausalMaskSampler(structure(), out_key="other"))
+    env = TransformedEnv(cartpole(), samplers)
     check_env_specs(env)
     td = env.reset()
     assert td["causal_mask"].shape == td["other"].shape == SHAPE

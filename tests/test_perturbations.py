@@ -48,13 +48,15 @@ def test_check_env_specs_on_cartpole(make):
 
 
 def test_all_perturbations_compose_and_keys_must_be_distinct():
-    env = _env(StepCounter(), FrozenSensor(1, start_step=2), ObservationNoise(variance=0.01, seed=0), ControlGain(0.7, 1))
+    env = _env(StepCounter(), FrozenSensor(1, start_step=2), ObservationNoise(variance=0.01, seed=0),
+               ControlGain(0.7, 1))
     check_env_specs(env)
     env = _env(FrozenSensor(0, start_step=2), ControlGain([0.5, 2.0], 1), env_id=DIFF_DRIVE_ENV_ID)
     check_env_specs(env)
     with pytest.raises(ValueError, match="step_count_key"):
         _env(FrozenSensor(0, start_step=2), FrozenSensor(1, start_step=2)).observation_spec
-    check_env_specs(_env(FrozenSensor(0, start_step=2), FrozenSensor(1, start_step=2, step_count_key="s2", value_key="v2")))
+    check_env_specs(_env(FrozenSensor(0, start_step=2),
+                         FrozenSensor(1, start_step=2, step_count_key="s2", value_key="v2")))
 
 
 def test_argument_validation():
@@ -166,7 +168,8 @@ def test_rewards_are_unaffected_by_observation_perturbations(make):
     assert torch.equal(perturbed["next", "terminated"], reference["next", "terminated"])
 
     # Diff drive: a reward that depends on the state (-distance to the waypoint) is unchanged too.
-    actions = torch.rand(40, 2, generator=torch.Generator().manual_seed(0)) * torch.tensor([1.0, 2.0]) - torch.tensor([0.0, 1.0])
+    uniform = torch.rand(40, 2, generator=torch.Generator().manual_seed(0))
+    actions = uniform * torch.tensor([1.0, 2.0]) - torch.tensor([0.0, 1.0])
     reference = _env(env_id=DIFF_DRIVE_ENV_ID).rollout(40, _replay(actions))
     perturbed = _env(*[t for t in make()], env_id=DIFF_DRIVE_ENV_ID).rollout(40, _replay(actions))
     assert torch.equal(perturbed["next", "reward"], reference["next", "reward"])
@@ -185,7 +188,8 @@ def test_control_gain_scales_actions_from_step_k():
         expected = cartpole_dynamics(rollout["observation"][t], applied)
         assert torch.equal(rollout["next", "observation"][t], expected), t
         if t >= k:  # and the commanded action would have given another state
-            assert not torch.equal(rollout["next", "observation"][t], cartpole_dynamics(rollout["observation"][t], actions[t]))
+            commanded = cartpole_dynamics(rollout["observation"][t], actions[t])
+            assert not torch.equal(rollout["next", "observation"][t], commanded)
     assert rollout["control_gain_step"].flatten().tolist() == list(range(steps))
 
     # A reset restores the nominal dynamics until step k again.

@@ -182,7 +182,8 @@ def test_tensordict_boundary():
     out = model(td)
     for key in (("next", "observation"), ("next", "observation_loc"), ("next", "observation_scale")):
         assert out.get(key).shape == (5, 3, 4)
-    root = PETSWorldModel(4, 1, ensemble_size=2, hidden_sizes=(8,), out_keys=["observation", "observation_loc", "observation_scale"])
+    root = PETSWorldModel(4, 1, ensemble_size=2, hidden_sizes=(8,),
+                          out_keys=["observation", "observation_loc", "observation_scale"])
     before = td.get("observation").clone()
     root(td)
     assert not torch.equal(td.get("observation"), before) and td.get("observation_scale").shape == (5, 3, 4)

@@ -170,7 +170,8 @@ def test_warm_start_is_the_shifted_plan_and_is_init_resets_it(kind):
     torch.manual_seed(1)
     warm = planner(TensorDict({"observation": torch.zeros(2), planner.plan_key: plan}))["action"]
     torch.manual_seed(1)
-    reset = planner(TensorDict({"observation": torch.zeros(2), planner.plan_key: plan, "is_init": torch.ones(1, dtype=torch.bool)}))
+    reset = planner(TensorDict({"observation": torch.zeros(2), planner.plan_key: plan,
+                                "is_init": torch.ones(1, dtype=torch.bool)}))
     torch.manual_seed(1)
     cold = planner(TensorDict(observation=torch.zeros(2)))["action"]
     assert (warm - target).norm() < 0.5 * (cold - target).norm()

@@ -37,7 +37,8 @@ def rollout(env, policy, seed):
         obs = next_obs
         if terminated or truncated:
             break
-    return tuple(torch.as_tensor(np.stack(x), dtype=torch.float64) for x in (observations, actions, next_observations, rewards))
+    return tuple(torch.as_tensor(np.stack(x), dtype=torch.float64)
+                 for x in (observations, actions, next_observations, rewards))
 
 
 def random_policy(env):

@@ -26,7 +26,8 @@ def test_it_learns_and_warm_starts():
     target_var = (data["next", "observation"] - data["observation"]).var(0).sum()
     mse = (loc - data["next", "observation"]).pow(2).mean(0).sum()
     assert mse < 0.05 * target_var
-    again = fit_world_model(model, data, epochs=2, batch_size=16, optimizer=first.optimizer, val_fraction=0.2, progress=False, generator=g)
+    again = fit_world_model(model, data, epochs=2, batch_size=16, optimizer=first.optimizer, val_fraction=0.2,
+                            progress=False, generator=g)
     assert again.train_losses[0] < first.train_losses[0]
     assert again.val_loss is not None
 

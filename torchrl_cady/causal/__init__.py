@@ -3,4 +3,7 @@ from .estimation import edge_probabilities, estimate_causal_structure, integrate
 from .mask_sampler import CausalMaskSampler
 from .structure import MASK_MODES, CausalStructure, auroc
 
-__all__ = ["CausalMaskSampler", "CausalStructure", "MASK_MODES", "auroc", "edge_probabilities", "estimate_causal_structure", "integrated_gradients", "quadrature"]
+__all__ = [
+    "CausalMaskSampler", "CausalStructure", "MASK_MODES", "auroc", "edge_probabilities", "estimate_causal_structure",
+    "integrated_gradients", "quadrature",
+]

@@ -136,7 +136,9 @@ def edge_probabilities(attributions: torch.Tensor, *, rho_min: float = 0.02, smo
 def _observations_and_actions(data) -> tuple[torch.Tensor, torch.Tensor]:
     """``(obs, action)`` of a TensorDict or replay buffer of transitions."""
     if isinstance(data, torch.Tensor):
-        raise TypeError("estimate_causal_structure(model, obs, action): pass the actions too, or a TensorDict / replay buffer")
+        raise TypeError(
+            "estimate_causal_structure(model, obs, action): pass the actions too, or a TensorDict / replay buffer"
+        )
     if hasattr(data, "storage") and callable(getattr(data, "__getitem__", None)) and not hasattr(data, "batch_size"):
         if len(data) == 0:
             raise ValueError("the replay buffer is empty")

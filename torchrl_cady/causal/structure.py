@@ -123,7 +123,8 @@ class CausalStructure(nn.Module):
             raise ValueError("edge probabilities contain NaN or inf")
         if (probs < 0).any() or (probs > 1).any():
             raise ValueError(
-                f"edge probabilities must lie in [0, 1], got values in [{probs.min().item():.4g}, {probs.max().item():.4g}]"
+                f"edge probabilities must lie in [0, 1], got values in "
+                f"[{probs.min().item():.4g}, {probs.max().item():.4g}]"
             )
         return probs.detach().clone()
 
@@ -280,7 +281,8 @@ class CausalStructure(nn.Module):
         panels = [("learned p", self.probs.detach().cpu())]
         if truth is not None:
             panels.append(("true graph", self._truth(truth).float().cpu()))
-        fig, axes = plt.subplots(1, len(panels), figsize=(1.2 + 1.1 * self.n_outputs * len(panels) + 1.5, 1.0 + 0.5 * self.n_inputs))
+        size = (1.2 + 1.1 * self.n_outputs * len(panels) + 1.5, 1.0 + 0.5 * self.n_inputs)
+        fig, axes = plt.subplots(1, len(panels), figsize=size)
         axes = [axes] if len(panels) == 1 else list(axes)
         for ax, (name, mat) in zip(axes, panels):
             im = ax.imshow(mat.numpy(), vmin=0.0, vmax=1.0, cmap="viridis", aspect="auto")

@@ -96,7 +96,9 @@ class ModelEnv(ModelBasedEnvBase):
         if not isinstance(env, EnvBase):
             raise TypeError(f"env must be a torchrl EnvBase to copy specs from, got {type(env).__name__}")
         if not callable(reward_fn):
-            raise TypeError(f"reward_fn must be callable (obs, action, next_obs) -> reward, got {type(reward_fn).__name__}")
+            raise TypeError(
+                f"reward_fn must be callable (obs, action, next_obs) -> reward, got {type(reward_fn).__name__}"
+            )
         if termination_fn is not None and not callable(termination_fn):
             raise TypeError(f"termination_fn must be callable or None, got {type(termination_fn).__name__}")
         output_index = check_propagation(propagation)
@@ -123,7 +125,9 @@ class ModelEnv(ModelBasedEnvBase):
         self.full_reward_spec = env.full_reward_spec_unbatched.clone().to(self.device)
         self.full_done_spec = env.full_done_spec_unbatched.clone().to(self.device)
         if len(self.action_keys) != 1 or len(self.reward_keys) != 1:
-            raise ValueError(f"ModelEnv needs one action and one reward key, got {self.action_keys} and {self.reward_keys}")
+            raise ValueError(
+                f"ModelEnv needs one action and one reward key, got {self.action_keys} and {self.reward_keys}"
+            )
         state_dim = observation_spec[obs_key].shape[-1]
         model_dims = (getattr(self.predictor, "state_dim", state_dim), getattr(self.predictor, "action_dim", None))
         action_dim = self.full_action_spec[self.action_key].shape[-1]
@@ -134,8 +138,9 @@ class ModelEnv(ModelBasedEnvBase):
             )
 
         if isinstance(initial_observations, torch.Tensor):
-            if initial_observations.dim() != 2 or initial_observations.shape[-1] != state_dim or not len(initial_observations):
-                raise ValueError(f"initial_observations must be a non-empty [K, {state_dim}] tensor, got {list(initial_observations.shape)}")
+            shape = list(initial_observations.shape)
+            if len(shape) != 2 or shape[-1] != state_dim or not shape[0]:
+                raise ValueError(f"initial_observations must be a non-empty [K, {state_dim}] tensor, got {shape}")
             initial_observations = initial_observations.to(self.device)
         elif initial_observations is not None and not callable(initial_observations):
             raise TypeError("initial_observations must be a tensor [K, n], a callable batch_shape -> obs, or None")

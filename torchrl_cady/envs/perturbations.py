@@ -302,9 +302,8 @@ class ControlGain(Transform):
         return tensordict
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        tensordict_reset.set(
-            self.step_count_key, torch.zeros((*tensordict_reset.batch_size, 1), dtype=torch.int64, device=tensordict_reset.device)
-        )
+        zeros = torch.zeros((*tensordict_reset.batch_size, 1), dtype=torch.int64, device=tensordict_reset.device)
+        tensordict_reset.set(self.step_count_key, zeros)
         return tensordict_reset
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:

@@ -6,4 +6,8 @@ from .pets import PETS_PRESETS, PROPAGATIONS, PETSWorldModel
 from .rollout import PROPAGATION_MODES, RolloutMixin, TensorDictPredictor, as_world_model
 from .training import FitResult, GaussianNLLLoss, as_transitions, fit_world_model
 
-__all__ = ["GaussianWorldModel", "WorldModelBase", "RolloutMixin", "TensorDictPredictor", "as_world_model", "PROPAGATION_MODES", "CADYWorldModel", "CADY_PRESETS", "PETSWorldModel", "PartialStateModel", "PETS_PRESETS", "PROPAGATIONS", "FitResult", "GaussianNLLLoss", "as_transitions", "fit_world_model"]
+__all__ = [
+    "GaussianWorldModel", "WorldModelBase", "RolloutMixin", "TensorDictPredictor", "as_world_model",
+    "PROPAGATION_MODES", "CADYWorldModel", "CADY_PRESETS", "PETSWorldModel", "PartialStateModel", "PETS_PRESETS",
+    "PROPAGATIONS", "FitResult", "GaussianNLLLoss", "as_transitions", "fit_world_model",
+]

@@ -29,7 +29,9 @@ class WorldModelBase(RolloutMixin, TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         missing = [k for k in self.in_keys if k not in tensordict.keys(include_nested=True)]
         if missing:
-            raise KeyError(f"{type(self).__name__} needs keys {missing}, the tensordict has {list(tensordict.keys(True, True))}")
+            raise KeyError(
+                f"{type(self).__name__} needs keys {missing}, the tensordict has {list(tensordict.keys(True, True))}"
+            )
         obs, action = tensordict.get(self.obs_key), tensordict.get(self.action_key)
         mask = tensordict.get(self.mask_key, None) if self.mask_key is not None else None
         sample, loc, scale = self.predict(obs, action, mask)
@@ -64,7 +66,9 @@ class GaussianWorldModel(WorldModelBase):
         obs_key: NestedKey = "observation",
         action_key: NestedKey = "action",
         mask_key: NestedKey | None = None,
-        out_keys: Sequence[NestedKey] = (("next", "observation"), ("next", "observation_loc"), ("next", "observation_scale")),
+        out_keys: Sequence[NestedKey] = (
+            ("next", "observation"), ("next", "observation_loc"), ("next", "observation_scale")
+        ),
         std_floor: float = 1e-5,
     ) -> None:
         super().__init__()
@@ -79,7 +83,9 @@ class GaussianWorldModel(WorldModelBase):
         self.output_normalizer = Normalizer(self.state_dim, std_floor=std_floor)
 
     # --- to implement ---------------------------------------------------------------------------
-    def normalized_forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def normalized_forward(
+        self, x: torch.Tensor, mask: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Mean and log-variance ``[..., n]`` of the normalised delta from normalised inputs ``[..., n + p]``."""
         raise NotImplementedError
 
@@ -120,7 +126,8 @@ class GaussianWorldModel(WorldModelBase):
 
     # --- prediction -----------------------------------------------------------------------------
     def predict(
-        self, obs: torch.Tensor, action: torch.Tensor, mask: torch.Tensor | None = None, *, generator: torch.Generator | None = None
+        self, obs: torch.Tensor, action: torch.Tensor, mask: torch.Tensor | None = None, *,
+        generator: torch.Generator | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """One step in raw units: ``(next_obs sample, predictive mean, predictive std)``, each ``[..., n]``.
 

@@ -205,14 +205,17 @@ class CADYWorldModel(GaussianWorldModel):
             x = x.repeat(*([1] * (x.dim() - 1)), self.members)
         return x * self.encoder_weight + self.encoder_bias
 
-    def normalized_forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def normalized_forward(
+        self, x: torch.Tensor, mask: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Mean and log-variance of the normalised delta; ``mask`` ``[..., n + p, n]`` or the mask mode's."""
         batch = x.shape[:-1]
         if mask is None:
             mask = self.own_masks(batch, x.dtype)
         elif mask.shape[-2:] != self.structure.probs.shape:
             raise ValueError(
-                f"causal mask must end in [n_inputs, n_outputs] = {list(self.structure.probs.shape)}, got {list(mask.shape)}"
+                f"causal mask must end in [n_inputs, n_outputs] = {list(self.structure.probs.shape)}, "
+                f"got {list(mask.shape)}"
             )
         if self.encoder_index.numel() != self.structure.n_inputs:  # a copy, so only when needed
             mask = mask.index_select(-2, self.encoder_index)
@@ -283,7 +286,8 @@ class CADYWorldModel(GaussianWorldModel):
             return states
         noise = torch.randn(horizon, *obs.shape, dtype=obs.dtype, device=obs.device) if index == 0 else None
         for t in range(horizon):
-            step(states[t], actions[t], masks if fixed else masks[t], None if noise is None else noise[t], states[t + 1])
+            mask_t, noise_t = masks if fixed else masks[t], None if noise is None else noise[t]
+            step(states[t], actions[t], mask_t, noise_t, states[t + 1])
         return states
 
     def rollout_step(self, propagation: str = "sample"):

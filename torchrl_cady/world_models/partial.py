@@ -57,10 +57,14 @@ class PartialStateModel(WorldModelBase):
         ([2], True)
     """
 
-    def __init__(self, world_model: GaussianWorldModel, state_dim: int, modelled_index: Sequence[int] | torch.Tensor) -> None:
+    def __init__(
+        self, world_model: GaussianWorldModel, state_dim: int, modelled_index: Sequence[int] | torch.Tensor
+    ) -> None:
         super().__init__()
         if not isinstance(world_model, GaussianWorldModel):
-            raise TypeError(f"world_model must be a GaussianWorldModel (CADY or PETS), got {type(world_model).__name__}")
+            raise TypeError(
+                f"world_model must be a GaussianWorldModel (CADY or PETS), got {type(world_model).__name__}"
+            )
         state_dim = int(state_dim)
         index = torch.as_tensor(modelled_index)
         if index.dim() != 1 or index.numel() == 0 or index.is_floating_point() or index.dtype == torch.bool:
@@ -72,7 +76,8 @@ class PartialStateModel(WorldModelBase):
             raise ValueError(f"modelled_index {index.tolist()} repeats entries")
         if world_model.state_dim != index.numel():
             raise ValueError(
-                f"the world model predicts {world_model.state_dim} state entries but modelled_index selects {index.numel()}"
+                f"the world model predicts {world_model.state_dim} state entries but modelled_index selects "
+                f"{index.numel()}"
             )
         passthrough = torch.ones(state_dim, dtype=torch.bool)
         passthrough[index] = False
@@ -127,20 +132,25 @@ class PartialStateModel(WorldModelBase):
         """The inner model's normalised input ``[..., m + p]`` from the full ``obs`` ``[..., n]``."""
         return self.world_model.inputs(self.modelled_entries(obs), action)
 
-    def normalized_forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def normalized_forward(
+        self, x: torch.Tensor, mask: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """The inner model's: mean and log-variance ``[..., m]`` from its normalised inputs ``[..., m + p]``."""
         return self.world_model.normalized_forward(x, mask)
 
     def fit_normalizers(self, obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor) -> None:
         """Fit the inner model's statistics on the modelled entries of full transitions."""
-        self.world_model.fit_normalizers(self.modelled_entries(obs), action, self.modelled_entries(next_obs, "next observation"))
+        next_state = self.modelled_entries(next_obs, "next observation")
+        self.world_model.fit_normalizers(self.modelled_entries(obs), action, next_state)
 
     def loss(self, obs, action, next_obs, mask=None, **kwargs) -> torch.Tensor:
         """The inner model's training loss on the modelled entries; ``kwargs`` go to it (PETS: ``per_member``)."""
-        return self.world_model.loss(self.modelled_entries(obs), action, self.modelled_entries(next_obs, "next observation"), mask, **kwargs)
+        next_state = self.modelled_entries(next_obs, "next observation")
+        return self.world_model.loss(self.modelled_entries(obs), action, next_state, mask, **kwargs)
 
     def predict(
-        self, obs: torch.Tensor, action: torch.Tensor, mask: torch.Tensor | None = None, *, generator: torch.Generator | None = None
+        self, obs: torch.Tensor, action: torch.Tensor, mask: torch.Tensor | None = None, *,
+        generator: torch.Generator | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """One step in raw units, full size: ``(sample, loc, scale)``, each ``[..., n]``.
 
@@ -149,7 +159,8 @@ class PartialStateModel(WorldModelBase):
         """
         sample, loc, scale = self.world_model.predict(self.modelled_entries(obs), action, mask, generator=generator)
         index = self.modelled_index
-        return obs.index_copy(-1, index, sample), obs.index_copy(-1, index, loc), torch.zeros_like(obs).index_copy(-1, index, scale)
+        full_scale = torch.zeros_like(obs).index_copy(-1, index, scale)
+        return obs.index_copy(-1, index, sample), obs.index_copy(-1, index, loc), full_scale
 
     def rollout(self, obs: torch.Tensor, actions: torch.Tensor, *, propagation: str = "sample") -> torch.Tensor:
         """The inner model's rollout of the modelled entries; the others stay at ``obs``'s values."""

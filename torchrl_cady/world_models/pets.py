@@ -221,7 +221,9 @@ class PETSWorldModel(GaussianWorldModel):
         mean, logvar = self._gaussian(self._mlp(h))
         return mean.reshape(e, *batch, -1), logvar.reshape(e, *batch, -1)
 
-    def normalized_forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def normalized_forward(
+        self, x: torch.Tensor, mask: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Mean and log-variance ``[..., n]`` from one member per element of ``x`` ``[..., n + p]``.
 
         The member follows :attr:`propagation` (see the class docstring); ``mask`` is ignored.

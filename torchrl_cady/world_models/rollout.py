@@ -39,7 +39,8 @@ def check_propagation(propagation: str) -> int:
 def check_rollout_shapes(obs: torch.Tensor, actions: torch.Tensor) -> None:
     if obs.dim() != 2 or actions.dim() != 3 or actions.shape[1] != obs.shape[0]:
         raise ValueError(
-            f"rollout takes obs [R, n] and time-major actions [H, R, p], got {list(obs.shape)} and {list(actions.shape)}"
+            f"rollout takes obs [R, n] and time-major actions [H, R, p], got {list(obs.shape)} and "
+            f"{list(actions.shape)}"
         )
 
 
