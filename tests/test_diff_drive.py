@@ -228,8 +228,9 @@ def test_objective_matches_env_and_prefers_the_waypoint():
     env = DiffDriveEnv("mission1")
     obs, info = env.reset(seed=0)
     objective.reset()
-    with pytest.warns(DeprecationWarning):
+    with pytest.warns(DeprecationWarning, match="make_objective is deprecated") as caught:
         synced = env.make_objective()
+    assert len(caught) == 1 and caught[0].filename == __file__  # the caller's line, once
     while True:
         action = _pure_pursuit(obs, info["target"])
         next_obs, reward, terminated, truncated, info = env.step(action)

@@ -451,6 +451,12 @@ def _resolve_mission(mission: str | Mission) -> Mission:
     return MISSIONS[mission]
 
 
+_OBJECTIVE_DEPRECATED = (
+    "is deprecated: make the env with observe_target=True (or use diff_drive_mission_task) and plan with "
+    "diff_drive_target_reward and diff_drive_target_termination"
+)
+
+
 class DiffDriveObjective:
     """The planner objective of a mission: ``-distance`` of ``next_obs`` to the active waypoint.
 
@@ -486,11 +492,7 @@ class DiffDriveObjective:
     def __init__(
         self, waypoints: str | Mission | Sequence[Sequence[float]], *, reach_radius: float | None = None
     ) -> None:
-        warnings.warn(
-            "DiffDriveObjective is deprecated: make the env with observe_target=True (or use "
-            "diff_drive_mission_task) and plan with diff_drive_target_reward and diff_drive_target_termination",
-            DeprecationWarning, stacklevel=2,
-        )
+        warnings.warn(f"DiffDriveObjective {_OBJECTIVE_DEPRECATED}", DeprecationWarning, stacklevel=2)
         if isinstance(waypoints, (str, Mission)):
             mission = _resolve_mission(waypoints)
             waypoints = mission.waypoints
@@ -658,7 +660,10 @@ class DiffDriveEnv(gymnasium.Env):
         Deprecated with :class:`DiffDriveObjective`: use ``observe_target=True`` and
         :func:`diff_drive_target_reward` / :func:`diff_drive_target_termination`.
         """
-        objective = DiffDriveObjective(self.mission.waypoints, reach_radius=self.mission.reach_radius)
+        warnings.warn(f"DiffDriveEnv.make_objective {_OBJECTIVE_DEPRECATED}", DeprecationWarning, stacklevel=2)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            objective = DiffDriveObjective(self.mission.waypoints, reach_radius=self.mission.reach_radius)
         return objective.set_index(self.waypoint_index)
 
     def _observation(self) -> np.ndarray:
