@@ -28,7 +28,6 @@ planning with population 30; runs, figure and CSV in a fresh temporary folder un
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import sys
@@ -41,7 +40,8 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from recipe_cartpole import RECIPES, SMOKE_CADY_OVERRIDES, SMOKE_OVERRIDES, run  # noqa: E402
+from recipe_cartpole import SMOKE_CADY_OVERRIDES, SMOKE_OVERRIDES, run  # noqa: E402  (puts recipes/ on the path)
+import utils_cady_mbrl as U  # noqa: E402
 
 MODELS = ("cady", "pets")
 #: mbrl-lib's PETS tutorial on cartpole (REFERENCE section 4): returns of planner trials 1..10.
@@ -61,23 +61,13 @@ def run_model(model: str, seed: int, trials: int, overrides: list[str], out: str
     return {"model": model, **result}
 
 
-def compose(overrides: list[str]):
-    from hydra import compose as hydra_compose, initialize_config_dir
-
-    with initialize_config_dir(config_dir=str(RECIPES / "config"), version_base=None):
-        return hydra_compose(config_name="cartpole", overrides=overrides)
-
-
 def planner_ms(overrides: list[str], calls: int = 3) -> float:
     """Milliseconds of one warm-started planner call from a reset state, timed alone.
 
     CPU: process time of this one-thread process, so other jobs on the machine do not count.
     The model is freshly built: planning cost does not depend on the weights.
     """
-    sys.path.insert(0, str(RECIPES))
-    import utils_cady_mbrl as U
-
-    cfg = compose(["progress=false", *overrides])
+    cfg = U.compose_recipe("cartpole", ["progress=false", *overrides])
     torch.set_num_threads(cfg.threads)
     task = U.resolve_task(cfg)
     _, model = U.make_world_models(cfg, task)
@@ -115,24 +105,14 @@ def summarise(runs: list[dict], trials: int) -> dict:
 
 
 def write_csv(runs: list[dict], path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["model", "seed", "trial", "return", "plan_ms", "wall_s"])
-        for r in runs:
-            for row in r["rows"]:
-                plan_ms = row["time/plan_ms_per_action"]
-                writer.writerow([r["model"], r["seed"], row["trial"], f"{row['train/return']:.2f}",
-                                 "" if math.isnan(plan_ms) else f"{plan_ms:.2f}", f"{row['time/wall_s']:.2f}"])
+    rows = [{"model": r["model"], "seed": r["seed"], "trial": row["trial"], "return": f"{row['train/return']:.2f}",
+             "plan_ms": "" if math.isnan(ms := row["time/plan_ms_per_action"]) else f"{ms:.2f}",
+             "wall_s": f"{row['time/wall_s']:.2f}"} for r in runs for row in r["rows"]]
+    U.write_table(rows, path.with_suffix(""), formats=["csv"])
 
 
 def plot(summary: dict, labels: dict, path: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4.2))
+    fig, ax = U.pyplot().subplots(figsize=(7, 4.2))
     for model, color in zip(MODELS, ("tab:blue", "tab:orange")):
         s = summary[model]
         x = np.arange(s["mean"].size)
@@ -150,10 +130,7 @@ def plot(summary: dict, labels: dict, path: Path, title: str) -> None:
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower right")
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    U.save_figure(fig, path, dpi=130)
 
 
 def learning_curves(seeds: int = 3, trials: int = 10, out: str = "runs/learning_curves", *,
@@ -166,7 +143,8 @@ def learning_curves(seeds: int = 3, trials: int = 10, out: str = "runs/learning_
     overrides = list(overrides)
     if torch.cuda.is_available() and not any(o.startswith("device=") for o in overrides):
         overrides.insert(0, "device=cuda")
-    jobs_args = [(m, s, trials, [*overrides, *model_overrides(m, pets, cady_overrides)], out) for s in range(seeds) for m in MODELS]
+    jobs_args = [(m, s, trials, [*overrides, *model_overrides(m, pets, cady_overrides)], out)
+                 for s in range(seeds) for m in MODELS]
     if jobs > 1:
         with ProcessPoolExecutor(jobs) as pool:
             runs = list(pool.map(run_model, *zip(*jobs_args)))
@@ -177,8 +155,8 @@ def learning_curves(seeds: int = 3, trials: int = 10, out: str = "runs/learning_
     summary = summarise(runs, trials)
     cpu_ms = {m: planner_ms([*overrides, *model_overrides(m, pets, cady_overrides)]) for m in MODELS}
     cpu_ms["pets_full"] = planner_ms([*overrides, *model_overrides("pets", PETS_FULL)])
-    pets_cfg = compose([*overrides, *model_overrides("pets", pets)])
-    cady_cfg = compose(overrides)
+    pets_cfg = U.compose_recipe("cartpole", [*overrides, *model_overrides("pets", pets)])
+    cady_cfg = U.compose_recipe("cartpole", overrides)
     pets_settings = {**{k: pets_cfg.planner[k] for k in ("population", "particles", "horizon", "iterations")},
                      "propagation": pets_cfg.model.propagation, "ensemble": "5 x 3 x 200",
                      "mbrl_lib_tutorial": PETS_FULL}
@@ -190,7 +168,8 @@ def learning_curves(seeds: int = 3, trials: int = 10, out: str = "runs/learning_
     if figure is not None:
         plot(summary, labels, Path(figure),
              f"Cartpole, {seeds} seeds: mean, min-max band, seeds faint\n"
-             f"PETS planner reduced to population {pets['population']}, {pets['particles']} particles (mbrl-lib: 500, 20)")
+             f"PETS planner reduced to population {pets['population']}, {pets['particles']} particles "
+             "(mbrl-lib: 500, 20)")
     if csv_path is not None:
         write_csv(runs, Path(csv_path))
     first_200 = {m: next((t for t, v in enumerate(summary[m]["mean"]) if v >= 200), None) for m in MODELS}
@@ -231,7 +210,8 @@ def print_tables(result: dict) -> None:
     print(f"{'PETS   pop ' + str(p['population']) + ', ' + str(p['particles']) + ' particles (reduced)':<44} "
           f"{result['pets_plan_ms']:>21.1f} {cpu['pets']:>20.1f}")
     print(f"{'PETS   pop 500, 20 particles (mbrl-lib, not run)':<44} {'-':>21} {cpu['pets_full']:>20.1f}")
-    print(f"\nwall time of this call {result['wall_s']:.0f} s; per-run wall (cumulative over resumes): {result['run_wall_s']}")
+    print(f"\nwall time of this call {result['wall_s']:.0f} s; "
+          f"per-run wall (cumulative over resumes): {result['run_wall_s']}")
 
 
 def main() -> None:
