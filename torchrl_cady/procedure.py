@@ -86,7 +86,7 @@ def fit_cady(
     structure = estimate_causal_structure(contribution_model, data, generator=generator, **estimate)
     dynamics = None
     if dynamics_model is not None:
-        dynamics_model.structure.set_probs(structure.probs)
+        dynamics_model.structure.set_probs(structure)  # names compared too
         dynamics = fit_world_model(dynamics_model, data, optimizer=optimizers[1], generator=generator,
                                    progress=progress, **fit)
     return CADYFit(structure, contribution, dynamics)

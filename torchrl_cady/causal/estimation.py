@@ -6,6 +6,7 @@ from typing import Callable
 import numpy as np
 import torch
 
+from ..world_models.common import as_dtype, check_finite, check_number
 from .structure import CausalStructure
 
 __all__ = ["integrated_gradients", "quadrature", "edge_probabilities", "estimate_causal_structure"]
@@ -18,6 +19,7 @@ def quadrature(steps: int, method: str = "gausslegendre") -> tuple[torch.Tensor,
 
     The names are captum's, so results can be compared rule for rule.
     """
+    check_number("steps", steps, low=1, integer=True)
     if steps < 1 or (method == "riemann_trapezoid" and steps < 2):
         raise ValueError(f"{method} needs more integration steps, got {steps}")
     if method == "gausslegendre":
@@ -85,6 +87,7 @@ def integrated_gradients(
     """
     if x.dim() != 2:
         raise ValueError(f"x must be [batch, features], got shape {list(x.shape)}")
+    check_finite("x", x)
     baseline = torch.zeros_like(x[0]) if baseline is None else baseline.to(x)
     if baseline.shape != x.shape[1:]:
         raise ValueError(f"baseline must have shape {list(x.shape[1:])}, got {list(baseline.shape)}")
@@ -194,8 +197,18 @@ def estimate_causal_structure(
     """
     if not 0.0 < rho_min < 0.5:
         raise ValueError(f"rho_min must lie in (0, 0.5), got {rho_min}")
+    if max_samples is not None:
+        check_number("max_samples", max_samples, low=1, integer=True)
     if action is None:
         obs, action = _observations_and_actions(obs)
+    # The input policy of torchrl_cady.world_models.common: cast, and every row checked (not only
+    # the subsample attributed below, or a NaN row would pass or fail by the luck of the draw).
+    dtype = getattr(contribution_model, "dtype", torch.float32)
+    obs, action = as_dtype("observation", obs, dtype), as_dtype("action", action, dtype)
+    if obs.shape[0] == 0 or action.shape[0] == 0:
+        raise ValueError(f"no transitions to attribute: observation {list(obs.shape)}, action {list(action.shape)}")
+    check_finite("observation", obs)
+    check_finite("action", action)
     structure = contribution_model.structure
     if not bool((structure.probs == 1).all()):
         raise ValueError("the contribution model must be fully wired: build it with CausalStructure.full(...)")

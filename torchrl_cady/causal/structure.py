@@ -91,6 +91,9 @@ class CausalStructure(nn.Module):
         super().__init__()
         self.state_names = _as_names(state_names, "s")
         self.action_names = _as_names(action_names, "a")
+        shared = sorted(set(self.state_names) & set(self.action_names))
+        if shared:
+            raise ValueError(f"a variable name must be a state or an action, not both: {shared} name both")
         self.register_buffer("probs", self._check(torch.as_tensor(probs)))
 
     # --- construction -------------------------------------------------------------------------
@@ -127,8 +130,23 @@ class CausalStructure(nn.Module):
             )
         return probs.detach().clone()
 
-    def set_probs(self, probs: torch.Tensor) -> None:
-        """Replace the probabilities in place (validated), keeping device and dtype."""
+    def set_probs(self, probs: "torch.Tensor | CausalStructure") -> None:
+        """Replace the probabilities in place, keeping device and dtype.
+
+        ``probs`` is a ``[n + p, n]`` tensor (shape, range and NaN checked) or another
+        :class:`CausalStructure`, whose variable names must also be this one's, in order.
+
+        Example:
+            >>> s = CausalStructure.uniform(state_names=["x"], action_names=["u"])
+            >>> s.set_probs(CausalStructure.full(state_names=["y"], action_names=["u"]))
+            Traceback (most recent call last):
+            ...
+            ValueError: the structure's variables ('y', 'u') are not this structure's ('x', 'u')
+        """
+        if isinstance(probs, CausalStructure):
+            if probs.input_names != self.input_names or probs.n_states != self.n_states:
+                raise ValueError(f"the structure's variables {probs.input_names} are not this structure's {self.input_names}")
+            probs = probs.probs
         self.probs.copy_(self._check(torch.as_tensor(probs)).to(self.probs))
 
     # --- shape and names ------------------------------------------------------------------------
@@ -208,6 +226,8 @@ class CausalStructure(nn.Module):
 
     def most_likely(self, threshold: float = 0.5) -> torch.Tensor:
         """The single most likely graph: the edges with probability above ``threshold``."""
+        if not 0.0 <= threshold <= 1.0:  # also NaN, which would silently give the empty graph
+            raise ValueError(f"threshold must lie in [0, 1], got {threshold}")
         return self.probs > threshold
 
     # --- metrics against a known truth ----------------------------------------------------------

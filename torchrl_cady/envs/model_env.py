@@ -176,10 +176,9 @@ class ModelEnv(ModelBasedEnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs, action = tensordict.get(self.obs_key), tensordict.get(self.action_key)
         mask = tensordict.get(self.mask_key, None) if self.mask_key is not None else None
-        if mask is None:
-            out = self.predictor.predict(obs, action)
-        else:
-            out = self.predictor.predict(obs, action, mask)
+        # Imagined steps are a rollout: a diverging state is the model's answer, not an input error.
+        predict = getattr(self.predictor, "predict_unchecked", self.predictor.predict)
+        out = predict(obs, action) if mask is None else predict(obs, action, mask)
         next_obs = out[self._output_index]
         batch = tensordict.batch_size
         reward_spec = self.full_reward_spec[self.reward_key]

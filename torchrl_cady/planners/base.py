@@ -17,11 +17,15 @@ Conventions, said once:
   The step on which ``termination_fn`` first fires keeps the reward ``reward_fn`` gives it (for
   the cartpole that is ``0``, as in the env); every later step counts zero. A return that is
   NaN (or a reward that is NaN before termination) ranks last: it is treated as ``-inf``.
+- Inputs follow the NaN/inf and dtype policy of :mod:`torchrl_cady.world_models.common`: the
+  observation and the warm-start plan are checked once per call (NaN or inf is a ``ValueError``
+  naming them) and cast to the model's dtype; the imagined rollouts are never checked.
 """
 from __future__ import annotations
 
 import abc
 import contextlib
+import itertools
 import math
 import warnings
 from typing import Callable
@@ -32,6 +36,7 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import nn
 
+from ..world_models.common import as_dtype, check_finite, check_number
 from ..world_models.rollout import as_world_model, check_propagation
 
 __all__ = ["MPCPlanner", "action_bounds"]
@@ -84,9 +89,7 @@ def action_bounds(action_spec, action_key: NestedKey = "action") -> tuple[torch.
 
 
 def _positive_int(name: str, value, minimum: int = 1) -> int:
-    if isinstance(value, bool) or int(value) != value or int(value) < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
+    return check_number(name, value, low=minimum, integer=True)
 
 
 class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
@@ -300,11 +303,14 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         expected = (*batch, self.horizon, self.action_dim)
         if plan is not None and tuple(plan.shape) != expected:
             raise ValueError(f"plan {self.plan_key!r} must have shape {list(expected)}, got {list(plan.shape)}")
+        dtype = self._model_dtype()
+        check_finite("observation", as_dtype("observation", obs, dtype))
+        if plan is not None:
+            check_finite(f"plan {self.plan_key!r}", as_dtype(f"plan {self.plan_key!r}", plan, dtype))
         device = self.action_low.device  # the planner's (and its model's) device, not the env's
         with torch.inference_mode(), self._threads(device):
             n_envs = math.prod(batch)
-            obs_flat = obs.reshape(n_envs, obs.shape[-1]).to(device)
-            dtype = obs_flat.dtype if obs_flat.is_floating_point() else torch.float32
+            obs_flat = obs.reshape(n_envs, obs.shape[-1]).to(device, dtype)
             shape = (n_envs, self.horizon, self.action_dim)
             if plan is None:
                 mean = torch.zeros(shape, dtype=dtype, device=device)
@@ -329,14 +335,24 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
                 f"actions must have shape [*B, K, {self.horizon}, {self.action_dim}] with B = {list(batch)}, "
                 f"got {list(actions.shape)}"
             )
+        dtype = self._model_dtype()
+        check_finite("observation", as_dtype("observation", obs, dtype))
+        check_finite("actions", as_dtype("actions", actions, dtype))
         device = self.action_low.device
         with torch.inference_mode(), self._threads(device):
             n_envs, population = math.prod(batch), actions.shape[-3]
-            obs_flat = obs.reshape(n_envs, obs.shape[-1]).to(device)
+            obs_flat = obs.reshape(n_envs, obs.shape[-1]).to(device, dtype)
             actions = actions.reshape(n_envs, population, self.horizon, self.action_dim).to(device, obs_flat.dtype)
             normalised = ((actions - self.action_mid) / self.action_scale).clamp(-1.0, 1.0)
             returns = self._evaluate(normalised, self._start_states(obs_flat, population))
         return returns.reshape(*batch, population).to(obs.device).clone()
+
+    def _model_dtype(self) -> torch.dtype:
+        """The world model's floating dtype (float32 for a model without floating tensors)."""
+        for tensor in itertools.chain(self.world_model.parameters(), self.world_model.buffers()):
+            if tensor.is_floating_point():
+                return tensor.dtype
+        return torch.float32
 
     @contextlib.contextmanager
     def _threads(self, device: torch.device):

@@ -4,6 +4,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from ..world_models.common import check_number
 from .base import MPCPlanner, RewardFn, _positive_int
 
 __all__ = ["CEMPlanner"]
@@ -82,18 +83,15 @@ class CEMPlanner(MPCPlanner):
         **kwargs,
     ) -> None:
         population = _positive_int("population", population, 2)
-        if float(elite_ratio) > 1.0:
-            raise ValueError(f"elite_ratio must be at most 1, got {elite_ratio}")
+        check_number("elite_ratio", elite_ratio, low=0.0, high=1.0, low_open=True)
         num_elites = int(elite_ratio * population)
         if num_elites < 1:
             raise ValueError(
                 f"elite count int(elite_ratio * population) = int({elite_ratio} * {population}) = {num_elites}; "
                 "it must be at least 1: raise elite_ratio or population"
             )
-        if not 0.0 <= float(alpha) < 1.0:
-            raise ValueError(f"alpha must lie in [0, 1), got {alpha}")
-        if float(min_std) < 0:
-            raise ValueError(f"min_std must be >= 0, got {min_std}")
+        check_number("alpha", alpha, low=0.0, high=1.0, high_open=True)
+        check_number("min_std", min_std, low=0.0)
         # Initial variance (high - low)^2 / 16 is std (high - low) / 4 = half-range / 2: 0.5 normalised.
         super().__init__(
             world_model,

@@ -9,7 +9,7 @@ from torch import nn
 
 from ..causal.structure import MASK_MODES, CausalStructure, _as_names
 from .base import GaussianWorldModel
-from .common import ACTIVATIONS, soft_clamp_logvar
+from .common import ACTIVATIONS, check_number, soft_clamp_logvar
 from .rollout import check_propagation, check_rollout_shapes
 
 __all__ = ["CADYWorldModel", "CADY_PRESETS"]
@@ -121,11 +121,13 @@ class CADYWorldModel(GaussianWorldModel):
             raise ValueError(f"hidden sizes must be positive, got {tuple(hidden_sizes)}")
         if isinstance(members, bool) or int(members) != members or members < 1:
             raise ValueError(f"members must be a positive integer, got {members!r}")
+        min_logvar, max_logvar = float(check_number("min_logvar", min_logvar)), float(check_number("max_logvar", max_logvar))
         if not min_logvar < max_logvar:
             raise ValueError(f"min_logvar ({min_logvar}) must be below max_logvar ({max_logvar})")
         self.structure = structure
         self.mask_mode = mask_mode
         self.encoder_kind, self.activation_name, self.members = encoder, activation, int(members)
+        self.hidden_sizes, self.logvar_bounds = tuple(int(h) for h in hidden_sizes), (min_logvar, max_logvar)
         names = state_names + action_names
         self.register_buffer("encoder_index", torch.as_tensor(self._resolve(encoder_inputs, names), dtype=torch.long))
         d, n = self.encoder_index.numel(), self.state_dim
@@ -186,6 +188,14 @@ class CADYWorldModel(GaussianWorldModel):
         """The masks of :attr:`mask_mode` for ``batch_shape`` rows: ``[*batch_shape, n + p, n]`` drawn
         for ``"sample"``; one broadcastable ``[n + p, n]`` mask for the fixed modes."""
         return self.structure.masks(batch_shape, mode=self.mask_mode, dtype=dtype, expand=False)
+
+    def settings(self) -> dict:
+        """Saved with the weights and compared on load (the variable names by the structure)."""
+        names = self.structure.input_names
+        return {"activation": self.activation_name, "encoder": self.encoder_kind,
+                "encoder_inputs": [names[i] for i in self.encoder_index.tolist()],
+                "hidden_sizes": list(self.hidden_sizes), "members": self.members,
+                "min_logvar": self.logvar_bounds[0], "max_logvar": self.logvar_bounds[1], "mask_mode": self.mask_mode}
 
     @property
     def state_names(self) -> tuple[str, ...]:
@@ -271,6 +281,7 @@ class CADYWorldModel(GaussianWorldModel):
         """
         index = check_propagation(propagation)
         check_rollout_shapes(obs, actions)
+        self._warn_if_unfitted()
         horizon, rows = actions.shape[:2]
         masks = self.own_masks((horizon, rows), obs.dtype)
         fixed = masks.dim() == 2
@@ -279,7 +290,7 @@ class CADYWorldModel(GaussianWorldModel):
         step = None if torch.is_grad_enabled() else self.rollout_step(propagation)  # the fused step has no autograd
         if step is None:
             for t in range(horizon):
-                states[t + 1] = self.predict(states[t], actions[t], masks if fixed else masks[t])[index]
+                states[t + 1] = self.predict_unchecked(states[t], actions[t], masks if fixed else masks[t])[index]
             return states
         noise = torch.randn(horizon, *obs.shape, dtype=obs.dtype, device=obs.device) if index == 0 else None
         for t in range(horizon):

@@ -6,6 +6,7 @@ from typing import Sequence
 import torch
 
 from .base import GaussianWorldModel, WorldModelBase
+from .common import as_dtype, check_finite
 from .rollout import check_rollout_shapes
 
 __all__ = ["PartialStateModel"]
@@ -105,6 +106,10 @@ class PartialStateModel(WorldModelBase):
         self.world_model.mask_mode = value
 
     @property
+    def dtype(self) -> torch.dtype:
+        return self.world_model.dtype
+
+    @property
     def input_normalizer(self):
         return self.world_model.input_normalizer
 
@@ -145,9 +150,20 @@ class PartialStateModel(WorldModelBase):
         """One step in raw units, full size: ``(sample, loc, scale)``, each ``[..., n]``.
 
         The modelled entries are the inner model's prediction (``mask`` ``[..., m + p, m]`` is its
-        mask); the others are ``obs``'s in ``sample`` and ``loc`` and 0 in ``scale``.
+        mask); the others are ``obs``'s in ``sample`` and ``loc`` and 0 in ``scale``. Inputs are cast
+        and checked as the inner model's ``predict`` does (every entry of ``obs``, passthrough too).
         """
-        sample, loc, scale = self.world_model.predict(self.modelled_entries(obs), action, mask, generator=generator)
+        obs, action = as_dtype("observation", obs, self.dtype), as_dtype("action", action, self.dtype)
+        self.modelled_entries(obs)  # the shape check, before the values are
+        check_finite("observation", obs)
+        check_finite("action", action)
+        return self.predict_unchecked(obs, action, mask, generator=generator)
+
+    def predict_unchecked(
+        self, obs: torch.Tensor, action: torch.Tensor, mask: torch.Tensor | None = None, *, generator: torch.Generator | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """:meth:`predict` without its casts and value checks: the step of rollouts and imagined envs."""
+        sample, loc, scale = self.world_model.predict_unchecked(self.modelled_entries(obs), action, mask, generator=generator)
         index = self.modelled_index
         return obs.index_copy(-1, index, sample), obs.index_copy(-1, index, loc), torch.zeros_like(obs).index_copy(-1, index, scale)
 

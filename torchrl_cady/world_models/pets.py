@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from .base import GaussianWorldModel
-from .common import ACTIVATIONS, gaussian_nll, soft_clamp_logvar
+from .common import ACTIVATIONS, check_number, gaussian_nll, soft_clamp_logvar
 
 __all__ = ["PETSWorldModel", "PETS_PRESETS", "PROPAGATIONS"]
 
@@ -117,8 +117,10 @@ class PETSWorldModel(GaussianWorldModel):
             raise ValueError(f"hidden sizes must be positive, got {tuple(hidden_sizes)}")
         if activation not in ACTIVATIONS:
             raise ValueError(f"unknown activation {activation!r}; choose from {sorted(ACTIVATIONS)}")
+        min_logvar, max_logvar = float(check_number("min_logvar", min_logvar)), float(check_number("max_logvar", max_logvar))
         if not min_logvar < max_logvar:
             raise ValueError(f"min_logvar ({min_logvar}) must be below max_logvar ({max_logvar})")
+        check_number("bound_penalty_weight", bound_penalty_weight, low=0.0)
         self.ensemble_size = int(ensemble_size)
         self.hidden_sizes = tuple(int(h) for h in hidden_sizes)
         self.activation_name = activation
@@ -156,6 +158,11 @@ class PETSWorldModel(GaussianWorldModel):
         if preset not in PETS_PRESETS:
             raise ValueError(f"unknown preset {preset!r}; choose from {sorted(PETS_PRESETS)}")
         return cls(state_dim, action_dim, **{**PETS_PRESETS[preset], **overrides})
+
+    def settings(self) -> dict:
+        """Saved with the weights and compared on load (the bounds are learned: they load as weights)."""
+        return {"activation": self.activation_name, "ensemble_size": self.ensemble_size,
+                "hidden_sizes": list(self.hidden_sizes)}
 
     @property
     def propagation(self) -> str:

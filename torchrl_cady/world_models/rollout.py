@@ -14,6 +14,11 @@ A world model here is anything with a tensor-level
 model needs internally (causal masks, ensemble members, noise) is its own business: planners only
 call ``rollout``. :func:`as_world_model` wraps a module that has only ``predict``, or only a
 TensorDict interface, so that it has both.
+
+A model may also have ``predict_unchecked``: ``predict`` without the boundary checks of the
+NaN/inf policy (said once in :mod:`torchrl_cady.world_models.common`). Rollouts and imagined envs
+step through it where it exists, so a diverging imagined state is scored, not refused, and the
+hot loop never synchronises with the device for a check.
 """
 from __future__ import annotations
 
@@ -58,10 +63,11 @@ class RolloutMixin:
         """
         index = check_propagation(propagation)
         check_rollout_shapes(obs, actions)
+        predict = getattr(self, "predict_unchecked", self.predict)
         states = obs.new_empty(actions.shape[0] + 1, *obs.shape)
         states[0] = obs
         for t in range(actions.shape[0]):
-            states[t + 1] = self.predict(states[t], actions[t])[index]
+            states[t + 1] = predict(states[t], actions[t])[index]
         return states
 
 

@@ -10,7 +10,7 @@ from torchrl.objectives import LossModule
 from tqdm.auto import tqdm
 
 from .base import GaussianWorldModel
-from .common import check_finite
+from .common import check_finite, check_number
 
 __all__ = ["as_transitions", "fit_world_model", "FitResult", "GaussianNLLLoss"]
 
@@ -94,12 +94,14 @@ def fit_world_model(
         >>> result.epochs
         3
     """
-    if epochs < 1 or batch_size < 1:
-        raise ValueError(f"epochs and batch_size must be >= 1, got {epochs} and {batch_size}")
+    epochs = check_number("epochs", epochs, low=1, integer=True)
+    batch_size = check_number("batch_size", batch_size, low=1, integer=True)
+    for name, value in (("lr", lr), ("weight_decay", weight_decay), ("tol", tol)):
+        check_number(name, value, low=0.0)
     if not 0.0 <= val_fraction < 1.0:
         raise ValueError(f"val_fraction must lie in [0, 1), got {val_fraction}")
-    device = model.input_normalizer.mean.device
-    obs, action, next_obs = (t.to(device) for t in as_transitions(data))
+    device, dtype = model.input_normalizer.mean.device, model.input_normalizer.mean.dtype
+    obs, action, next_obs = (t.to(device, dtype) for t in as_transitions(data))
     n = obs.shape[0]
     perm = torch.randperm(n, generator=generator).to(device)
     n_val = int(round(val_fraction * n))
