@@ -6,7 +6,8 @@
 
 Trial 0 collects random actions; each planner trial 1..T refits both models on the replay
 buffer (warm-started), re-estimates the structure and collects one episode with the planner as
-the policy of a torchrl Collector. Everything lands in ``run_dir``.
+the policy of a torchrl Collector. Everything lands in ``run_dir``, which one run holds at a time
+and which a resume continues only with the same settings (``run_folder.py``).
 """
 from __future__ import annotations
 
@@ -19,7 +20,9 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
+import run_folder as RF
 import utils_cady_mbrl as U
+from config_check import check_config
 from torchrl_cady import fit_cady, fit_world_model
 from torchrl_cady.world_models import as_transitions
 
@@ -36,8 +39,16 @@ def evaluate(model, data) -> dict:
 
 
 def train(cfg: DictConfig) -> dict:
-    run_dir = Path(cfg.run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
+    """Run (or resume) the recipe in ``cfg.run_dir``: the config checked before anything is
+    written, the folder locked for the run's life (a second run there refuses)."""
+    check_config(cfg)
+    U.resolve_task(cfg)  # an unknown task fails here too, before the folder exists
+    with RF.RunFolder(cfg.run_dir) as folder:
+        return _train(cfg, folder)
+
+
+def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
+    run_dir = folder.path
     torch.set_num_threads(cfg.threads)
     if not cfg.progress:
         logging.getLogger("torchrl").setLevel(logging.WARNING)  # quiet storage-initialisation INFO lines
@@ -49,22 +60,20 @@ def train(cfg: DictConfig) -> dict:
     fits = {"c": None, "d": None}  # optimiser of each model, kept for warm starts
     rows, start_trial, wall_before, logger_state = [], 0, 0.0, None
 
-    ckpt_path = run_dir / "checkpoint.pt"
-    if cfg.resume and ckpt_path.exists():
-        ckpt = torch.load(ckpt_path, weights_only=False)
+    # None for a new run; refuses a folder holding another run, or a resume with other settings
+    ckpt = folder.open(OmegaConf.to_container(cfg, resolve=True), resume=cfg.resume)
+    if ckpt is not None:
         if f_c is not None:
             f_c.load_state_dict(ckpt["f_c"])
         f_d.load_state_dict(ckpt["f_d"])
-        buffer.load_state_dict(ckpt["buffer"])
+        RF.restore_transitions(buffer, ckpt["buffer"])  # into a buffer sized for this config's trials
         for k, model in (("c", f_c), ("d", f_d)):
             if model is not None and ckpt["optim"][k] is not None:
                 fits[k] = torch.optim.Adam(model.parameters(), lr=cfg.fit.lr, weight_decay=cfg.fit.weight_decay)
                 fits[k].load_state_dict(ckpt["optim"][k])
-        U.set_rng_state(ckpt["rng"])
+        RF.set_rng_state(ckpt["rng"])
         rows, start_trial, wall_before, logger_state = ckpt["rows"], ckpt["trial"] + 1, ckpt["wall_s"], ckpt["logger"]
-    elif cfg.resume:
-        print(f"resume=true but {ckpt_path} does not exist: starting a new run")
-    U.atomic_write_text(OmegaConf.to_yaml(cfg, resolve=True), run_dir / "config.yaml")
+    RF.atomic_write_text(OmegaConf.to_yaml(cfg, resolve=True), run_dir / "config.yaml")
     logger = U.make_logger(cfg, run_dir, logger_state)
     if logger is not None and start_trial == 0:
         logger.log_hparams(OmegaConf.to_container(cfg, resolve=True))
@@ -126,12 +135,12 @@ def train(cfg: DictConfig) -> dict:
             logger.log_metrics({k: v for k, v in row.items() if k != "trial"}, step=trial)
         trials.set_postfix(ret=f"{row['train/return']:.1f}")
         U.write_metrics(rows, run_dir)
-        U.atomic_save({
+        folder.save({  # tensors and plain data only; the config is added by the folder
             "trial": trial, "rows": rows, "wall_s": row["time/wall_s"], "f_c": f_c.state_dict() if f_c is not None else None, "f_d": f_d.state_dict(),
             "optim": {k: (v.state_dict() if v is not None else None) for k, v in fits.items()},
-            "buffer": buffer.state_dict(), "rng": U.rng_state(),
+            "buffer": RF.transitions_state(buffer), "rng": RF.rng_state(),
             "logger": logger.state_dict() if logger is not None and hasattr(logger, "state_dict") else None,
-        }, ckpt_path)
+        })
         if cfg.get("stop_after_trial") is not None and trial >= cfg.stop_after_trial:
             break  # used by the resume test to simulate a killed run
 

@@ -1,4 +1,4 @@
-"""Builders for the CADY model-based RL recipe: envs, models, planner, logger, checkpoints."""
+"""Builders for the CADY model-based RL recipe: envs, models, planner, logger, metrics."""
 from __future__ import annotations
 
 import json
@@ -12,6 +12,8 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs.utils import RandomPolicy
 
+# Atomic writes, checkpoints and RNG states live in run_folder.py; the names stay here for callers.
+from run_folder import atomic_write_text, rng_state, set_rng_state  # noqa: F401
 from torchrl_cady import CADYWorldModel, CausalStructure, PETSWorldModel
 from torchrl_cady.envs import TaskSpec, get_task
 from torchrl_cady.planners import CEMPlanner, MPPIPlanner
@@ -63,7 +65,7 @@ def make_planner(cfg, model, task: TaskSpec, action_spec):
 
 
 def make_replay_buffer(size: int) -> TensorDictReplayBuffer:
-    """A buffer of ``size`` transitions (the checkpoint stores the whole storage, so size it to the run)."""
+    """A buffer of ``size`` transitions (size it to the whole run: nothing is evicted)."""
     return TensorDictReplayBuffer(storage=LazyTensorStorage(size))
 
 
@@ -137,30 +139,6 @@ def log_image(logger, name: str, path: Path, step: int) -> None:
         image = matplotlib.image.imread(str(path))[..., :3]
         logger.experiment.add_image(name, image, step, dataformats="HWC")
     # the CSV logger keeps only scalars: the PNG stays in the run folder
-
-
-# --- checkpoints -------------------------------------------------------------------------------
-def atomic_save(obj, path: Path) -> None:
-    """Write to a temporary file beside ``path`` then rename: a crash never leaves half a file."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-
-
-def atomic_write_text(text: str, path: Path) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def rng_state() -> dict:
-    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
-
-
-def set_rng_state(state: dict) -> None:
-    torch.set_rng_state(state["torch"])
-    np.random.set_state(state["numpy"])
-    random.setstate(state["python"])
 
 
 def seed_everything(seed: int) -> None:

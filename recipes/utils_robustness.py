@@ -18,11 +18,12 @@ from typing import Callable, Sequence
 
 import torch
 from omegaconf import DictConfig, OmegaConf
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 from torchrl.envs import Compose, GymEnv, TransformedEnv
 
+import run_folder as RF
 import utils_cady_mbrl as U
 import torchrl_cady.envs as envs
 from torchrl_cady import CADYWorldModel, CausalStructure, PETSWorldModel, fit_cady, fit_world_model
@@ -72,25 +73,25 @@ def compose_recipe(config_name: str, overrides: Sequence[str]) -> DictConfig:
 
 
 def train_with_recipe(task_name: str, overrides: Sequence[str], run_dir: Path, device: torch.device) -> Path:
-    """Train with ``cady_mbrl.train`` into ``run_dir`` unless a finished run is there (a cut one resumes)."""
+    """Train with ``cady_mbrl.train`` into ``run_dir``: a cut run resumes, a finished one returns at
+    once, and a run there with other settings is refused (the recipe compares them)."""
     import cady_mbrl
 
     cfg = compose_recipe(task_name, [*overrides, f"run_dir={run_dir}", "resume=true", "logger.backend=csv",
                                      "progress=false", f"device={device.type}"])
-    metrics = run_dir / "metrics.json"
-    if not (metrics.exists() and json.loads(metrics.read_text())[-1]["trial"] >= cfg.trials):
-        cady_mbrl.train(cfg)
+    cady_mbrl.train(cfg)
     return run_dir
 
 
 def load_trained(run_dir: Path, device: torch.device):
     """``(training config, task functions, f^D)`` of a finished recipe run, f^D in eval mode on
-    ``device``; the config's device becomes the CPU, where the real envs step."""
-    cfg = OmegaConf.load(run_dir / "config.yaml")
+    ``device``; the config (the checkpoint's own) gets the CPU as device, where the real envs step."""
+    ckpt = RF.load_checkpoint(run_dir / "checkpoint.pt")  # tensors and plain data only, digest checked
+    cfg = OmegaConf.create(ckpt["config"])
     cfg.device = "cpu"
     task = U.resolve_task(cfg)
     _, f_d = U.make_world_models(cfg, task)
-    f_d.load_state_dict(torch.load(run_dir / "checkpoint.pt", map_location="cpu", weights_only=False)["f_d"])
+    f_d.load_state_dict(ckpt["f_d"])
     return cfg, task, f_d.to(device).eval()
 
 
@@ -241,11 +242,12 @@ def diff_drive_models(cfg: DictConfig, kinds: Sequence[str], device: torch.devic
     root = Path(cfg.diff_drive.models_dir)
     root.mkdir(parents=True, exist_ok=True)
     data_path = root / "nominal_data.pt"
-    if data_path.exists():
-        data = torch.load(data_path, weights_only=False)
+    data = _cached(data_path)
+    if data is not None:
+        data = TensorDict(data["data"], batch_size=data["batch_size"])
     else:
         data = nominal_data(cfg, [cfg.seed * 1000 + i for i in range(cfg.diff_drive.train_episodes)])
-        U.atomic_save(data, data_path)
+        RF.save_checkpoint({"data": data.to_dict(), "batch_size": list(data.batch_size)}, data_path)
     models = {}
     for kind in kinds:
         if kind == "truth":
@@ -253,14 +255,27 @@ def diff_drive_models(cfg: DictConfig, kinds: Sequence[str], device: torch.devic
             continue
         path = root / f"{kind}.pt"
         model = make_diff_drive_model(kind)
-        if path.exists():
-            model.load_state_dict(torch.load(path, map_location="cpu", weights_only=False))
+        state = _cached(path)
+        if state is not None:
+            model.load_state_dict(state)
             model = model.to(device).eval()
         else:
             model = fit_diff_drive_model(kind, data, cfg, cfg.seed, device)
-            U.atomic_save(model.state_dict(), path)
+            RF.save_checkpoint(model.state_dict(), path)
         models[kind] = model
     return models
+
+
+def _cached(path: Path):
+    """A cache file's content, or None when there is none or it cannot be used safely (old format,
+    damaged, not plain data): it is a cache, so it is recomputed, never unpickled."""
+    if not path.exists():
+        return None
+    try:
+        return RF.load_checkpoint(path)
+    except RF.CheckpointError as err:
+        print(f"{err}: recomputing it")
+        return None
 
 
 @torch.no_grad()
