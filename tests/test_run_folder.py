@@ -24,7 +24,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 import cady_mbrl  # noqa: E402
 import config_check  # noqa: E402
 import convert_checkpoint  # noqa: E402
-from faults import TINY, Killed, crafted, die_at, flip_bit, old_format, sigkill_mid_checkpoint  # noqa: E402
+from faults import TINY, Killed, crafted, die_at, flip_bit, old_format  # noqa: E402
 import run_folder as RF  # noqa: E402
 import utils_cady_mbrl as U  # noqa: E402
 
@@ -259,10 +259,27 @@ def test_killed_at_several_points_of_a_trial_then_resumed_equals_uninterrupted(c
     assert metrics(run_dir) == reference and not list(run_dir.glob(".*.tmp"))
 
 
+def _train_until_sigkill(cfg):
+    write = RF._write_temp
+
+    def write_then_die(path, data):
+        tmp = write(path, data)
+        if Path(path).name == "checkpoint.pt":  # trial 2's checkpoint is on disk under its temporary name
+            os.kill(os.getpid(), signal.SIGKILL)
+        return tmp
+
+    RF._write_temp = write_then_die
+    cady_mbrl.train(cfg)
+
+
 def test_a_real_sigkill_mid_checkpoint_then_resume_equals_uninterrupted(cut1, tmp_path, reference):
+    """A forked child (no second interpreter start-up) killed by the kernel; faults.py does the
+    same to the recipe's command line (``sigkill_mid_checkpoint``)."""
     run_dir = copy_of(cut1, tmp_path)
-    done = sigkill_mid_checkpoint(run_dir, "resume=true")  # the recipe's command line, in a subprocess
-    assert done.returncode == -signal.SIGKILL, done.stderr[-2000:]
+    child = multiprocessing.get_context("fork").Process(target=_train_until_sigkill, args=(config(run_dir, "resume=true"),))
+    child.start()
+    child.join(300)
+    assert child.exitcode == -signal.SIGKILL
     assert list(run_dir.glob(".checkpoint.pt.*.tmp")) and RF.load_checkpoint(run_dir / "checkpoint.pt")["trial"] == 1
     assert json.loads((run_dir / ".lock").read_text())["pid"] != os.getpid()  # the dead run's, stale now
     assert scores(cady_mbrl.train(config(run_dir, "resume=true"))["rows"]) == reference

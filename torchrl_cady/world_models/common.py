@@ -17,7 +17,8 @@ The public entry points check the data they are given; the hot loops never do.
   imagined steps and the minibatches of a fit. An imagined trajectory that diverges to inf or
   NaN is not an error: its return ranks last (the planners' scoring rule). These paths call
   ``predict_unchecked``, the same step without the boundary checks, so planning gets no host
-  synchronisation from this policy.
+  synchronisation from this policy. Call it too under ``torch.func`` transforms and
+  ``torch.compile``, where a value check is data-dependent control flow.
 - **dtypes**: floating inputs of any precision (float64 from MuJoCo, float16, bfloat16) and
   integer inputs are accepted at the same boundaries and cast to the model's dtype; outputs come
   in the model's dtype.
