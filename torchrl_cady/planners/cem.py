@@ -5,6 +5,7 @@ import torch
 from tensordict.utils import NestedKey
 from torch import nn
 
+from ..world_models.common import check_number
 from .base import MPCPlanner, RewardFn
 
 __all__ = ["CEMPlanner"]
@@ -60,12 +61,9 @@ class CEMPlanner(MPCPlanner):
     def __init__(self, world_model: nn.Module, reward_fn: RewardFn, termination_fn: RewardFn | None = None,
                  action_spec=None, *, elite_ratio: float = 0.1, alpha: float = 0.1, min_std: float = 0.0,
                  plan_key: NestedKey = "cem_plan", **kwargs) -> None:
-        if float(elite_ratio) > 1.0:
-            raise ValueError(f"elite_ratio must be at most 1, got {elite_ratio}")
-        if not 0.0 <= float(alpha) < 1.0:
-            raise ValueError(f"alpha must lie in [0, 1), got {alpha}")
-        if float(min_std) < 0:
-            raise ValueError(f"min_std must be >= 0, got {min_std}")
+        check_number("elite_ratio", elite_ratio, low=0.0, high=1.0, low_open=True)
+        check_number("alpha", alpha, low=0.0, high=1.0, high_open=True)
+        check_number("min_std", min_std, low=0.0)
         # Initial variance (high - low)^2 / 16 is std (high - low) / 4 = half-range / 2: 0.5 normalised.
         super().__init__(
             world_model, reward_fn, termination_fn, action_spec, initial_std=0.5, plan_key=plan_key, **kwargs
