@@ -66,7 +66,7 @@ def train(cfg: DictConfig) -> dict:
     U.atomic_write_text(OmegaConf.to_yaml(cfg, resolve=True), run_dir / "config.yaml")
     logger = U.make_logger(cfg, run_dir, logger_state)
     if logger is not None and start_trial == 0:
-        logger.log_hparams(OmegaConf.to_container(cfg, resolve=True))
+        U.log_hparams(logger, OmegaConf.to_container(cfg, resolve=True))
 
     started = time.perf_counter()
     trials = tqdm(range(start_trial, cfg.trials + 1), desc=f"{cfg.task.name} trials", disable=not cfg.progress,

@@ -144,6 +144,19 @@ def make_logger(cfg, run_dir: Path, state: dict | None = None):
                       state_dict=state, **kwargs)
 
 
+def log_hparams(logger, config: dict) -> None:
+    """TensorBoard's ``add_hparams`` takes flat scalars only: nested keys become ``planner/horizon``."""
+    if type(logger).__name__ == "TensorboardLogger":
+        def flat(d, prefix=""):
+            for k, v in d.items():
+                if isinstance(v, dict):
+                    yield from flat(v, f"{prefix}{k}/")
+                else:
+                    yield f"{prefix}{k}", v if isinstance(v, (int, float, str, bool)) else str(v)
+        config = dict(flat(config))
+    logger.log_hparams(config)
+
+
 def log_image(logger, name: str, path: Path, step: int) -> None:
     """torchrl's loggers have no image method: each backend's own API writes the PNG."""
     if logger is None:
