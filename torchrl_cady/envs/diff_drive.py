@@ -13,7 +13,7 @@ with two optional, default-off effects that make the dynamics harder to learn:
   ``omega_eff = (1 - slip_omega) omega`` (``slip`` is one fraction for both or a pair);
 - *uneven terrain*: the linear speed is scaled by a smooth function of position,
   ``v_eff *= 1 - terrain * (1 + sin(2 pi x / L) sin(2 pi y / L)) / 2`` with wavelength ``L``
-  (:func:`terrain_speed_factor`), so the robot is slowed by up to ``terrain`` in patches. With
+  (``terrain_speed_factor``), so the robot is slowed by up to ``terrain`` in patches. With
   terrain on, ``x`` and ``y`` become parents of ``dx`` and ``dy``
   (``diff_drive_true_graph(terrain=True)``).
 
@@ -225,7 +225,7 @@ def diff_drive_dynamics(
     Keyword Args:
         dt: time step in seconds. Default 0.1.
         slip: fraction of the commanded speeds lost, one value or ``(v, omega)``. Default 0.
-        terrain: terrain strength in ``[0, 1]`` (:func:`terrain_speed_factor`). Default 0.
+        terrain: terrain strength in ``[0, 1]`` (``terrain_speed_factor``). Default 0.
         terrain_wavelength: terrain period in metres.
         wrap_theta: wrap the next heading to ``[-pi, pi)``. Default False (continuous heading).
 

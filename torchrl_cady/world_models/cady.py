@@ -46,7 +46,7 @@ class CADYWorldModel(GaussianWorldModel):
         action_names: names of the ``p`` action variables, or ``p``.
 
     Keyword Args:
-        structure: the :class:`CausalStructure` masks are drawn from; default all edges at 0.5
+        structure: the :class:`~torchrl_cady.causal.CausalStructure` masks are drawn from; default all edges at 0.5
             (the paper's initial structure). Use ``CausalStructure.full`` for the contribution
             model ``f^C``.
         hidden_sizes: decoder hidden widths (the paper: three layers of 3 / 13 / 20).
@@ -58,7 +58,7 @@ class CADYWorldModel(GaussianWorldModel):
         min_logvar, max_logvar: fixed bounds of the normalised log-variance (PETS: -10, 0.5),
             stored as buffers, so they are not trainable parameters.
         mask_key: the TensorDict key of an explicit mask ``[..., n + p, n]``; when present it is
-            used instead of a sample (how :class:`CausalMaskSampler` and the fixed-graph ablation
+            used instead of a sample (how :class:`~torchrl_cady.causal.CausalMaskSampler` and the fixed-graph ablation
             plug in).
         members: independently initialised copies of the whole model (encoder and decoders)
             held side by side and trained together, one batched product per layer for all of

@@ -26,11 +26,11 @@ class PartialStateModel(TensorDictModuleBase):
 
     What is full-size and what is the inner model's:
 
-    - observations (``obs``, ``next_obs``) are always the full ``[..., n]``; :attr:`state_dim` is
+    - observations (``obs``, ``next_obs``) are always the full ``[..., n]``; ``state_dim`` is
       ``n``. :meth:`predict` returns full ``(sample, loc, scale)``, with the passthrough entries of
       ``sample`` and ``loc`` copied from ``obs`` and their ``scale`` exactly 0;
     - everything causal or normalised is the inner model's: ``mask`` ``[..., m + p, m]`` (and the
-      TensorDict entry at :attr:`mask_key`), :attr:`structure` (its variable names are the
+      TensorDict entry at ``mask_key``), :attr:`structure` (its variable names are the
       modelled entries'), :meth:`inputs` ``[..., m + p]`` (it takes the full ``obs``),
       :meth:`normalized_forward`, :attr:`input_normalizer` and :attr:`output_normalizer`.
 

@@ -39,7 +39,7 @@ class PETSWorldModel(GaussianWorldModel):
     The members' weights are stacked along a leading member dimension, so every layer is one
     batched matrix product over the members (no Python loop over members). Each member outputs
     the mean and the raw log-variance of the normalised delta of every state variable; the
-    log-variance is soft-clamped (:func:`soft_clamp_logvar`) between ``min_logvar`` and
+    log-variance is soft-clamped (``soft_clamp_logvar``) between ``min_logvar`` and
     ``max_logvar``, which, as in mbrl-lib, are **learnable parameters shared by the members**,
     ``2 x n`` of them, counted by :meth:`num_parameters` (CADY's 230 counts none: its bounds are
     buffers). :meth:`bound_penalty` adds ``0.01 * (sum max - sum min)`` so they tighten.
