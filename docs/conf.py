@@ -7,6 +7,7 @@ Every reference must resolve (``nitpicky``) and ``scripts/docs.sh`` turns warnin
 from __future__ import annotations
 
 import os
+import shutil
 import sys
 from pathlib import Path
 
@@ -84,6 +85,9 @@ sphinx_gallery_conf = {
     "within_subsection_order": "tutorial_order.quickstart_first",
     "remove_config_comments": True,
 }
+# The gallery's output is rewritten at every build anyway (run_stale_examples): clear it first, so
+# a renamed or deleted tutorial leaves no stale page behind (an orphan page fails the -W build).
+shutil.rmtree(HERE / sphinx_gallery_conf["gallery_dirs"], ignore_errors=True)
 os.environ.setdefault("WANDB_MODE", "offline")
 os.environ.setdefault("WANDB_SILENT", "true")
 
