@@ -21,7 +21,7 @@ with two optional, default-off effects that make the dynamics harder to learn:
 by ``2 pi`` whenever the robot turns through ``+-pi``, so the state delta a world model learns,
 ``d theta = dt omega``, would show rare ``+-2 pi`` outliers that a Gaussian delta model cannot
 fit and that contradict the graph ``d theta <- omega``. The kinematics read ``theta`` only
-through ``cos`` and ``sin``, so nothing is lost by keeping it continuous; :func:`wrap_angle`
+through ``cos`` and ``sin``, so nothing is lost by keeping it continuous; ``wrap_angle``
 maps it to ``[-pi, pi)`` for controllers and plots, and ``wrap_theta=True`` gives the wrapped
 variant for those who want it.
 

@@ -1,4 +1,4 @@
-"""The sampling-based MPC loop that :class:`CEMPlanner` and :class:`MPPIPlanner` share.
+"""The sampling-based MPC loop that :class:`~torchrl_cady.planners.CEMPlanner` and :class:`~torchrl_cady.planners.MPPIPlanner` share.
 
 A planner keeps a Gaussian over action sequences ``[horizon, action_dim]``. Each iteration it
 samples a population of sequences, rolls every one out through the world model ``particles``
