@@ -2,17 +2,17 @@
 
 Nothing here lists a name: at every build this extension imports ``torchrl_cady`` and each of its
 public subpackages, and writes ``api/<package>.rst`` (not committed) with an autodoc entry for every
-name in that package's ``__all__``. A name a package re-exports from a deeper one (the top-level
+name in that package's ``__all__``, then the docstrings of the package's modules. A name a package re-exports from a deeper one (the top-level
 ``torchrl_cady.CADYWorldModel`` is ``torchrl_cady.world_models.CADYWorldModel``) is documented once,
 in its home package, the deepest package whose ``__all__`` holds the same object; the re-exporting
 page lists it in a summary table, and the object inventory gets its re-exported name as an alias
 of the home entry, so ``:class:`torchrl_cady.CADYWorldModel``` resolves here and in other projects'
 intersphinx. A name in ``__all__`` that the package does not define stops the build.
 
-The hooks below correct what autodoc would otherwise show for this code base: arguments
-documented together (``obs, action: ...``), constants' ``#:`` comments in submodules, class
-argument types under postponed annotations, and the abstract ``_refit`` a planner subclass writes.
-Each says why.
+The hooks below correct what autodoc would otherwise show for this code base: names in a module's
+docstring, arguments documented together (``obs, action: ...``), constants' ``#:`` comments in
+submodules, class argument types under postponed annotations, and the abstract ``_refit`` a planner
+subclass writes. Each says why.
 """
 from __future__ import annotations
 
@@ -109,7 +109,25 @@ def page(package: str, rows: list[tuple[str, object, str]]) -> str:
         lines += ["Reference", "-" * 9, ""]
         for name, obj in own:
             lines += _entry(package, name, obj)
+    modules = _modules(package)
+    if modules:
+        # the modules' headers (conventions said once, what lives where); their names are
+        # documented above, under the package
+        lines += ["Modules", "-" * 7, ""]
+        for module in modules:
+            lines += [module, "~" * len(module), "", f".. automodule:: {module}", ""]
     return "\n".join(lines)
+
+
+def _modules(package: str) -> list[str]:
+    """The public modules (not packages) of ``package`` that have a docstring."""
+    path = importlib.import_module(package).__path__
+    found = []
+    for info in pkgutil.iter_modules(path, prefix=package + "."):
+        if not info.ispkg and not info.name.rpartition(".")[2].startswith("_"):
+            if importlib.import_module(info.name).__doc__:
+                found.append(info.name)
+    return found
 
 
 def write_pages(app: Sphinx) -> None:
@@ -117,6 +135,7 @@ def write_pages(app: Sphinx) -> None:
     out.mkdir(exist_ok=True)
     table = exported(app.config.cady_api_root)
     app.cady_api_aliases = [(p, n, home) for p, rows in table.items() for n, _, home in rows if home != p]
+    app.cady_api_homes = {id(obj): f"{home}.{n}" for rows in table.values() for n, obj, home in rows}
     wanted = {f"{package}.rst": page(package, rows) for package, rows in table.items()}
     for stale in set(p.name for p in out.glob("*.rst")) - set(wanted):
         (out / stale).unlink()  # a package that is gone
@@ -132,6 +151,27 @@ def add_aliases(app: Sphinx, env) -> None:
         target = domain.objects.get(f"{home}.{name}")
         if target is not None:  # a missing home entry fails the build on its own
             domain.objects[f"{package}.{name}"] = ObjectEntry(target.docname, target.node_id, target.objtype, True)
+
+
+def resolve_in_module(app: Sphinx, env, node, contnode):
+    """A name in a module's docstring means what it means in that module's code.
+
+    ``:func:`cartpole_reward``` in the docstring of ``torchrl_cady.envs.cartpole`` names the
+    function that module defines, documented as ``torchrl_cady.envs.cartpole_reward``; Sphinx
+    looks only for ``torchrl_cady.envs.cartpole.cartpole_reward``. When the first part of an
+    unresolved target is a name of the module the reference sits in, and that object is
+    documented under the same name, the reference goes there; any other stays unresolved.
+    """
+    modname, target = node.get("py:module"), node.get("reftarget", "")
+    if node.get("refdomain") != "py" or not modname or modname not in sys.modules:
+        return None
+    first, _, rest = target.lstrip(".").partition(".")
+    obj = getattr(sys.modules[modname], first, None)
+    home = getattr(app, "cady_api_homes", {}).get(id(obj)) if obj is not None else None
+    if home is None or home.rpartition(".")[2] != first:
+        return None
+    full = f"{home}.{rest}" if rest else home
+    return env.get_domain("py").resolve_xref(env, node["refdoc"], app.builder, node["reftype"], full, node, contnode)
 
 
 _SHARED_FIELD = re.compile(r"^(\s*):(param|keyword) ((?:[\w\\*]+, )+[\w\\*]+):(.*)$")
@@ -225,6 +265,7 @@ def setup(app: Sphinx) -> dict:
     app.add_config_value("cady_api_dir", "api", "env")
     app.connect("builder-inited", write_pages)
     app.connect("env-updated", add_aliases)
+    app.connect("missing-reference", resolve_in_module)
     app.connect("autodoc-process-docstring", drop_type_docstrings, priority=400)  # before napoleon (500)
     app.connect("autodoc-process-docstring", doc_comments, priority=600)
     app.connect("autodoc-process-signature", init_typehints, priority=600)  # after Sphinx records hints (500)
