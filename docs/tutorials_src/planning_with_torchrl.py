@@ -17,27 +17,20 @@ import time
 
 import torch
 from tensordict import TensorDict
-from torchrl.envs import GymEnv, TransformedEnv
+from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import check_env_specs
 from torchrl.modules import CEMPlanner as TorchRLCEMPlanner
 
 from torchrl_cady import CADYWorldModel, fit_world_model
-from torchrl_cady.envs import (
-    CARTPOLE_ACTION_NAMES,
-    CARTPOLE_ENV_ID,
-    CARTPOLE_STATE_NAMES,
-    ModelEnv,
-    cartpole_reward,
-    cartpole_termination,
-)
+from torchrl_cady.envs import ModelEnv, get_task
 from torchrl_cady.planners import CEMPlanner
 
 torch.manual_seed(0)
 torch.set_num_threads(1)
-real = GymEnv(CARTPOLE_ENV_ID)
-real.set_seed(0)
+task = get_task("cartpole")
+real = task.make_env(seed=0)
 data = real.rollout(400, break_when_any_done=False)
-model = CADYWorldModel.from_preset("cartpole", CARTPOLE_STATE_NAMES, CARTPOLE_ACTION_NAMES)
+model = CADYWorldModel.from_preset("cartpole", task.state_names, task.action_names)
 fit_world_model(model, data, epochs=8, batch_size=16, generator=torch.Generator().manual_seed(0), progress=False)
 
 # %%
@@ -45,7 +38,7 @@ fit_world_model(model, data, epochs=8, batch_size=16, generator=torch.Generator(
 # -------------------
 # ``ModelEnv`` copies the real env's specs (without batch dimensions) and passes torchrl's
 # :func:`~torchrl.envs.utils.check_env_specs`. It is batch-unlocked: one call steps any batch.
-imagined = ModelEnv(model, real, cartpole_reward, cartpole_termination)
+imagined = ModelEnv(model, real, task.reward_fn, task.termination_fn)
 check_env_specs(imagined)
 print("action bounds:", imagined.action_spec.space.low.item(), imagined.action_spec.space.high.item())
 
@@ -72,13 +65,13 @@ print(f"torchrl CEMPlanner: {episode.numel()} steps, return {episode['next', 're
 # %%
 # The same model with this library's CEMPlanner
 # ---------------------------------------------
-# :class:`~torchrl_cady.planners.CEMPlanner` calls the model's tensor-level ``predict`` (CADY's
-# fused ``rollout_step``) instead of stepping an env, and keeps a warm-start plan in the
-# TensorDict (``cem_plan``, added by its primer). Same population, horizon and iterations:
-ours = CEMPlanner(model, cartpole_reward, cartpole_termination, real.action_spec,
+# :class:`~torchrl_cady.planners.CEMPlanner` calls the model's tensor-level ``rollout`` (the
+# whole horizon in one call: CADY draws its masks for it at once and steps a fused function)
+# instead of stepping an env, and keeps a warm-start plan in the TensorDict (``cem_plan``, added
+# by its primer). Same population, horizon and iterations:
+ours = CEMPlanner(model, task.reward_fn, task.termination_fn, real.action_spec,
                   population=100, horizon=10, iterations=3)
-real_with_plan = TransformedEnv(GymEnv(CARTPOLE_ENV_ID), ours.make_tensordict_primer())
-real_with_plan.set_seed(0)
+real_with_plan = TransformedEnv(task.make_env(seed=0), ours.make_tensordict_primer())
 t0 = time.perf_counter()
 with torch.no_grad():
     episode = real_with_plan.rollout(20, ours)

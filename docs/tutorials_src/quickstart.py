@@ -16,38 +16,32 @@ settings; :doc:`/concepts` says what each step computes.
 """
 
 # %%
-# Random transitions
-# ------------------
-# The env is a plain torchrl :class:`~torchrl.envs.GymEnv`; importing :mod:`torchrl_cady.envs`
-# registers its gymnasium id. With ``break_when_any_done=False`` the rollout resets the env
-# whenever an episode ends, so 600 steps span several episodes.
+# The task and random transitions
+# --------------------------------
+# :func:`~torchrl_cady.envs.get_task` reads the task registry: a
+# :class:`~torchrl_cady.envs.TaskSpec` holds the env, the variable names, the batched reward and
+# termination the planner scores with, and the true causal graph. ``make_env`` gives a plain
+# torchrl env; with ``break_when_any_done=False`` its rollout resets whenever an episode ends, so
+# 600 random steps span several episodes.
 import torch
-from torchrl.envs import GymEnv
 
 from torchrl_cady import CADYWorldModel, CausalStructure, estimate_causal_structure, fit_world_model
-from torchrl_cady.envs import (
-    CARTPOLE_ACTION_NAMES,
-    CARTPOLE_ENV_ID,
-    CARTPOLE_STATE_NAMES,
-    cartpole_reward,
-    cartpole_termination,
-    cartpole_true_graph,
-)
+from torchrl_cady.envs import get_task
 from torchrl_cady.planners import CEMPlanner
 
 torch.manual_seed(0)
 torch.set_num_threads(1)  # these models are tiny: one thread is the fastest on a laptop CPU
-env = GymEnv(CARTPOLE_ENV_ID)
-env.set_seed(0)
+task = get_task("cartpole")
+env = task.make_env(seed=0)
 data = env.rollout(600, break_when_any_done=False)
-print(data.batch_size, list(data.keys()))
+print(task.state_names, task.action_names, data.batch_size)
 
 # %%
 # Phase 1: the contribution model :math:`f^C`
 # --------------------------------------------
 # :math:`f^C` has every edge on (``CausalStructure.full``), so its decoders may read every
-# input. Variable names come from the env's module, dimensions from the names.
-names = dict(state_names=CARTPOLE_STATE_NAMES, action_names=CARTPOLE_ACTION_NAMES)
+# input. Its variables are the task's.
+names = dict(state_names=task.state_names, action_names=task.action_names)
 f_c = CADYWorldModel.from_preset("cartpole", *names.values(), structure=CausalStructure.full(**names))
 generator = torch.Generator().manual_seed(0)
 fit_c = fit_world_model(f_c, data, epochs=12, batch_size=16, generator=generator, progress=False)
@@ -62,7 +56,7 @@ print(f"f^C: {fit_c.epochs} epochs, final training NLL {fit_c.train_losses[-1]:.
 p = estimate_causal_structure(f_c, data["observation"], data["action"], steps=16, max_samples=300,
                               generator=generator)
 print(p)
-truth = cartpole_true_graph()
+truth = task.truth()
 print(f"AUROC against the true graph: {p.auroc(truth):.3f}")
 
 # %%
@@ -80,22 +74,28 @@ p.plot(truth=truth, title="learned p after one short fit")
 f_d = CADYWorldModel.from_preset("cartpole", *names.values(), structure=p)
 fit_d = fit_world_model(f_d, data, epochs=12, batch_size=16, generator=generator, progress=False)
 obs, action = data["observation"][:5], data["action"][:5]
-next_obs, loc, scale = f_d.predict(obs, action)  # the tensor-level call planners use
+next_obs, loc, scale = f_d.predict(obs, action)  # one step, plain tensors
 print("one-step error of the mean:", (loc - data["next", "observation"][:5]).abs().mean().item())
+# many steps at once, what the planners call: 5 start states, 10 time-major actions each
+states = f_d.rollout(obs, torch.zeros(10, 5, 1))
+print("imagined states:", tuple(states.shape))
 
 # %%
 # Planning with CEM on :math:`f^D`
 # ---------------------------------
 # The planner is a TensorDict module: it reads ``observation`` and writes ``action``, and it keeps
 # its warm-start plan in the TensorDict under ``cem_plan``. The primer it makes adds that entry
-# to the env, so every reset starts from a fresh plan. Reward and termination are the env's own
-# batched torch functions.
+# to the env, so every reset starts from a fresh plan. Reward and termination are the task's own
+# batched torch functions, the ones the env steps with.
 from torchrl.envs import TransformedEnv
 
-planner = CEMPlanner(f_d, cartpole_reward, cartpole_termination, env.action_spec,
+planner = CEMPlanner(f_d, task.reward_fn, task.termination_fn, env.action_spec,
                      population=200, horizon=12, iterations=3)
-real = TransformedEnv(GymEnv(CARTPOLE_ENV_ID), planner.make_tensordict_primer())
-real.set_seed(1)
+real = TransformedEnv(task.make_env(seed=1), planner.make_tensordict_primer())
 with torch.no_grad():
     episode = real.rollout(60, planner)
 print(f"{episode.numel()} steps, return {episode['next', 'reward'].sum().item():.0f}")
+
+# %%
+# :func:`~torchrl_cady.fit_cady` runs the two phases and the fit of :math:`f^D` in one call (what
+# the recipe does every trial, warm-starting both fits); the steps above are its pieces.

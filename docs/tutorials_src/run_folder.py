@@ -86,12 +86,13 @@ fig.tight_layout()
 # ``checkpoint.pt`` holds the models' state dicts; f^D's ``structure`` is a
 # :class:`~torchrl_cady.causal.CausalStructure` module, so loading the state dict into a model
 # built the same way restores its edge probabilities and variable names.
+from torchrl_cady.envs import get_task
 from torchrl_cady.world_models import CADYWorldModel
-from torchrl_cady.envs import CARTPOLE_ACTION_NAMES, CARTPOLE_STATE_NAMES, cartpole_true_graph
 
 checkpoint = torch.load(run_dir / "checkpoint.pt", weights_only=False)
 print("trial", checkpoint["trial"], "| keys:", sorted(checkpoint))
-f_d = CADYWorldModel.from_preset("cartpole", CARTPOLE_STATE_NAMES, CARTPOLE_ACTION_NAMES)
+task = get_task(cfg.task.name)
+f_d = CADYWorldModel.from_preset(cfg.task.preset, task.state_names, task.action_names)
 f_d.load_state_dict(checkpoint["f_d"])
 structure = f_d.structure
 print(structure)
@@ -100,7 +101,7 @@ assert torch.allclose(structure.probs, torch.tensor(results["structure"]))
 # %%
 # The heatmap is the one the recipe saves as ``structure.png``: rows are inputs, columns the
 # next-state deltas they may cause (``[input, output]``), beside the cartpole's true graph.
-structure.plot(truth=cartpole_true_graph(), title="f^D's structure after trial 2")
+structure.plot(truth=task.truth(), title="f^D's structure after trial 2")
 
 # %%
 # The folder was a temporary one; a real run's stays in ``runs/``.
