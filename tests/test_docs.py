@@ -60,8 +60,9 @@ def site(tmp_path_factory) -> dict:
 
 
 def test_builds_with_no_warning_and_no_network(site):
-    assert "build succeeded" in site["log"]
-    assert "WARNING" not in site["log"] and "ERROR" not in site["log"], site["log"][-4000:]
+    sphinx_log = site["log"][site["log"].index("Running Sphinx"):]  # not pip's, should env.sh install
+    assert "build succeeded" in sphinx_log
+    assert "WARNING" not in sphinx_log and "ERROR" not in sphinx_log, sphinx_log[-4000:]
     loads = [line for line in site["log"].splitlines() if "loading intersphinx inventory" in line]
     assert len(loads) == 3 and all(f"from {DOCS / '_inv'}/" in line for line in loads), loads
 
