@@ -47,7 +47,7 @@ class CADYWorldModel(GaussianWorldModel):
         action_names: names of the ``p`` action variables, or ``p``.
 
     Keyword Args:
-        structure: the :class:`CausalStructure` masks are drawn from; default all edges at 0.5
+        structure: the :class:`~torchrl_cady.causal.CausalStructure` masks are drawn from; default all edges at 0.5
             (the paper's initial structure). Use ``CausalStructure.full`` for the contribution
             model ``f^C``.
         hidden_sizes: decoder hidden widths (the paper: three layers of 3 / 13 / 20).
@@ -66,7 +66,7 @@ class CADYWorldModel(GaussianWorldModel):
             ``"full"`` (every edge). Read by fitting and by every planner, since both call the
             model; settable later (``model.mask_mode = "most_likely"``).
         mask_key: the TensorDict key of an explicit mask ``[..., n + p, n]``; when present it is
-            used instead of the mask mode's (how :class:`CausalMaskSampler` plugs in).
+            used instead of the mask mode's (how :class:`~torchrl_cady.causal.CausalMaskSampler` plugs in).
         members: independently initialised copies of the whole model (encoder and decoders)
             held side by side and trained together, one batched product per layer for all of
             them; default 1, the paper's single model. With ``members > 1``,
