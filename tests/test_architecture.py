@@ -2,7 +2,8 @@
 
 world_models -> causal (the structure type only); planners -> world_models (never causal);
 envs -> world_models (never planners); nothing in the library imports recipes, benchmarks or
-Hydra. The top-level modules (procedure.py) sit above every subpackage.
+Hydra. Of the top-level modules, checks.py (the boundary checks) sits below every subpackage and
+imports none; procedure.py sits above them all.
 """
 import ast
 import re
@@ -43,10 +44,14 @@ def test_layering(subpackage):
     for path in sorted((PACKAGE / subpackage).glob("*.py")):
         for name in internal_imports(path):
             target = name.split(".")[0]
-            if target == subpackage:
+            if target in (subpackage, "checks"):
                 continue
             allowed = ALLOWED[subpackage]
             assert target in allowed or name in allowed, f"{path.relative_to(PACKAGE)} imports torchrl_cady.{name}"
+
+
+def test_checks_import_nothing_of_the_library():
+    assert internal_imports(PACKAGE / "checks.py") == set()
 
 
 def test_planners_know_no_model_internals():

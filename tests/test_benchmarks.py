@@ -79,8 +79,9 @@ def snapshot(folder: Path) -> dict:
     return {p: (p.stat().st_mtime_ns, p.stat().st_size) for p in folder.rglob("*") if p.is_file()}
 
 
-#: modules the benchmarks import, not scripts: each has tests of its own
-HELPERS = {"seed_stats.py": "tests/test_seed_stats.py"}
+#: files of benchmarks/ tested in a file of their own: a helper module the benchmarks import, and
+#: faults.py, whose --smoke rows tests/test_faults.py asserts one by one
+HELPERS = {"seed_stats.py": "tests/test_seed_stats.py", "faults.py": "tests/test_faults.py"}
 
 
 def test_every_benchmark_has_a_smoke_test():

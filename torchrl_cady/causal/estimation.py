@@ -8,7 +8,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.data import ReplayBuffer
 
-from ..world_models.common import as_dtype, check_finite, check_number
+from ..checks import as_dtype, check_finite, check_number
 from .structure import CausalStructure
 
 __all__ = ["integrated_gradients", "quadrature", "edge_probabilities", "estimate_causal_structure"]
@@ -205,7 +205,7 @@ def estimate_causal_structure(
         check_number("max_samples", max_samples, low=1, integer=True)
     if action is None:
         obs, action = _observations_and_actions(obs)
-    # The input policy of torchrl_cady.world_models.common: cast, and every row checked (not only
+    # The input policy of torchrl_cady.checks: cast, and every row checked (not only
     # the subsample attributed below, or a NaN row would pass or fail by the luck of the draw).
     dtype = getattr(contribution_model, "dtype", torch.float32)
     obs, action = as_dtype("observation", obs, dtype), as_dtype("action", action, dtype)

@@ -17,7 +17,7 @@ Conventions, said once:
   The step on which ``termination_fn`` first fires keeps the reward ``reward_fn`` gives it (for
   the cartpole that is ``0``, as in the env); every later step counts zero. A return that is
   NaN (or a reward that is NaN before termination) ranks last: it is treated as ``-inf``.
-- Inputs follow the NaN/inf and dtype policy of :mod:`torchrl_cady.world_models.common`: the
+- Inputs follow the NaN/inf and dtype policy of :mod:`torchrl_cady.checks`: the
   observation and the warm-start plan are checked once per call (NaN or inf is a ``ValueError``
   naming them) and cast to the model's dtype; the imagined rollouts are never checked.
 """
@@ -36,7 +36,7 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import nn
 
-from ..world_models.common import as_dtype, check_finite, check_number
+from ..checks import as_dtype, check_finite, check_number
 from ..world_models.rollout import as_world_model, check_propagation
 
 __all__ = ["MPCPlanner", "action_bounds"]

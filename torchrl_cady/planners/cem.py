@@ -5,7 +5,7 @@ import torch
 from tensordict.utils import NestedKey
 from torch import nn
 
-from ..world_models.common import check_number
+from ..checks import check_number
 from .base import MPCPlanner, RewardFn
 
 __all__ = ["CEMPlanner"]

@@ -127,7 +127,7 @@ class GaussianWorldModel(WorldModelBase):
         return self.input_normalizer.normalize(torch.cat([obs, action.to(obs.dtype)], -1))
 
     def checked_inputs(self, obs, action) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(obs, action)`` as the boundary takes them (see :mod:`~torchrl_cady.world_models.common`):
+        """``(obs, action)`` as the boundary takes them (see :mod:`~torchrl_cady.checks`):
         cast to :attr:`dtype`, shapes checked, NaN or inf refused with the tensor named."""
         obs, action = as_dtype("observation", obs, self.dtype), as_dtype("action", action, self.dtype)
         self._check_inputs(obs, action)
@@ -161,7 +161,7 @@ class GaussianWorldModel(WorldModelBase):
         """One step in raw units: ``(next_obs sample, predictive mean, predictive std)``, each ``[..., n]``.
 
         Plain tensors in and out, no TensorDict. Inputs of any real dtype are cast to the model's;
-        NaN or inf in them is refused (:mod:`~torchrl_cady.world_models.common`'s policy). Rollouts
+        NaN or inf in them is refused (:mod:`~torchrl_cady.checks`'s policy). Rollouts
         call :meth:`predict_unchecked`, the same step without these checks.
 
         Example:

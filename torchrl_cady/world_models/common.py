@@ -1,42 +1,16 @@
 """Pieces every Gaussian world model here shares: normalisation, the log-variance bound, the NLL,
-and the checks at the library's public boundaries.
-
-Non-finite values and dtypes, said once
----------------------------------------
-The public entry points check the data they are given; the hot loops never do.
-
-- **Rejected**, with a ``ValueError`` that names the tensor (:func:`check_finite`): NaN or inf in
-  the observation and the warm-start plan given to a planner (``plan``, ``score``, the TensorDict
-  call), in fit data (:func:`~torchrl_cady.world_models.as_transitions`, hence
-  ``fit_world_model``, ``fit_cady`` and ``GaussianNLLLoss``), in the inputs of
-  ``estimate_causal_structure`` (every row, before a subsample is drawn) and in the inputs of a
-  user's call of ``predict`` (and of a world model's TensorDict call).
-- **Hyperparameters** (planner, fitting, estimation, model settings) reject NaN, and inf where
-  a finite value is meant, when they are given (:func:`check_number`).
-- **Never checked**: the steps inside ``rollout``, CADY's fused planner step, ``ModelEnv``'s
-  imagined steps and the minibatches of a fit. An imagined trajectory that diverges to inf or
-  NaN is not an error: its return ranks last (the planners' scoring rule). These paths call
-  ``predict_unchecked``, the same step without the boundary checks, so planning gets no host
-  synchronisation from this policy. Call it too under ``torch.func`` transforms and
-  ``torch.compile``, where a value check is data-dependent control flow.
-- **dtypes**: floating inputs of any precision (float64 from MuJoCo, float16, bfloat16) and
-  integer inputs are accepted at the same boundaries and cast to the model's dtype; outputs come
-  in the model's dtype.
-
-A model whose normalisers were never fitted (nor loaded) still predicts with identity
-statistics, which is almost always a mistake: it warns once (:class:`UnfittedModelWarning`).
-Benchmarks that time untrained models on purpose silence it with
-``warnings.filterwarnings("ignore", category=UnfittedModelWarning)``.
+and the warning of an unfitted model. The checks at the public boundaries, and the policy on
+non-finite values and dtypes, are :mod:`torchrl_cady.checks`'s.
 """
 from __future__ import annotations
 
-import math
-import numbers
 import warnings
 
 import torch
 from torch import nn
 from torch.nn import functional as F
+
+from ..checks import as_dtype, check_finite, check_number  # noqa: F401  (re-exported: their old home)
 
 __all__ = ["Normalizer", "soft_clamp_logvar", "gaussian_nll", "check_finite", "check_number", "as_dtype",
            "UnfittedModelWarning", "ACTIVATIONS"]
@@ -46,66 +20,6 @@ ACTIVATIONS = {"silu": nn.SiLU, "relu": nn.ReLU, "tanh": nn.Tanh, "leaky_relu": 
 
 class UnfittedModelWarning(UserWarning):
     """A world model predicts, plans or is attributed with normalisers that were never fitted."""
-
-
-def check_finite(name: str, tensor: torch.Tensor) -> None:
-    """Raise a ``ValueError`` naming ``name`` when ``tensor`` holds NaN or inf (the module's policy).
-
-    Example:
-        >>> check_finite("observation", torch.tensor([0.0, float("nan")]))
-        Traceback (most recent call last):
-        ...
-        ValueError: observation contains 1 NaN or inf value(s) (first at flat index 1)
-    """
-    finite = torch.isfinite(tensor)
-    if not finite.all():
-        bad = ~finite.reshape(-1)
-        raise ValueError(f"{name} contains {int(bad.sum())} NaN or inf value(s) (first at flat index {int(bad.nonzero()[0])})")
-
-
-def as_dtype(name: str, tensor, dtype: torch.dtype) -> torch.Tensor:
-    """``tensor`` as a tensor of ``dtype``: floating and integer inputs are cast; others refused.
-
-    Example:
-        >>> as_dtype("observation", torch.zeros(2, dtype=torch.float64), torch.float32).dtype
-        torch.float32
-    """
-    if not isinstance(tensor, torch.Tensor):
-        raise TypeError(f"{name} must be a torch.Tensor, got {type(tensor).__name__}")
-    if tensor.dtype == dtype:
-        return tensor
-    if tensor.dtype == torch.bool or tensor.is_complex():
-        raise TypeError(f"{name} must hold real numbers, got dtype {tensor.dtype}")
-    return tensor.to(dtype)
-
-
-def check_number(name: str, value, *, low: float | None = None, high: float | None = None, low_open: bool = False,
-                 high_open: bool = False, integer: bool = False, finite: bool = True):
-    """``value`` if it is a real number (an integer with ``integer=True``) in the given range, else a
-    ``ValueError`` naming ``name``. ``bool`` is not a number here, and NaN is never in range.
-
-    Example:
-        >>> check_number("alpha", 0.1, low=0.0, high=1.0, high_open=True)
-        0.1
-        >>> check_number("elite_ratio", float("nan"), low=0.0, high=1.0)
-        Traceback (most recent call last):
-        ...
-        ValueError: elite_ratio must be a finite number in [0.0, 1.0], got nan
-    """
-    kind = "an integer" if integer else ("a finite number" if finite else "a number")
-    span = ""
-    if low is not None or high is not None:
-        span = f" in {'(' if low_open else '['}{'-inf' if low is None else low}, {'inf' if high is None else high}{')' if high_open else ']'}"
-    ok = isinstance(value, numbers.Real) and not isinstance(value, bool)
-    if ok and integer:
-        ok = isinstance(value, numbers.Integral) or (float(value).is_integer())
-    if ok:
-        v = float(value)
-        ok = not math.isnan(v) and (math.isfinite(v) or not finite)
-        ok = ok and (low is None or (v > low if low_open else v >= low)) and (high is None or (v < high if high_open else v <= high))
-    if not ok:
-        raise ValueError(f"{name} must be {kind}{span}, got {value!r}")
-    return int(value) if integer else value
 
 
 class Normalizer(nn.Module):

@@ -16,7 +16,7 @@ call ``rollout``. :func:`as_world_model` wraps a module that has only ``predict`
 TensorDict interface, so that it has both.
 
 A model may also have ``predict_unchecked``: ``predict`` without the boundary checks of the
-NaN/inf policy (said once in :mod:`torchrl_cady.world_models.common`). Rollouts and imagined envs
+NaN/inf policy (said once in :mod:`torchrl_cady.checks`). Rollouts and imagined envs
 step through it where it exists, so a diverging imagined state is scored, not refused, and the
 hot loop never synchronises with the device for a check.
 """
