@@ -3,7 +3,7 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_cady.causal import CausalStructure
-from torchrl_cady.world_models import CADYWorldModel
+from torchrl_cady.world_models import CADYWorldModel, default_hidden_sizes
 
 CARTPOLE = (["x", "x_dot", "theta", "theta_dot"], ["force"])
 
@@ -241,3 +241,13 @@ def test_sample_mode_draws_a_fresh_mask_per_row_and_bad_modes_are_refused():
         model.mask_mode = "fixed"
     with pytest.raises(ValueError, match="mask_mode must be one of"):
         CADYWorldModel(4, 1, mask_mode="most likely")
+
+
+def test_class_default_widths_grow_with_the_system_and_presets_keep_the_papers():
+    widths = lambda m: [w.shape[-1] for w in m.weights[:-1]]  # noqa: E731
+    assert widths(CADYWorldModel(4, 1)) == list(default_hidden_sizes(5, 4)) == [24, 24]
+    assert widths(CADYWorldModel(12, 3)) == [56, 56]  # 2 * (15 + 12) rounded up to a multiple of 8
+    assert widths(CADYWorldModel(3, 2, encoder_inputs=[2, 3, 4])) == list(default_hidden_sizes(3, 3))
+    assert widths(CADYWorldModel(4, 1, hidden_sizes=(3, 3, 3))) == [3, 3, 3]
+    assert widths(CADYWorldModel.from_preset("cartpole", *CARTPOLE)) == [3, 3, 3]
+    assert default_hidden_sizes(1, 1) == (16, 16) and default_hidden_sizes(400, 300) == (256, 256)

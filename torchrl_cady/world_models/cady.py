@@ -12,7 +12,7 @@ from .base import GaussianWorldModel
 from .common import ACTIVATIONS, soft_clamp_logvar
 from .rollout import check_propagation, check_rollout_shapes
 
-__all__ = ["CADYWorldModel", "CADY_PRESETS"]
+__all__ = ["CADYWorldModel", "CADY_PRESETS", "default_hidden_sizes"]
 
 #: Architectures of the paper's experiments. Dimensions and names come from the env, not from here.
 CADY_PRESETS: dict[str, dict] = {
@@ -23,6 +23,24 @@ CADY_PRESETS: dict[str, dict] = {
     # Position dropped from the inputs for translation invariance: 12 + 3 x (80 + 420 + 42) = 1,638.
     "diff_drive": {"hidden_sizes": (20, 20), "encoder_inputs": ("theta", "v", "omega")},
 }
+
+
+def default_hidden_sizes(n_inputs: int, n_outputs: int) -> tuple[int, int]:
+    """Decoder widths of a :class:`CADYWorldModel` built without ``hidden_sizes`` (nor a preset).
+
+    Two hidden layers of ``2 * (n_inputs + n_outputs)``, rounded up to a multiple of 8 and kept
+    within [16, 256]: a decoder reads up to ``n_inputs`` latents and the system has ``n_outputs``
+    of them to get right, so its capacity grows with both. The paper's Cartpole width (3, 3, 3)
+    fits f^C and f^D alike only on Cartpole's near-linear dynamics; docs/structure_quality.md
+    has the measurement behind this rule.
+
+    Example:
+        >>> default_hidden_sizes(5, 4), default_hidden_sizes(15, 12), default_hidden_sizes(200, 100)
+        ((24, 24), (56, 56), (256, 256))
+    """
+    width = 2 * (int(n_inputs) + int(n_outputs))
+    width = min(256, max(16, -(-width // 8) * 8))
+    return (width, width)
 
 
 class CADYWorldModel(GaussianWorldModel):
@@ -50,7 +68,9 @@ class CADYWorldModel(GaussianWorldModel):
         structure: the :class:`CausalStructure` masks are drawn from; default all edges at 0.5
             (the paper's initial structure). Use ``CausalStructure.full`` for the contribution
             model ``f^C``.
-        hidden_sizes: decoder hidden widths (the paper: three layers of 3 / 13 / 20).
+        hidden_sizes: decoder hidden widths (the paper: three layers of 3 / 13 / 20, see
+            :data:`CADY_PRESETS`); by default :func:`default_hidden_sizes` of the encoder's inputs
+            and the outputs, which grows with the system.
         activation: ``"silu"`` by default (the paper names none; SiLU is PETS's choice in
             mbrl-lib); also ``relu``, ``tanh``, ``leaky_relu``, ``elu``.
         encoder: ``"dense"`` or ``"per_feature"``, see above.
@@ -94,7 +114,7 @@ class CADYWorldModel(GaussianWorldModel):
         action_names: Sequence[str] | int,
         *,
         structure: CausalStructure | None = None,
-        hidden_sizes: Sequence[int] = (3, 3, 3),
+        hidden_sizes: Sequence[int] | None = None,
         activation: str = "silu",
         encoder: str = "dense",
         encoder_inputs: Sequence[str | int] | None = None,
@@ -117,6 +137,9 @@ class CADYWorldModel(GaussianWorldModel):
             raise ValueError(f"unknown activation {activation!r}; choose from {sorted(ACTIVATIONS)}")
         if encoder not in ("dense", "per_feature"):
             raise ValueError(f"encoder must be 'dense' or 'per_feature', got {encoder!r}")
+        if hidden_sizes is None:
+            n_encoded = len(state_names) + len(action_names) if encoder_inputs is None else len(encoder_inputs)
+            hidden_sizes = default_hidden_sizes(n_encoded, len(state_names))
         if any(int(h) < 1 for h in hidden_sizes):
             raise ValueError(f"hidden sizes must be positive, got {tuple(hidden_sizes)}")
         if isinstance(members, bool) or int(members) != members or members < 1:
