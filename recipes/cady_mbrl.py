@@ -86,7 +86,8 @@ def train(cfg: DictConfig) -> dict:
             fit_kw = dict(epochs=cfg.fit.epochs, batch_size=cfg.fit.batch_size, lr=cfg.fit.lr, tol=cfg.fit.tol,
                           weight_decay=cfg.fit.weight_decay)
             if f_c is not None:  # CADY: fit f^C, estimate p from its attributions, then fit f^D
-                estimate = dict(steps=cfg.model.ig_steps, rho_min=cfg.model.rho_min, max_samples=cfg.model.ig_samples)
+                estimate = dict(steps=cfg.model.ig_steps, rho_min=cfg.model.rho_min, max_samples=cfg.model.ig_samples,
+                                estimator=cfg.model.estimator)
                 result = fit_cady(f_c, f_d, buffer, fit=fit_kw, estimate=estimate, optimizers=(fits["c"], fits["d"]),
                                   generator=generator)
                 fit_d = result.dynamics

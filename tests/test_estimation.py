@@ -3,7 +3,8 @@ import torch
 from tensordict import TensorDict
 from torch import nn
 
-from torchrl_cady.causal import CausalStructure, edge_probabilities, estimate_causal_structure, integrated_gradients, quadrature
+from torchrl_cady.causal import (CausalStructure, detection_probabilities, edge_probabilities, estimate_causal_structure,
+                                 integrated_gradients, quadrature)
 from torchrl_cady.world_models import CADYWorldModel, fit_world_model
 
 
@@ -103,3 +104,64 @@ def test_members_average_attributions_of_their_mean_prediction():
     expected = edge_probabilities(torch.stack(per_member).mean(0).abs().mean(0))
     s = estimate_causal_structure(fc, x[:, :2], x[:, 2:], max_samples=None)  # unit normalisers: x is the input
     torch.testing.assert_close(s.probs, expected)
+
+
+def synthetic_fit(name="linear4", transitions=2000, epochs=16, seed=0):
+    """f^C fitted on a synthetic system of ``tests/synthetic_systems.py`` (known graph, minor edges)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from synthetic_systems import SYSTEMS
+
+    system = SYSTEMS[name]
+    g = torch.Generator().manual_seed(seed)
+    data = system.transitions(transitions, generator=g)
+    names = dict(state_names=system.state_names, action_names=system.action_names)
+    torch.manual_seed(seed)
+    fc = CADYWorldModel(**names, structure=CausalStructure.full(**names))  # class-default widths
+    fit_world_model(fc, data, epochs=epochs, batch_size=32, progress=False, generator=g)
+    return system, fc, data
+
+
+def test_noise_floor_finds_a_weak_but_real_edge_that_the_paper_map_halves(seed=0):
+    """On linear4, the minor edge s0 -> d s1 is ~8x weaker than d s1's other parents but far above
+    the fit's noise: noise_floor gives it 1 - rho_min and non-edges rho_min; the paper's map, which
+    divides by the column's strongest parent, gives it a middling p. (Seeds 0-2 measured: minor
+    edge 0.96-0.98 against the paper's 0.50-0.51, every edge >= 0.946, non-edge mean <= 0.047.)"""
+    system, fc, data = synthetic_fit(seed=seed)
+    (i, j), = system.minor_edges
+    kw = dict(max_samples=500, steps=16)
+    noise = estimate_causal_structure(fc, data, estimator="noise_floor", generator=torch.Generator().manual_seed(0), **kw)
+    paper = estimate_causal_structure(fc, data, estimator="paper", generator=torch.Generator().manual_seed(0), **kw)
+    truth = system.graph
+    assert noise.probs[i, j] >= 0.9 and paper.probs[i, j] < 0.75
+    assert noise.probs[truth].min() >= 0.9
+    assert noise.probs[~truth].mean() <= 0.1
+    assert noise.shd(truth) == 0 and noise.auroc(truth) == 1.0
+
+
+def test_paper_estimator_is_the_default_and_unchanged():
+    """``estimator="paper"`` is exactly IG -> mean |IG| -> edge_probabilities, bit for bit."""
+    torch.manual_seed(0)
+    names = dict(state_names=["a", "b"], action_names=["u"])
+    fc = CADYWorldModel(*names.values(), hidden_sizes=(4,), structure=CausalStructure.full(**names))
+    obs, act = torch.randn(50, 2), torch.randn(50, 1)
+    default = estimate_causal_structure(fc, obs, act, max_samples=None)
+    paper = estimate_causal_structure(fc, obs, act, max_samples=None, estimator="paper")
+    expected = edge_probabilities(integrated_gradients(fc.attributed_mean, fc.inputs(obs, act)).abs().mean(0))
+    assert torch.equal(default.probs, expected) and torch.equal(paper.probs, expected)
+    with pytest.raises(ValueError, match="estimator"):
+        estimate_causal_structure(fc, obs, act, estimator="bogus")
+
+
+def test_detection_probabilities_ignore_the_other_parents():
+    """p depends on an edge's attribution over its output's noise only: r = 1 gives 0.5, r = 7 gives
+    0.98, and making another parent 1000x stronger changes nothing (the paper's map would)."""
+    a = torch.tensor([[1.0, 0.7], [0.1, 7.0]])
+    p = detection_probabilities(a, torch.tensor([1.0, 1.0]))
+    torch.testing.assert_close(p, torch.tensor([[0.5, 0.49 / 1.49], [0.02, 0.98]]))
+    stronger = detection_probabilities(a * torch.tensor([[1000.0, 1.0], [1.0, 1.0]]), torch.tensor([1.0, 1.0]))
+    assert torch.equal(stronger[1:], p[1:]) and stronger[0, 0] == 0.98
+    with pytest.raises(ValueError, match="noise"):
+        detection_probabilities(a, torch.tensor([1.0, 0.0]))

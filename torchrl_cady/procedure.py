@@ -57,7 +57,8 @@ def fit_cady(
 
     Keyword Args:
         fit: keyword arguments of both fits (``epochs``, ``batch_size``, ``lr``, ...).
-        estimate: keyword arguments of the estimate (``steps``, ``rho_min``, ``max_samples``, ...).
+        estimate: keyword arguments of the estimate (``steps``, ``rho_min``, ``max_samples``,
+            ``estimator="paper"`` or ``"noise_floor"``, ...).
         optimizers: ``(f^C's, f^D's)`` optimisers to continue with, or ``None`` each.
         generator: the RNG of the splits, the shuffling and the attributed subset.
         progress: tqdm bars over the epochs of each fit.

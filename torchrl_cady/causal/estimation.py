@@ -8,7 +8,11 @@ import torch
 
 from .structure import CausalStructure
 
-__all__ = ["integrated_gradients", "quadrature", "edge_probabilities", "estimate_causal_structure"]
+__all__ = ["integrated_gradients", "quadrature", "edge_probabilities", "detection_probabilities",
+           "estimate_causal_structure", "ESTIMATORS"]
+
+#: The maps from attributions to edge probabilities that :func:`estimate_causal_structure` offers.
+ESTIMATORS = ("paper", "noise_floor")
 
 QUADRATURE_METHODS = ("gausslegendre", "riemann_trapezoid", "riemann_middle", "riemann_left", "riemann_right")
 
@@ -133,6 +137,50 @@ def edge_probabilities(attributions: torch.Tensor, *, rho_min: float = 0.02, smo
     return ratio.clamp(rho_min, 1.0 - rho_min)
 
 
+def detection_probabilities(
+    attributions: torch.Tensor, noise: torch.Tensor, *, threshold: float = 1.0, sharpness: float = 2.0,
+    rho_min: float = 0.02,
+) -> torch.Tensor:
+    """Edge probabilities that say whether an edge exists: its attribution against the fit's noise.
+
+    ``p_ij = clip(sigmoid(sharpness * log(r_ij / threshold)), rho_min, 1 - rho_min)`` with
+    ``r_ij = |A_ij| / noise_j``: an input's mean attribution to output ``j`` over the noise level of
+    that output (the contribution model's own predictive standard deviation, in the same
+    normalised units). A fitted model's dependence on a non-parent is part of its error, so it
+    stays below the error's scale; a parent whose effect is several times the model's noise is
+    there, however much stronger the output's other parents are. Nothing is divided by the
+    column's strongest parent, so every parent that clears the noise gets ``1 - rho_min``.
+
+    Args:
+        attributions: non-negative aggregated attributions, ``[input, output]``.
+        noise: the noise level of each output, ``[output]`` (positive).
+
+    Keyword Args:
+        threshold: the ratio ``r`` at which ``p = 0.5``.
+        sharpness: slope of the sigmoid in ``log r``; 2 puts ``p = 0.98`` at ``r = 7 threshold``
+            and ``p = 0.02`` at ``r = threshold / 7``.
+        rho_min: the clip bound, in (0, 0.5).
+
+    Example:
+        >>> a = torch.tensor([[8.0, 0.001], [0.5, 0.002]])  # input 1 -> output 0 is 16x weaker, but real
+        >>> detection_probabilities(a, torch.tensor([0.05, 0.01]))
+        tensor([[0.9800, 0.0200],
+                [0.9800, 0.0385]])
+    """
+    if not 0.0 < rho_min < 0.5:
+        raise ValueError(f"rho_min must lie in (0, 0.5), got {rho_min}")
+    if attributions.dim() != 2 or noise.shape != attributions.shape[1:]:
+        raise ValueError(f"attributions must be [inputs, outputs] and noise [outputs], got shapes "
+                         f"{list(attributions.shape)} and {list(noise.shape)}")
+    if not (torch.isfinite(attributions).all() and torch.isfinite(noise).all()) or not bool((noise > 0).all()):
+        raise ValueError("attributions must be finite and the noise levels finite and positive")
+    if threshold <= 0 or sharpness <= 0:
+        raise ValueError(f"threshold and sharpness must be positive, got {threshold} and {sharpness}")
+    ratio = attributions.abs() / (threshold * noise)
+    logit = sharpness * ratio.clamp_min(torch.finfo(ratio.dtype).tiny).log()
+    return torch.sigmoid(logit).clamp(rho_min, 1.0 - rho_min)
+
+
 def _observations_and_actions(data) -> tuple[torch.Tensor, torch.Tensor]:
     """``(obs, action)`` of a TensorDict or replay buffer of transitions."""
     if isinstance(data, torch.Tensor):
@@ -150,6 +198,15 @@ def _observations_and_actions(data) -> tuple[torch.Tensor, torch.Tensor]:
     return obs.reshape(-1, obs.shape[-1]), action.reshape(-1, action.shape[-1])
 
 
+def _noise_level(model, x: torch.Tensor) -> torch.Tensor:
+    """The model's predictive std of each normalised output, ``[n]``, averaged over the rows of ``x``
+    (and over side-by-side members)."""
+    with torch.no_grad():
+        ones = torch.ones(model.structure.probs.shape, dtype=x.dtype, device=x.device)
+        logvar = model.normalized_forward(x, ones)[1]
+    return logvar.mul(0.5).exp().reshape(-1, logvar.shape[-1]).mean(0)
+
+
 def estimate_causal_structure(
     contribution_model,
     obs,
@@ -161,6 +218,7 @@ def estimate_causal_structure(
     smoothing: str = "cbrt",
     max_samples: int | None = 2000,
     generator: torch.Generator | None = None,
+    estimator: str = "paper",
 ) -> CausalStructure:
     """Edge probabilities ``p^D`` from Integrated Gradients of a fitted contribution model ``f^C``.
 
@@ -175,6 +233,21 @@ def estimate_causal_structure(
     that only one fit's SGD noise put on a non-edge tend to cancel, while the true edges, on which
     all agree, remain.
 
+    What ``p`` means depends on ``estimator``, the map from the mean ``|IG|`` ``A`` to ``p``:
+
+    - ``"paper"`` (the default, the paper's Eq. 5, :func:`edge_probabilities`): how strong an
+      edge is *relative to the output's strongest parent*, ``cbrt(A_ij) / max_i cbrt(A_ij)``
+      clipped to ``[rho_min, 1 - rho_min]``. The strongest parent of every output gets
+      ``1 - rho_min``; a real parent 10x weaker than it gets about 0.46, so a mask drawn from
+      ``p`` drops it about half the time.
+    - ``"noise_floor"`` (:func:`detection_probabilities`): whether the edge *exists*, judged
+      against the fit's noise: ``r_ij = A_ij / sigma_j``, with ``sigma_j`` the contribution
+      model's own predictive standard deviation of output ``j`` averaged over the attributed
+      samples (a fit's dependence on a non-parent is part of its error, so stays below that
+      scale), and ``p = clip(r^2 / (1 + r^2), rho_min, 1 - rho_min)``: ``p = 0.5`` where the
+      attribution equals the noise, ``1 - rho_min`` from 7x the noise up, ``rho_min`` below a
+      seventh of it, whatever the other parents' strength.
+
     Args:
         contribution_model: the fitted, fully wired ``f^C``.
         obs: the transitions' observations ``[N, n]``, or the transitions themselves: a
@@ -185,15 +258,37 @@ def estimate_causal_structure(
     Keyword Args:
         steps, method: IG quadrature (defaults: 32-node Gauss-Legendre, exact for polynomials of
             degree 63 along the path).
-        rho_min, smoothing: see :func:`edge_probabilities`.
+        rho_min: the clip bound of ``p``, both estimators.
+        smoothing: the paper's ``s`` (``"paper"`` only), see :func:`edge_probabilities`.
         max_samples: a random subset of at most this many transitions is attributed.
         generator: RNG of that subset.
+        estimator: ``"paper"`` or ``"noise_floor"`` (:data:`ESTIMATORS`), see above.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> from torchrl_cady.world_models import CADYWorldModel, fit_world_model
+        >>> g = torch.Generator().manual_seed(0)
+        >>> obs, act = torch.rand(1000, 2, generator=g) * 2 - 1, torch.rand(1000, 1, generator=g) * 2 - 1
+        >>> delta = torch.stack([0.1 * obs[:, 1] + 0.01 * act[:, 0], 0.1 * act[:, 0]], -1)  # u -> x is weak
+        >>> data = TensorDict({"observation": obs, "action": act, ("next", "observation"): obs + delta}, [1000])
+        >>> names = dict(state_names=["x", "v"], action_names=["u"])
+        >>> _ = torch.manual_seed(0)
+        >>> f_c = CADYWorldModel(**names, structure=CausalStructure.full(**names), hidden_sizes=(16, 16))
+        >>> _ = fit_world_model(f_c, data, epochs=16, batch_size=32, progress=False, generator=g)
+        >>> estimate_causal_structure(f_c, data, estimator="noise_floor").probs.round(decimals=2)
+        tensor([[0.0200, 0.0200],
+                [0.9800, 0.0200],
+                [0.9800, 0.9800]])
+        >>> estimate_causal_structure(f_c, data).probs[2, 0] < 0.9  # the paper's: weaker than v, so lower
+        tensor(True)
 
     Returns:
         A :class:`CausalStructure` with ``f^C``'s variable names.
     """
     if not 0.0 < rho_min < 0.5:
         raise ValueError(f"rho_min must lie in (0, 0.5), got {rho_min}")
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"unknown estimator {estimator!r}; choose from {ESTIMATORS}")
     if action is None:
         obs, action = _observations_and_actions(obs)
     structure = contribution_model.structure
@@ -205,6 +300,10 @@ def estimate_causal_structure(
     was_training = contribution_model.training
     contribution_model.eval()
     ig = integrated_gradients(contribution_model.attributed_mean, x, steps=steps, method=method)
+    attributions = ig.abs().mean(0)
+    if estimator == "paper":
+        probs = edge_probabilities(attributions, rho_min=rho_min, smoothing=smoothing)
+    else:
+        probs = detection_probabilities(attributions, _noise_level(contribution_model, x), rho_min=rho_min)
     contribution_model.train(was_training)
-    probs = edge_probabilities(ig.abs().mean(0), rho_min=rho_min, smoothing=smoothing)
     return CausalStructure(probs.detach(), state_names=structure.state_names, action_names=structure.action_names)

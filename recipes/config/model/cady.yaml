@@ -5,5 +5,6 @@ encoder: dense       # the paper's Linear(n+p, n+p); per_feature makes a masked 
 contribution_members: 1  # the paper's single f^C; K > 1 fits K copies side by side, p from their mean
                          # (5 helps the 64-epoch estimate on random data, not this recipe: docs/recipes.md)
 rho_min: 0.02        # the paper's clip bound of the edge probabilities
+estimator: paper     # attributions -> p: paper (relative to the strongest parent) or noise_floor (exists?)
 ig_steps: 32         # Integrated-Gradients quadrature nodes (Gauss-Legendre)
 ig_samples: 2000     # transitions attributed per estimate

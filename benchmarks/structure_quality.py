@@ -1,0 +1,301 @@
+"""How good is f^D behind a causal mask, and how well calibrated is the estimated p?
+
+    python benchmarks/structure_quality.py gap --seeds 2
+    python benchmarks/structure_quality.py gap --systems trig8 --widths 3,3,3 32,32 --encoders dense per_feature
+    python benchmarks/structure_quality.py calibration --seeds 3 --estimators paper noise_floor
+    python benchmarks/structure_quality.py stopping --systems cartpole linear4 trig8 --batch-size 8
+
+Systems: the synthetic systems of ``tests/synthetic_systems.py`` (known sparse graphs, i.i.d.
+uniform transitions) and the registry's tasks with a true graph (cartpole, diff_drive) on
+random-action transitions. Every model of one system and seed sees the same training and
+held-out transitions and the same fitting budget (fixed epochs, no early stop unless ``--tol``).
+
+``gap``: held-out one-step error of f^C (fully wired) and of f^D with the TRUE graph as a fixed
+mask (``mask_mode="most_likely"`` on ``CausalStructure.from_adjacency(truth)``), per encoder and
+width. The error is the normalised MSE of the predicted mean delta: per output, the MSE over the
+held-out variance of that output's delta, averaged over outputs (1 - R^2), so every output counts
+the same whatever its units. ``ratio`` = f^D / f^C; the done-means asks <= 1.1.
+
+``calibration``: fit f^C, estimate p with each estimator, score it against the truth: mean p of the
+non-edges, the smallest p of an identifiable true edge, the SHD of the p > 0.5 graph, AUROC.
+
+``stopping``: one from-scratch f^C fit over the whole budget, the held-out error after every
+epoch; each ``--patience`` rule (``fit_world_model(tol=..., patience=...)``) is read off the same
+loss trajectory: where it stops, and its error there over the error after every epoch.
+
+Prints one JSON line per row (``--json`` writes them all to a file too).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from synthetic_systems import SYSTEMS  # noqa: E402
+
+from torchrl_cady.causal import CausalStructure, estimate_causal_structure  # noqa: E402
+from torchrl_cady.envs import get_task  # noqa: E402
+from torchrl_cady.world_models import CADY_PRESETS, CADYWorldModel, fit_world_model  # noqa: E402
+
+ENV_TASKS = ("cartpole", "diff_drive")
+# f^C's architecture per env task, as in benchmarks/causal_discovery.py (diff_drive reads all five
+# inputs, not its position-dropping preset, so that x and y have rows to reject).
+ENV_MODELS = {"cartpole": CADY_PRESETS["cartpole"], "diff_drive": dict(hidden_sizes=(20, 20))}
+
+
+class System:
+    """Names, true graph, weak edges and a transition source of one benchmark system."""
+
+    def __init__(self, name: str):
+        self.name = name
+        if name in SYSTEMS:
+            s = SYSTEMS[name]
+            self.states, self.actions, self.truth, self.weak = s.state_names, s.action_names, s.graph, s.weak_edges
+            self._sample = lambda count, seed: s.transitions(count, generator=torch.Generator().manual_seed(seed))
+            self.model = {}
+        else:
+            task = get_task(name)
+            self.states, self.actions = task.state_names, task.action_names
+            self.truth, self.weak = task.true_graph(), task.weak_edges
+            self._sample = lambda count, seed: _random_env_transitions(task, count, seed)
+            self.model = ENV_MODELS[name]
+
+    def data(self, count: int, seed: int) -> TensorDict:
+        return self._sample(count, seed)
+
+    @property
+    def names(self) -> dict:
+        return dict(state_names=self.states, action_names=self.actions)
+
+
+def _random_env_transitions(task, count: int, seed: int) -> TensorDict:
+    env = task.make_env(seed=seed)
+    torch.manual_seed(seed)
+    td = env.rollout(count, break_when_any_done=False)
+    return TensorDict({"observation": td["observation"], "action": td["action"],
+                       ("next", "observation"): td["next", "observation"]}, [count])
+
+
+def normalised_mse(model, data: TensorDict) -> float:
+    """Mean over outputs of MSE(predicted mean delta) / Var(delta) on ``data``."""
+    obs, action, next_obs = data["observation"], data["action"], data["next", "observation"]
+    with torch.no_grad():
+        loc = model.predict(obs, action)[1]
+    delta = next_obs - obs
+    mse = (loc - next_obs).square().mean(0)
+    return float((mse / delta.var(0).clamp_min(1e-12)).mean())
+
+
+def fit(model, train: TensorDict, args, seed: int):
+    g = torch.Generator().manual_seed(seed)
+    return fit_world_model(model, train, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
+                           tol=args.tol, weight_decay=args.weight_decay, generator=g, progress=False)
+
+
+def model_kwargs(system: System, width: str | None, encoder: str) -> dict:
+    kwargs = dict(system.model)
+    if width in (None, "own"):
+        pass
+    elif width == "default":
+        kwargs.pop("hidden_sizes", None)
+    else:
+        kwargs["hidden_sizes"] = tuple(int(w) for w in width.split(","))
+    return dict(kwargs, encoder=encoder)
+
+
+def run(system: System, seed: int, args) -> list[dict]:
+    """Per width and encoder: fit f^C; for ``gap`` also f^D on the true graph, for ``calibration``
+    score each estimator's p from f^C (one f^C serves both)."""
+    train, test = system.data(args.transitions, seed), system.data(args.test_transitions, 10_000 + seed)
+    rows = []
+    for width in args.widths:
+        for encoder in args.encoders:
+            kwargs = model_kwargs(system, width, encoder)
+            torch.manual_seed(seed)
+            f_c = CADYWorldModel(system.states, system.actions, structure=CausalStructure.full(**system.names),
+                                 mask_mode="full", **kwargs)
+            fit_c = fit(f_c, train, args, seed)
+            mse_c = normalised_mse(f_c, test)
+            base = dict(system=system.name, seed=seed, width=str(tuple(f_c_hidden(f_c))), encoder=encoder)
+            if args.part in ("gap", "both"):
+                torch.manual_seed(seed)
+                f_d = CADYWorldModel(system.states, system.actions, mask_mode="most_likely",
+                                     structure=CausalStructure.from_adjacency(system.truth, **system.names), **kwargs)
+                fit_d = fit(f_d, train, args, seed)
+                mse_d = normalised_mse(f_d, test)
+                rows.append(dict(base, part="gap", mse_fc=mse_c, mse_fd=mse_d, ratio=mse_d / mse_c,
+                                 nll_fc=fit_c.train_losses[-1], nll_fd=fit_d.train_losses[-1],
+                                 epochs=(fit_c.epochs, fit_d.epochs)))
+                print(json.dumps(rows[-1]), flush=True)
+            if args.part in ("calibration", "both"):
+                rows.append(dict(base, part="ratios", ratios=noise_ratios(f_c, train, seed).tolist(),
+                                 truth=system.truth.tolist(), weak=list(system.weak)))
+                for estimator in args.estimators:
+                    g = torch.Generator().manual_seed(seed)
+                    p = estimate_causal_structure(f_c, train, estimator=estimator, generator=g)
+                    rows.append(dict(base, part="calibration", estimator=estimator, mse_fc=mse_c,
+                                     **score(p, system), probs=p.probs.tolist()))
+                    print(json.dumps({k: v for k, v in rows[-1].items() if k != "probs"}), flush=True)
+    return rows
+
+
+def run_stopping(system: System, seed: int, args) -> list[dict]:
+    """One from-scratch f^C fit of the whole epoch budget, one epoch at a time, with the held-out
+    error after each; every stopping rule is then read off the same loss trajectory."""
+    train, test = system.data(args.transitions, seed), system.data(args.test_transitions, 10_000 + seed)
+    kwargs = model_kwargs(system, args.widths[0], args.encoders[0])
+    torch.manual_seed(seed)
+    f_c = CADYWorldModel(system.states, system.actions, structure=CausalStructure.full(**system.names),
+                         mask_mode="full", **kwargs)
+    g = torch.Generator().manual_seed(seed)
+    losses, errors, optimizer = [], [], None
+    for epoch in range(args.epochs):
+        result = fit_world_model(f_c, train, epochs=1, batch_size=args.batch_size, lr=args.lr, tol=0.0,
+                                 weight_decay=args.weight_decay, optimizer=optimizer, fit_normalizers=epoch == 0,
+                                 generator=g, progress=False)
+        optimizer = result.optimizer
+        losses.append(result.train_losses[0])
+        errors.append(normalised_mse(f_c, test))
+    rows = []
+    for patience in args.patience:
+        stop = stop_epoch(losses, args.stop_tol, patience)
+        rows.append(dict(system=system.name, seed=seed, part="stopping", patience=patience, epochs=stop,
+                         mse_stop=errors[stop - 1], mse_full=errors[-1], mse_best=min(errors)))
+        print(json.dumps(rows[-1]), flush=True)
+    rows[-1].update(losses=losses, errors=errors)  # the trajectory, once per fit
+    return rows
+
+
+def stop_epoch(losses: list[float], tol: float, patience: int) -> int:
+    """The number of epochs ``fit_world_model(tol=tol, patience=patience)`` runs on this trajectory."""
+    calm = 0
+    for epoch in range(1, len(losses)):
+        calm = calm + 1 if abs(losses[epoch] - losses[epoch - 1]) < tol else 0
+        if calm >= patience:
+            return epoch + 1
+    return len(losses)
+
+
+def noise_ratios(f_c, train: TensorDict, seed: int) -> torch.Tensor:
+    """``r = mean |IG| / f^C's predictive std`` per edge, on the subset the estimate attributes:
+    what ``estimator="noise_floor"`` maps to p (recorded to choose its threshold and sharpness)."""
+    from torchrl_cady.causal import integrated_gradients
+    from torchrl_cady.causal.estimation import _noise_level
+
+    x = f_c.inputs(train["observation"], train["action"])
+    g = torch.Generator().manual_seed(seed)
+    if x.shape[0] > 2000:
+        x = x[torch.randperm(x.shape[0], generator=g)[:2000]]
+    attributions = integrated_gradients(f_c.attributed_mean, x).abs().mean(0)
+    return attributions / _noise_level(f_c, x)
+
+
+def score(p: CausalStructure, system: System) -> dict:
+    truth = system.truth
+    identifiable = truth.clone()
+    for i, j in system.weak:
+        identifiable[i, j] = False
+    edges_or_non = ~(truth & ~identifiable)  # every entry except the weak edges
+    return dict(nonedge_mean=float(p.probs[~truth].mean()), ident_min=float(p.probs[identifiable].min()),
+                shd=p.shd(truth), weak=len(system.weak), auroc=p.auroc(truth),
+                auroc_ident=p.auroc(truth, edges_or_non))
+
+
+def f_c_hidden(model) -> list[int]:
+    return [w.shape[-1] for w in model.weights[:-1]]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("part", choices=["gap", "calibration", "both", "stopping"])
+    parser.add_argument("--systems", nargs="+", default=[*SYSTEMS, *ENV_TASKS])
+    parser.add_argument("--seeds", type=int, default=2)
+    parser.add_argument("--seed-offset", type=int, default=0)
+    parser.add_argument("--transitions", type=int, default=2000)
+    parser.add_argument("--test-transitions", type=int, default=1000)
+    parser.add_argument("--epochs", type=int, default=64)
+    parser.add_argument("--batch-size", type=int, default=32)
+    parser.add_argument("--lr", type=float, default=3e-3)
+    parser.add_argument("--tol", type=float, default=0.0, help="0: the full epoch budget for every fit")
+    parser.add_argument("--weight-decay", type=float, default=0.0)
+    parser.add_argument("--widths", nargs="+", default=["own"],
+                        help="decoder widths '32,32', 'default' (the class default), 'own' (the system's: cartpole's preset, ...)")
+    parser.add_argument("--encoders", nargs="+", default=["dense"], choices=["dense", "per_feature"])
+    parser.add_argument("--estimators", nargs="+", default=["paper"])
+    parser.add_argument("--patience", nargs="+", type=int, default=[1, 2, 3, 5, 8, 64], help="stopping: rules compared")
+    parser.add_argument("--stop-tol", type=float, default=1e-3, help="stopping: the tol of the rules compared")
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    start = time.perf_counter()
+    rows = []
+    for name in args.systems:
+        system = System(name)
+        for seed in range(args.seed_offset, args.seed_offset + args.seeds):
+            rows += run_stopping(system, seed, args) if args.part == "stopping" else run(system, seed, args)
+    print(f"{time.perf_counter() - start:.0f} s in all")
+    summarise(rows, args.part)
+    if args.json:
+        Path(args.json).write_text("\n".join(json.dumps(r) for r in rows) + "\n")
+
+
+def summarise(rows: list[dict], part: str) -> None:
+    if part in ("gap", "both"):
+        summarise_gap([r for r in rows if r["part"] == "gap"])
+    if part in ("calibration", "both"):
+        summarise_calibration([r for r in rows if r["part"] == "calibration"])
+        summarise_ratios([r for r in rows if r["part"] == "ratios"])
+    if part == "stopping":
+        summarise_stopping(rows)
+
+
+def summarise_stopping(rows: list[dict]) -> None:
+    print(f"\n{'system':>11} {'patience':>8} {'epochs (per seed)':>18} {'nMSE at stop / after all epochs (per seed)':>44}")
+    for key in sorted({(r["system"], r["patience"]) for r in rows}, key=str):
+        group = [r for r in rows if (r["system"], r["patience"]) == key]
+        ratios = ", ".join(f"{r['mse_stop'] / r['mse_full']:.2f}" for r in group)
+        print(f"{key[0]:>11} {key[1]:>8} {str([r['epochs'] for r in group]):>18} {ratios:>44}")
+
+
+def summarise_gap(rows: list[dict]) -> None:
+    keys = ("system", "width", "encoder")
+    print(f"\n{'system':>11} {'width':>12} {'encoder':>11} {'f^C nMSE':>10} {'f^D nMSE':>10} {'ratio':>6} (medians over seeds)")
+    for key in sorted({tuple(r[k] for k in keys) for r in rows}, key=str):
+        group = [r for r in rows if tuple(r[k] for k in keys) == key]
+        med = {m: statistics.median(r[m] for r in group) for m in ("mse_fc", "mse_fd", "ratio")}
+        print(f"{key[0]:>11} {key[1]:>12} {key[2]:>11} {med['mse_fc']:>10.2e} {med['mse_fd']:>10.2e} {med['ratio']:>6.2f}"
+              f"  max ratio {max(r['ratio'] for r in group):.2f}")
+
+
+def summarise_ratios(rows: list[dict]) -> None:
+    """Where ``r`` (attribution over f^C's noise) of the weakest identifiable edge and of the
+    strongest non-edge lie, per system and seed: the room a threshold on r has."""
+    print(f"\n{'system':>11} {'width':>12} {'seed':>4} {'min r, identifiable edge':>24} {'max r, non-edge':>16} {'median r, non-edge':>18}")
+    for r in rows:
+        ratio, truth = torch.tensor(r["ratios"]), torch.tensor(r["truth"])
+        ident = truth.clone()
+        for i, j in r["weak"]:
+            ident[i, j] = False
+        print(f"{r['system']:>11} {r['width']:>12} {r['seed']:>4} {ratio[ident].min():>24.3f} {ratio[~truth].max():>16.3f} "
+              f"{ratio[~truth].median():>18.3f}")
+
+
+def summarise_calibration(rows: list[dict]) -> None:
+    keys = ("system", "estimator", "width")
+    print(f"\n{'system':>11} {'estimator':>12} {'width':>12} {'non-edge p':>10} {'min ident. p':>12} {'SHD':>5} {'weak':>4} {'AUROC':>6} (worst seed)")
+    for key in sorted({tuple(r[k] for k in keys) for r in rows}, key=str):
+        group = [r for r in rows if tuple(r[k] for k in keys) == key]
+        print(f"{key[0]:>11} {key[1]:>12} {key[2]:>12} {max(r['nonedge_mean'] for r in group):>10.3f} "
+              f"{min(r['ident_min'] for r in group):>12.3f} {max(r['shd'] for r in group):>5} {group[0]['weak']:>4} "
+              f"{min(r['auroc_ident'] for r in group):>6.3f}")
+
+
+if __name__ == "__main__":
+    main()
