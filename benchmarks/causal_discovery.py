@@ -55,7 +55,8 @@ def run_seed(task: dict, seed: int, args) -> dict:
     torch.manual_seed(seed)
     f_c = CADYWorldModel(task["states"], task["actions"], structure=CausalStructure.full(**names), members=args.members, **task["model"])
     g = torch.Generator().manual_seed(seed)
-    fit = fit_world_model(f_c, data, epochs=args.epochs, batch_size=args.batch_size, generator=g, progress=False)
+    fit = fit_world_model(f_c, data, epochs=args.epochs, batch_size=args.batch_size, patience=1, generator=g,
+                          progress=False)  # patience 1: the paper's stopping rule, as measured in docs/causal_discovery.md
     p = estimate_causal_structure(f_c, data["observation"], data["action"], generator=g)
     truth = task["truth"]()
     identifiable = torch.ones_like(truth)

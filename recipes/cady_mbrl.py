@@ -84,7 +84,7 @@ def train(cfg: DictConfig) -> dict:
             plan_ms = float("nan")
         else:
             fit_kw = dict(epochs=cfg.fit.epochs, batch_size=cfg.fit.batch_size, lr=cfg.fit.lr, tol=cfg.fit.tol,
-                          weight_decay=cfg.fit.weight_decay)
+                          patience=cfg.fit.patience, weight_decay=cfg.fit.weight_decay)
             if f_c is not None:  # CADY: fit f^C, estimate p from its attributions, then fit f^D
                 estimate = dict(steps=cfg.model.ig_steps, rho_min=cfg.model.rho_min, max_samples=cfg.model.ig_samples,
                                 estimator=cfg.model.estimator)

@@ -5,6 +5,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from torchrl_cady.causal import CausalStructure
 from torchrl_cady.world_models import CADYWorldModel, GaussianNLLLoss, fit_world_model
+from torchrl_cady.world_models.training import PATIENCE
 
 
 def linear_data(n=800, seed=0):
@@ -43,8 +44,26 @@ def test_fit_from_replay_buffer_and_loss_module():
 
 
 def test_early_stopping_on_tolerance():
-    result = fit_world_model(CADYWorldModel(2, 1), linear_data(64), epochs=50, tol=1e9, progress=False)
-    assert result.epochs == 2
+    # tol=1e9: every epoch's change is below it; the first comparison is after epoch 2
+    result = fit_world_model(CADYWorldModel(2, 1), linear_data(64), epochs=50, tol=1e9, patience=1, progress=False)
+    assert result.epochs == 2  # patience 1: the paper's rule, the first small change stops
+
+
+@pytest.mark.parametrize("patience", [2, PATIENCE])
+def test_patience_needs_that_many_small_changes_in_a_row(patience):
+    result = fit_world_model(CADYWorldModel(2, 1), linear_data(64), epochs=50, tol=1e9, patience=patience,
+                             progress=False)
+    assert result.epochs == patience + 1
+    default = fit_world_model(CADYWorldModel(2, 1), linear_data(64), epochs=50, tol=1e9, progress=False)
+    assert default.epochs == PATIENCE + 1
+    never = fit_world_model(CADYWorldModel(2, 1), linear_data(64), epochs=4, tol=0.0, patience=1, progress=False)
+    assert never.epochs == 4  # tol 0: no change is ever below it
+
+
+def test_patience_must_be_a_positive_integer():
+    for patience in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="patience"):
+            fit_world_model(CADYWorldModel(2, 1), linear_data(8), epochs=1, patience=patience, progress=False)
 
 
 def test_bad_data():

@@ -12,9 +12,12 @@ from tqdm.auto import tqdm
 from .base import GaussianWorldModel
 from .common import check_finite
 
-__all__ = ["as_transitions", "fit_world_model", "FitResult", "GaussianNLLLoss"]
+__all__ = ["as_transitions", "fit_world_model", "FitResult", "GaussianNLLLoss", "PATIENCE"]
 
 NEXT_OBS = ("next", "observation")
+
+#: Default ``patience`` of :func:`fit_world_model` (docs/structure_quality.md has the measurement).
+PATIENCE = 5
 
 
 def as_transitions(data: TensorDictBase | ReplayBuffer, *, obs_key="observation", action_key="action",
@@ -58,6 +61,7 @@ def fit_world_model(
     lr: float = 3e-3,
     weight_decay: float = 0.0,
     tol: float = 1e-3,
+    patience: int = PATIENCE,
     val_fraction: float = 0.0,
     optimizer: torch.optim.Optimizer | None = None,
     fit_normalizers: bool = True,
@@ -66,7 +70,9 @@ def fit_world_model(
 ) -> FitResult:
     """Fit ``model`` by minibatch Gaussian NLL; the paper's defaults (Adam 3e-3, batch 8, <= 64 epochs).
 
-    Training stops early when the mean epoch loss changes by less than ``tol``. Every minibatch
+    Training stops early once the mean epoch loss has changed by less than ``tol`` for
+    ``patience`` epochs in a row (``patience=1`` is the paper's rule: the first such epoch stops
+    it, so one lucky epoch can end a fit whose loss is still falling). Every minibatch
     draws fresh causal masks from the model's structure (a batch of 8 means frequent resampling).
     Pass the ``optimizer`` of a previous :class:`FitResult` (and the same model) to warm-start.
 
@@ -79,6 +85,8 @@ def fit_world_model(
         batch_size: minibatch size.
         lr, weight_decay: Adam's settings (ignored when ``optimizer`` is given).
         tol: early-stopping threshold on the change of the epoch loss.
+        patience: consecutive epochs of a change below ``tol`` that stop the fit (1: the
+            paper's rule; default :data:`PATIENCE`, measured in docs/structure_quality.md).
         val_fraction: share of the data held out; its NLL is reported in ``val_loss``.
         optimizer: an optimiser over ``model``'s parameters to continue with.
         fit_normalizers: refit input/output statistics on the training split first.
@@ -96,6 +104,8 @@ def fit_world_model(
     """
     if epochs < 1 or batch_size < 1:
         raise ValueError(f"epochs and batch_size must be >= 1, got {epochs} and {batch_size}")
+    if isinstance(patience, bool) or int(patience) != patience or patience < 1:
+        raise ValueError(f"patience must be a positive integer (1: stop at the first small change), got {patience!r}")
     if not 0.0 <= val_fraction < 1.0:
         raise ValueError(f"val_fraction must lie in [0, 1), got {val_fraction}")
     device = model.input_normalizer.mean.device
@@ -113,7 +123,7 @@ def fit_world_model(
     result = FitResult(optimizer=optimizer)
     model.train()
     bar = tqdm(range(epochs), desc=f"fit {type(model).__name__}", leave=False, disable=not progress)
-    previous = None
+    previous, calm = None, 0
     for _ in bar:
         order = train_idx[torch.randperm(train_idx.numel(), generator=generator).to(device)]
         total = 0.0
@@ -128,7 +138,8 @@ def fit_world_model(
             raise FloatingPointError("the training loss became NaN; lower the learning rate or check the data")
         result.train_losses.append(epoch_loss)
         bar.set_postfix(loss=f"{epoch_loss:.4f}")
-        if previous is not None and abs(previous - epoch_loss) < tol:
+        calm = calm + 1 if previous is not None and abs(previous - epoch_loss) < tol else 0
+        if calm >= patience:
             break
         previous = epoch_loss
     model.eval()
