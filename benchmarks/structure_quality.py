@@ -60,6 +60,14 @@ class System:
             self.states, self.actions, self.truth, self.weak = s.state_names, s.action_names, s.graph, s.weak_edges
             self._sample = lambda count, seed: s.transitions(count, generator=torch.Generator().manual_seed(seed))
             self.model = {}
+        elif ":" in name or "-v" in name:  # a gymnasium id: no known graph, for ``stopping`` only
+            from torchrl.envs import GymEnv
+
+            env = GymEnv(name)
+            n, p = env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1]
+            self.states, self.actions = tuple(f"s{i}" for i in range(n)), tuple(f"a{i}" for i in range(p))
+            self.truth, self.weak, self.model = None, (), {}
+            self._sample = lambda count, seed: _random_env_transitions(GymEnv(name), count, seed)
         else:
             task = get_task(name)
             self.states, self.actions = task.state_names, task.action_names
@@ -76,7 +84,12 @@ class System:
 
 
 def _random_env_transitions(task, count: int, seed: int) -> TensorDict:
-    env = task.make_env(seed=seed)
+    """Random-action transitions of a registry task (or of an env already made)."""
+    if hasattr(task, "make_env"):
+        env = task.make_env(seed=seed)
+    else:
+        env = task
+        env.set_seed(seed)
     torch.manual_seed(seed)
     td = env.rollout(count, break_when_any_done=False)
     return TensorDict({"observation": td["observation"], "action": td["action"],
