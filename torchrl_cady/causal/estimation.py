@@ -268,18 +268,19 @@ def estimate_causal_structure(
         >>> from tensordict import TensorDict
         >>> from torchrl_cady.world_models import CADYWorldModel, fit_world_model
         >>> g = torch.Generator().manual_seed(0)
-        >>> obs, act = torch.rand(1000, 2, generator=g) * 2 - 1, torch.rand(1000, 1, generator=g) * 2 - 1
+        >>> obs, act = torch.rand(600, 2, generator=g) * 2 - 1, torch.rand(600, 1, generator=g) * 2 - 1
         >>> delta = torch.stack([0.1 * obs[:, 1] + 0.01 * act[:, 0], 0.1 * act[:, 0]], -1)  # u -> x is weak
-        >>> data = TensorDict({"observation": obs, "action": act, ("next", "observation"): obs + delta}, [1000])
+        >>> data = TensorDict({"observation": obs, "action": act, ("next", "observation"): obs + delta}, [600])
         >>> names = dict(state_names=["x", "v"], action_names=["u"])
         >>> _ = torch.manual_seed(0)
         >>> f_c = CADYWorldModel(**names, structure=CausalStructure.full(**names), hidden_sizes=(16, 16))
         >>> _ = fit_world_model(f_c, data, epochs=16, batch_size=32, progress=False, generator=g)
-        >>> estimate_causal_structure(f_c, data, estimator="noise_floor").probs.round(decimals=2)
+        >>> ig = dict(max_samples=200, steps=8)  # a small, quick estimate
+        >>> estimate_causal_structure(f_c, data, estimator="noise_floor", **ig).probs.round(decimals=2)
         tensor([[0.0200, 0.0200],
-                [0.9800, 0.0200],
-                [0.9800, 0.9800]])
-        >>> estimate_causal_structure(f_c, data).probs[2, 0] < 0.9  # the paper's: weaker than v, so lower
+                [0.9800, 0.0500],
+                [0.9200, 0.9800]])
+        >>> estimate_causal_structure(f_c, data, **ig).probs[2, 0] < 0.9  # the paper's: weaker than v, so lower
         tensor(True)
 
     Returns:
