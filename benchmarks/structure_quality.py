@@ -23,7 +23,10 @@ non-edges, the smallest p of an identifiable true edge, the SHD of the p > 0.5 g
 epoch; each ``--patience`` rule (``fit_world_model(tol=..., patience=...)``) is read off the same
 loss trajectory: where it stops, and its error there over the error after every epoch.
 
-Prints one JSON line per row (``--json`` writes them all to a file too).
+Prints one JSON line per row (``--json`` writes them all to a file too), then the tables, and as
+its last line one JSON object: ``{"part", "rows", "gap_ratio_max", "nonedge_p_max", "ident_p_min",
+"seconds"}`` (the figures of the tables, ``null`` where the part has none). ``--smoke`` (CI): one
+small synthetic system, one seed, tiny data and budget, both parts.
 """
 from __future__ import annotations
 
@@ -245,7 +248,10 @@ def main() -> None:
     parser.add_argument("--patience", nargs="+", type=int, default=[1, 2, 3, 5, 8, 64], help="stopping: rules compared")
     parser.add_argument("--stop-tol", type=float, default=1e-3, help="stopping: the tol of the rules compared")
     parser.add_argument("--json", default=None)
+    parser.add_argument("--smoke", action="store_true", help="seconds: linear4, 1 seed, tiny data and budget")
     args = parser.parse_args()
+    if args.smoke:
+        args.systems, args.seeds, args.transitions, args.test_transitions, args.epochs = ["linear4"], 1, 200, 100, 2
     torch.set_num_threads(1)
     start = time.perf_counter()
     rows = []
@@ -253,10 +259,19 @@ def main() -> None:
         system = System(name)
         for seed in range(args.seed_offset, args.seed_offset + args.seeds):
             rows += run_stopping(system, seed, args) if args.part == "stopping" else run(system, seed, args)
-    print(f"{time.perf_counter() - start:.0f} s in all")
+    seconds = time.perf_counter() - start
+    print(f"{seconds:.0f} s in all")
     summarise(rows, args.part)
     if args.json:
         Path(args.json).write_text("\n".join(json.dumps(r) for r in rows) + "\n")
+
+    def extreme(fn, part, key):
+        values = [r[key] for r in rows if r["part"] == part]
+        return fn(values) if values else None
+
+    print(json.dumps({"part": args.part, "rows": len(rows), "gap_ratio_max": extreme(max, "gap", "ratio"),
+                      "nonedge_p_max": extreme(max, "calibration", "nonedge_mean"),
+                      "ident_p_min": extreme(min, "calibration", "ident_min"), "seconds": round(seconds, 1)}))
 
 
 def summarise(rows: list[dict], part: str) -> None:
