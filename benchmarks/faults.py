@@ -558,6 +558,7 @@ def _is_checkpoint(path, *args, **kwargs):
 def _kill_points():
     import cady_mbrl
 
+    import checkpoint_file
     import run_folder as RF
     import utils_cady_mbrl as U
 
@@ -565,7 +566,8 @@ def _kill_points():
         "in the fit": lambda: die_at(cady_mbrl, "fit_cady", 1),
         "after collecting the episode": lambda: die_at(U, "collect_episode", 1, after=True),
         "after its metrics, before its checkpoint": lambda: die_at(U, "write_metrics", 1, after=True),
-        "mid checkpoint write (temporary file written)": lambda: die_at(RF, "_write_temp", 1, after=True, when=_is_checkpoint),
+        "mid checkpoint write (temporary file written)": lambda: die_at(checkpoint_file, "_write_temp", 1, after=True,
+                                                                  when=_is_checkpoint),
         "between keeping the previous checkpoint and the rename": lambda: die_at(
             RF.os, "replace", 1, when=lambda src, dst, **kw: Path(dst).name == "checkpoint.pt"),
     }
@@ -581,14 +583,14 @@ SIGKILL_DRIVER = textwrap.dedent("""
     import os, runpy, signal, sys
     from pathlib import Path
     sys.path.insert(0, {recipes!r})
-    import run_folder
-    write = run_folder._write_temp
+    import checkpoint_file
+    write = checkpoint_file._write_temp
     def write_then_die(path, data):
         tmp = write(path, data)
         if Path(path).name == "checkpoint.pt":
             os.kill(os.getpid(), signal.SIGKILL)
         return tmp
-    run_folder._write_temp = write_then_die
+    checkpoint_file._write_temp = write_then_die
     sys.argv = ["cady_mbrl.py", *{overrides!r}]
     runpy.run_path({recipes!r} + "/cady_mbrl.py", run_name="__main__")
 """)

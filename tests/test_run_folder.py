@@ -48,7 +48,9 @@ def reference(tmp_path_factory):
 
 
 def test_docstring_examples():
-    for module in (RF, config_check):  # recipes/ is outside pytest's doctest paths
+    import checkpoint_file
+
+    for module in (RF, checkpoint_file, config_check):  # recipes/ is outside pytest's doctest paths
         assert doctest.testmod(module, optionflags=doctest.ELLIPSIS).failed == 0
 
 
@@ -260,7 +262,9 @@ def test_killed_at_several_points_of_a_trial_then_resumed_equals_uninterrupted(c
 
 
 def _train_until_sigkill(cfg):
-    write = RF._write_temp
+    import checkpoint_file  # where the checkpoint's atomic write lives
+
+    write = checkpoint_file._write_temp
 
     def write_then_die(path, data):
         tmp = write(path, data)
@@ -268,7 +272,7 @@ def _train_until_sigkill(cfg):
             os.kill(os.getpid(), signal.SIGKILL)
         return tmp
 
-    RF._write_temp = write_then_die
+    checkpoint_file._write_temp = write_then_die
     cady_mbrl.train(cfg)
 
 
