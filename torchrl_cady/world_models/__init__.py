@@ -5,11 +5,11 @@ from .cady import CADY_PRESETS, CADYWorldModel, default_hidden_sizes
 from .partial import PartialStateModel
 from .pets import PETS_PRESETS, PROPAGATIONS, PETSWorldModel
 from .rollout import PROPAGATION_MODES, RolloutMixin, TensorDictPredictor, as_world_model
-from .training import FitResult, GaussianNLLLoss, as_transitions, fit_world_model
+from .training import PATIENCE, FitResult, GaussianNLLLoss, as_transitions, fit_world_model
 
 __all__ = [
     "GaussianWorldModel", "WorldModelBase", "RolloutMixin", "TensorDictPredictor", "as_world_model",
     "PROPAGATION_MODES", "CADYWorldModel", "CADY_PRESETS", "default_hidden_sizes", "PETSWorldModel", "PartialStateModel", "PETS_PRESETS",
     "PROPAGATIONS", "FitResult", "GaussianNLLLoss", "as_transitions", "fit_world_model",
-    "UnfittedModelWarning",
+    "UnfittedModelWarning", "PATIENCE",
 ]
