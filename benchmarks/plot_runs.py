@@ -6,7 +6,11 @@
 Reads each run folder's ``metrics.json`` (written by ``recipes/cady_mbrl.py``), prints the return
 of every trial per run with the median, the mean return over the trial window per run, and the
 per-trial timings; plots median and min-max band; the last line is one JSON object
-(``returns_median_by_trial``, ``window_mean``, ``trial_s``, ``plan_ms_median``).
+(``returns_median_by_trial``, ``window_mean``, ``trial_s``, ``plan_ms_median``, and with
+``--target R``: ``first_reaching`` and ``min_after_first`` per run, the trial where a run first
+reaches ``R`` and the lowest return from then on, null for a run that never reaches it, plus
+``mean_return`` = median and IQM of the per-run mean return over trials 1.. with bootstrap
+intervals, from ``seed_stats``).
 
 ``--smoke`` (CI), with no run folders: makes one tiny Cartpole recipe run of 2 trials
 (``recipe_cartpole.SMOKE_OVERRIDES``) beside ``--out`` (default: a fresh temporary folder) and
@@ -23,6 +27,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
 import utils_cady_mbrl as U  # noqa: E402
+from seed_stats import first_reaching, min_after_first, summarize  # noqa: E402  (beside this script)
 
 
 def main() -> None:
@@ -31,6 +36,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=None, help="PNG path")
     parser.add_argument("--title", default="")
     parser.add_argument("--window", nargs=2, type=int, default=None, help="first and last trial to average")
+    parser.add_argument("--target", type=float, default=None, help="e.g. 200: when each run first reaches it")
     parser.add_argument("--smoke", action="store_true", help="CI check: summarise a tiny recipe run made here")
     args = parser.parse_args()
     if args.smoke and not args.runs:
@@ -55,6 +61,15 @@ def main() -> None:
         window = {run.name: statistics.mean(returns[run][lo : hi + 1]) for run in rows}
         print(f"mean return of trials {lo}-{hi}: {({k: round(v, 1) for k, v in window.items()})}, "
               f"median over runs {statistics.median(window.values()):.1f}")
+    reach = {}
+    if args.target is not None:
+        reach = {"first_reaching": {run.name: first_reaching(returns[run], args.target) for run in rows},
+                 "min_after_first": {run.name: min_after_first(returns[run], args.target) for run in rows},
+                 "mean_return": summarize([statistics.mean(returns[run][1:]) for run in rows])}
+        print(f"first trial at {args.target:g}: {reach['first_reaching']}; lowest return after it: "
+              f"{reach['min_after_first']}; mean return over trials 1-{trials - 1}: median "
+              f"{reach['mean_return']['median']:.1f} {reach['mean_return']['median_ci']}, IQM "
+              f"{reach['mean_return']['iqm']:.1f} {reach['mean_return']['iqm_ci']} (95% bootstrap)")
     trial_s = {run.name: [round(x["time/trial_s"], 1) for x in r[:trials]] for run, r in rows.items()}
     plan_ms = {run.name: statistics.median(x["time/plan_ms_per_action"] for x in r[1:trials])
                for run, r in rows.items()}
@@ -78,7 +93,7 @@ def main() -> None:
     U.save_figure(fig, args.out)
     print(f"figure: {args.out}")
     print(json.dumps({"returns_median_by_trial": median, "window_mean": window, "trial_s": trial_s,
-                      "plan_ms_median": plan_ms}))
+                      "plan_ms_median": plan_ms, **reach}))
 
 
 if __name__ == "__main__":

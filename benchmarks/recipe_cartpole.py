@@ -6,7 +6,8 @@ Each seed is one full run of ``recipes/cady_mbrl.py`` (in-process, logger none u
 overridden, run folders under ``runs/bench_cartpole/``). Prints per-trial returns and timings
 per seed and their medians; the last line is one JSON object with ``returns_median_by_trial``
 (index 0 = the random trial 0), ``auroc_final`` and ``auroc_identifiable_final`` (one per seed) and
-``wall_s_median``. ``--smoke`` (CI): 1 seed, 1 trial, the recipe shrunk by :data:`SMOKE_OVERRIDES`
+``wall_s_median`` and ``min_after_first_200`` (per seed, the lowest return once that seed first
+reached 200; null for a seed that never did). ``--smoke`` (CI): 1 seed, 1 trial, the recipe shrunk by :data:`SMOKE_OVERRIDES`
 and :data:`SMOKE_CADY_OVERRIDES`, run folders in a fresh temporary folder unless ``--out`` is given.
 """
 from __future__ import annotations
@@ -23,6 +24,7 @@ RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 sys.path.insert(0, str(RECIPES))
 import cady_mbrl  # noqa: E402
 import utils_cady_mbrl as U  # noqa: E402
+from seed_stats import first_reaching, min_after_first  # noqa: E402  (beside this script)
 
 #: The recipe at tiny sizes, for the benchmarks' ``--smoke`` runs (any model; CADY's own below).
 SMOKE_OVERRIDES = ["task.random_steps=40", "task.max_steps=20", "planner.horizon=4", "planner.iterations=2",
@@ -64,12 +66,16 @@ def main() -> None:
     auroc = [r["rows"][-1].get("causal/auroc") for r in runs]
     auroc_ident = [r["rows"][-1].get("causal/auroc_identifiable") for r in runs]
     wall = statistics.median(r["rows"][-1]["time/wall_s"] for r in runs)
-    first_200 = next((t for t, v in enumerate(by_trial) if v >= 200), None)
-    print(f"median return by trial: {[round(v, 1) for v in by_trial]}; first median 200 at trial {first_200}")
+    first_200 = first_reaching(by_trial, 200.0)
+    # per seed: the lowest return once that seed first reached 200 (None: it never did)
+    fallback = [min_after_first([row["train/return"] for row in r["rows"]], 200.0) for r in runs]
+    print(f"median return by trial: {[round(v, 1) for v in by_trial]}; first median 200 at trial {first_200}; "
+          f"lowest return after a seed's first 200: {fallback}")
     print(f"final AUROC per seed: {[round(a, 3) for a in auroc]} "
           f"(6 identifiable edges: {[round(a, 3) for a in auroc_ident]}); median wall time {wall:.0f} s per run")
     print(json.dumps({"returns_median_by_trial": by_trial, "auroc_final": auroc,
-                      "auroc_identifiable_final": auroc_ident, "wall_s_median": wall}))
+                      "auroc_identifiable_final": auroc_ident, "wall_s_median": wall,
+                      "min_after_first_200": fallback}))
 
 
 if __name__ == "__main__":

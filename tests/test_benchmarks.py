@@ -51,7 +51,7 @@ SMOKES = {
     "planning.py": ([], ["ours_cem_ms", "torchrl_cem_ms", "speedup", "ours_mppi_ms", "batch32_ms_per_env"], None),
     "causal_discovery.py": (["--out", "{out}"], ["env", "members", "auroc_median", "auroc_identifiable_min",
                                                  "weak_edges_p", "shd_median", "seconds"], heatmap_written),
-    "recipe_cartpole.py": (["--out", "{out}"], ["returns_median_by_trial", "auroc_final", "auroc_identifiable_final",
+    "recipe_cartpole.py": (["--out", "{out}"], ["returns_median_by_trial", "auroc_final", "auroc_identifiable_final", "min_after_first_200",
                                                 "wall_s_median"], run_folder_written),
     "learning_curves.py": (["--out", "{out}"], [
         "cady_returns_mean_by_trial", "pets_returns_mean_by_trial", "cady_returns_min_by_trial",
@@ -60,7 +60,7 @@ SMOKES = {
         "wall_s", "seeds", "trials", "device"], figure_and_csv_written),
     "structure_quality.py": (["both"], ["part", "rows", "gap_ratio_max", "nonedge_p_max", "ident_p_min", "seconds"],
                              None),
-    "plot_runs.py": (["--out", "{out}/runs.png"], ["returns_median_by_trial", "window_mean", "trial_s",
+    "plot_runs.py": (["--out", "{out}/runs.png", "--target", "20"], ["returns_median_by_trial", "window_mean", "trial_s",
                                                    "plan_ms_median"], plot_written),
 }
 
