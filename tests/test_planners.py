@@ -218,6 +218,25 @@ def test_collector_with_several_envs_plans_them_in_one_call_and_resets_each():
     assert (data[planner.plan_key][~is_init].abs().amax((-1, -2)) > 0).all()
 
 
+def test_planner_times_its_own_calls():
+    """``timings`` counts plan calls (one per action, all envs of the batch together) and their ms."""
+    env = SerialEnv(2, [lambda: _stopped_cartpole(4), lambda: _stopped_cartpole(6)])
+    env.set_seed(0)
+    planner = _cem(env)
+    assert planner.timings.calls == 0 and math.isnan(planner.timings.mean_ms)
+    collector = Collector(env, planner, frames_per_batch=16, total_frames=16, auto_register_policy_transforms=True)
+    next(iter(collector))
+    collector.shutdown()
+    timings = planner.timings
+    calls = timings.calls
+    assert calls in (8, 9) and 0 < timings.last_ms <= timings.total_ms  # 8 frames (+1 if the collector probes the policy)
+    assert timings.mean_ms == pytest.approx(timings.total_ms / calls)
+    planner.plan(torch.zeros(4))
+    assert timings.calls == calls + 1
+    timings.reset()
+    assert (timings.calls, timings.total_ms) == (0, 0.0)
+
+
 def test_primer_passes_env_checks():
     env = TransformedEnv(SerialEnv(2, lambda: GymEnv(CARTPOLE_ENV_ID)))
     planner = _cem(env)

@@ -17,13 +17,20 @@ Conventions, said once:
   The step on which ``termination_fn`` first fires keeps the reward ``reward_fn`` gives it (for
   the cartpole that is ``0``, as in the env); every later step counts zero. A return that is
   NaN (or a reward that is NaN before termination) ranks last: it is treated as ``-inf``.
+- A planner times itself: :attr:`MPCPlanner.timings` counts every :meth:`~MPCPlanner.plan` call
+  (one call plans one action for every env of the batch) and its wall milliseconds, measured
+  around the call on the host with no synchronisation added. On CPU that is the planning time; on
+  a GPU the call already waits for its result (the action is copied to the observation's device),
+  except when the observation lives on that GPU too, where the last kernels may still be running.
 """
 from __future__ import annotations
 
 import abc
 import contextlib
 import math
+import time
 import warnings
+from dataclasses import dataclass
 from typing import Callable
 
 import torch
@@ -34,7 +41,7 @@ from torch import nn
 
 from ..world_models.rollout import as_world_model, check_propagation
 
-__all__ = ["MPCPlanner", "action_bounds"]
+__all__ = ["MPCPlanner", "PlannerTimings", "action_bounds"]
 
 RewardFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -83,6 +90,35 @@ def action_bounds(action_spec, action_key: NestedKey = "action") -> tuple[torch.
     return low, high
 
 
+@dataclass
+class PlannerTimings:
+    """Wall time of a planner's calls since its last :meth:`reset` (see :attr:`MPCPlanner.timings`).
+
+    Example:
+        >>> timings = PlannerTimings()
+        >>> timings.add(2.0); timings.add(4.0)
+        >>> timings.calls, timings.total_ms, timings.last_ms, timings.mean_ms
+        (2, 6.0, 4.0, 3.0)
+    """
+
+    calls: int = 0
+    total_ms: float = 0.0
+    last_ms: float = math.nan
+
+    @property
+    def mean_ms(self) -> float:
+        """Milliseconds per call (NaN before the first)."""
+        return self.total_ms / self.calls if self.calls else math.nan
+
+    def add(self, ms: float) -> None:
+        self.calls += 1
+        self.total_ms += ms
+        self.last_ms = ms
+
+    def reset(self) -> None:
+        self.calls, self.total_ms, self.last_ms = 0, 0.0, math.nan
+
+
 def _positive_int(name: str, value, minimum: int = 1) -> int:
     if isinstance(value, bool) or int(value) != value or int(value) < minimum:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
@@ -111,7 +147,8 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
     action and plan are returned on theirs. On CPU it runs on ``num_threads`` threads.
 
     Subclasses implement :meth:`_refit`. Hyperparameters are validated here; see the subclasses
-    for their meaning.
+    for their meaning. :attr:`timings` (a :class:`PlannerTimings`) holds the number of
+    :meth:`plan` calls and their wall milliseconds; ``planner.timings.reset()`` starts a new count.
 
     Args:
         world_model: a module with ``rollout`` (our world models) or only
@@ -229,6 +266,7 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         plan = plan_key if isinstance(plan_key, tuple) else (plan_key,)
         self.in_keys = [obs_key, plan_key] + ([init_key] if init_key is not None else [])
         self.out_keys = [action_key, ("next", *plan)]
+        self.timings = PlannerTimings()
 
     # --- the part that differs between planners ---------------------------------------------
     @abc.abstractmethod
@@ -293,7 +331,9 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
 
         ``plan`` is the warm start in normalised coordinates (``None`` or zeros: the middle of
         the box); ``next_plan`` is the optimised mean shifted by one step, its last step zero.
+        The call's wall time is added to :attr:`timings`.
         """
+        started = time.perf_counter()
         batch = obs.shape[:-1]
         if self.state_dim is not None and obs.shape[-1] != self.state_dim:
             raise ValueError(f"observation must end in dimension {self.state_dim}, got shape {list(obs.shape)}")
@@ -315,7 +355,9 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
             action = (self.action_mid + self.action_scale * mean[:, 0]).clamp(self.action_low, self.action_high)
             next_plan = torch.cat([mean[:, 1:], mean.new_zeros(n_envs, 1, self.action_dim)], 1).clamp_(-1.0, 1.0)
         action = action.to(obs.device, self.action_dtype).reshape(*batch, self.action_dim).clone()
-        return action, next_plan.to(obs.device, torch.float32).reshape(expected).clone()
+        next_plan = next_plan.to(obs.device, torch.float32).reshape(expected).clone()
+        self.timings.add(1000.0 * (time.perf_counter() - started))
+        return action, next_plan
 
     def score(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Returns ``[*B, K]`` of given action sequences ``[*B, K, horizon, p]`` (action units).
