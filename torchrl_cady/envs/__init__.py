@@ -7,8 +7,10 @@ recipes, benchmarks and tests read.
 Importing this package registers ``torchrl_cady/ContinuousCartPole-v0`` (200-step limit) and
 ``torchrl_cady/DiffDrive-v0`` (a differential-drive robot on waypoint missions) with gymnasium;
 importing it again is harmless. Perturbations (frozen sensor, observation noise, control gains)
-are torchrl transforms that compose with any env. Pusher is gymnasium's own ``Pusher-v5``; this
-package adds its reward as a batched torch function and its variable layout.
+are torchrl transforms that compose with any env. Pusher, InvertedPendulum and Reacher are
+gymnasium's own MuJoCo envs, PointMaze and FetchReach gymnasium-robotics' (imported only when one
+of their envs is made); this package adds their rewards and terminations as batched torch
+functions and their variable layouts.
 """
 import gymnasium
 
@@ -43,7 +45,16 @@ from torchrl_cady.envs.diff_drive import (
     plot_mission,
     register_diff_drive,
 )
+from torchrl_cady.envs.fetch import FETCH_REACH_TASK, fetch_reach_reward
+from torchrl_cady.envs.inverted_pendulum import (
+    INVERTED_PENDULUM_TASK,
+    inverted_pendulum_reward,
+    inverted_pendulum_termination,
+    inverted_pendulum_true_graph,
+)
 from torchrl_cady.envs.model_env import ModelEnv
+from torchrl_cady.envs.point_maze import POINT_MAZE_TASK, away_from_walls, point_mass_true_graph, point_maze_reward
+from torchrl_cady.envs.reacher import REACHER_TASK, reacher_reward
 from torchrl_cady.envs.perturbations import ControlGain, FrozenSensor, ObservationNoise
 from torchrl_cady.envs.pusher import (
     PUSHER_ACTION_NAMES,
@@ -67,6 +78,18 @@ __all__ = [
     "CARTPOLE_TASK",
     "PUSHER_TASK",
     "DIFF_DRIVE_TASK",
+    "INVERTED_PENDULUM_TASK",
+    "REACHER_TASK",
+    "POINT_MAZE_TASK",
+    "FETCH_REACH_TASK",
+    "inverted_pendulum_reward",
+    "inverted_pendulum_termination",
+    "inverted_pendulum_true_graph",
+    "reacher_reward",
+    "point_maze_reward",
+    "point_mass_true_graph",
+    "away_from_walls",
+    "fetch_reach_reward",
     "DIFF_DRIVE_ACTION_NAMES",
     "DIFF_DRIVE_ENV_ID",
     "DIFF_DRIVE_STATE_NAMES",

@@ -9,13 +9,20 @@ from __future__ import annotations
 
 from .cartpole import CARTPOLE_TASK
 from .diff_drive import DIFF_DRIVE_TASK
+from .fetch import FETCH_REACH_TASK
+from .inverted_pendulum import INVERTED_PENDULUM_TASK
+from .point_maze import POINT_MAZE_TASK
 from .pusher import PUSHER_TASK
+from .reacher import REACHER_TASK
 from .task import TaskSpec
 
 __all__ = ["TASKS", "get_task", "register_task"]
 
 #: Every registered task by name.
-TASKS: dict[str, TaskSpec] = {task.name: task for task in (CARTPOLE_TASK, PUSHER_TASK, DIFF_DRIVE_TASK)}
+TASKS: dict[str, TaskSpec] = {task.name: task for task in (
+    CARTPOLE_TASK, PUSHER_TASK, DIFF_DRIVE_TASK,
+    INVERTED_PENDULUM_TASK, REACHER_TASK, POINT_MAZE_TASK, FETCH_REACH_TASK,
+)}
 
 
 def register_task(task: TaskSpec, *, replace: bool = False) -> TaskSpec:

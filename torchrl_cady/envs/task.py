@@ -17,7 +17,9 @@ from typing import Any, Callable, Mapping
 
 import torch
 from tensordict.utils import NestedKey
+from torchrl.data import Composite, Unbounded
 from torchrl.envs import CatTensors, Compose, DoubleToFloat, EnvBase, GymEnv, Transform, TransformedEnv
+from torchrl.envs.gym_like import BaseInfoDictReader
 
 from ..world_models.partial import PartialStateModel
 
@@ -51,7 +53,12 @@ class TaskSpec:
         true_graph: ``true_graph() -> bool [n + p, n]`` (``[input, output]`` over the modelled
             states) where the dynamics are known.
         weak_edges: ``(input, output)`` true edges too weak to identify from typical data.
-        success_key: the env's ``info`` entry that says an episode succeeded (logged when set).
+        truth_holds: ``truth_holds(obs, action, next_obs) -> bool [...]``: the transitions on which
+            ``true_graph`` holds (PointMaze: away from the walls), or None for all. An AUROC is then
+            scored on a structure estimated from those transitions only.
+        success_key: the env's ``info`` entry that says an episode succeeded (``"is_success"``,
+            ``"success"``): :meth:`make_env` reads it into the TensorDict as a float ``[1]``
+            (1.0 for success) beside ``reward``, and evaluation logs its value at the last step.
         preset: the paper's CADY architecture for this task (``CADY_PRESETS``), if it has one.
         transforms: factories of further torchrl transforms, applied last, in order.
 
@@ -76,6 +83,7 @@ class TaskSpec:
     observation_names: tuple[str, ...] | None = None
     true_graph: Callable[[], torch.Tensor] | None = None
     weak_edges: tuple[tuple[int, int], ...] = ()
+    truth_holds: TransitionFn | None = None
     success_key: str | None = None
     preset: str | None = None
     transforms: tuple[Callable[[], Transform], ...] = ()
@@ -95,7 +103,7 @@ class TaskSpec:
         missing = [s for s in self.state_names if s not in self.all_observation_names]
         if missing:
             raise ValueError(f"task {self.name!r}: state names {missing} are not in observation_names")
-        for name in ("reward_fn", "termination_fn", "true_graph", "make_base_env"):
+        for name in ("reward_fn", "termination_fn", "true_graph", "make_base_env", "truth_holds"):
             value = getattr(self, name)
             if value is not None and not callable(value):
                 raise TypeError(f"task {self.name!r}: {name} must be callable or None, got {type(value).__name__}")
@@ -150,11 +158,17 @@ class TaskSpec:
             env = self.make_base_env(device=device, **kwargs)
         else:
             env = GymEnv(self.env_id, device=device, **kwargs)
+        if self.success_key is not None:
+            if not hasattr(env, "set_info_dict_reader"):
+                raise TypeError(f"task {self.name!r}: success_key needs a gym-like env (with set_info_dict_reader), "
+                                f"got {type(env).__name__}")
+            env.set_info_dict_reader(_InfoFlagReader(self.success_key))
         transforms: list[Transform] = []
         if self.float64:
             transforms.append(DoubleToFloat())  # MuJoCo observations arrive as float64
         if tuple(self.observation_keys) != ("observation",):
-            transforms.append(CatTensors(list(self.observation_keys), out_key="observation", del_keys=False))
+            # sort=False: in the order of observation_keys (CatTensors sorts keys by name by default)
+            transforms.append(CatTensors(list(self.observation_keys), out_key="observation", del_keys=False, sort=False))
         transforms += [make() for make in self.transforms]
         if transforms:
             env = TransformedEnv(env, Compose(*transforms))
@@ -176,3 +190,21 @@ class TaskSpec:
             return model
         return PartialStateModel(model, self.observation_dim, list(self.modelled_index))
 
+
+
+class _InfoFlagReader(BaseInfoDictReader):
+    """One ``info`` entry as a float32 ``[1]`` (a bool becomes 1.0 / 0.0; absent, as at a Fetch
+    reset, 0.0). torchrl's ``default_info_dict_reader`` fails on a plain Python bool (PointMaze's
+    ``info["success"]``)."""
+
+    def __init__(self, key: str) -> None:
+        self.key = key
+
+    def __call__(self, info_dict, tensordict):
+        value = float(info_dict.get(self.key, 0.0)) if isinstance(info_dict, Mapping) else 0.0
+        tensordict.set(self.key, torch.tensor([value], dtype=torch.float32, device=tensordict.device))
+        return tensordict
+
+    @property
+    def info_spec(self):
+        return Composite({self.key: Unbounded((1,), dtype=torch.float32)}, shape=[])
