@@ -5,8 +5,10 @@
     python recipes/cady_mbrl.py resume=true          # continue a killed run
 
 Trial 0 collects random actions; each planner trial 1..T refits both models on the replay
-buffer (warm-started), re-estimates the structure and collects one episode with the planner as
-the policy of a torchrl Collector. Everything lands in ``run_dir``.
+buffer (warm-started), re-estimates the structure, collects one episode with the planner as
+the policy of a torchrl Collector, then runs ``eval.episodes`` fixed-seed evaluation episodes
+(``eval/return``, ``eval/success``; not added to the buffer). After the last trial, MuJoCo and
+robotics configs render one evaluation episode (``final_episode.gif``). Everything lands in ``run_dir``.
 """
 from __future__ import annotations
 
@@ -98,16 +100,19 @@ def train(cfg: DictConfig) -> dict:
             row.update({"model/fit_epochs_d": fit_d.epochs, "model/train_nll_d": fit_d.train_losses[-1],
                         "time/fit_s": time.perf_counter() - t0})
             if f_c is not None and truth is not None:
-                row["causal/auroc"] = f_d.structure.auroc(truth)
-                if task.weak_edges:  # true edges too small to identify near upright
-                    row["causal/auroc_identifiable"] = f_d.structure.auroc(truth, task.identifiable_edges())
-                row["causal/shd"] = f_d.structure.shd(truth)
+                scored = U.structure_to_score(task, f_c, f_d, buffer, cfg, seed=cfg.seed * 1_000_003 + trial)
+                row["causal/auroc"] = scored.auroc(truth)
+                if task.weak_edges:  # true edges too small to identify (e.g. near upright)
+                    row["causal/auroc_identifiable"] = scored.auroc(truth, task.identifiable_edges())
+                row["causal/shd"] = scored.shd(truth)
             planner = U.make_planner(cfg, f_d, task, env.action_spec)
-            t1 = time.perf_counter()
             with tqdm(total=cfg.task.max_steps, desc=f"trial {trial} steps", leave=False, disable=not cfg.progress) as bar:
                 episode = U.collect_episode(env, planner, cfg.task.max_steps, cfg.collect_chunk, bar)
-            plan_ms = 1000 * (time.perf_counter() - t1) / episode.numel()
+            plan_ms = planner.timings.mean_ms  # the planner's own time per action, not the collector's
             row.update(evaluate(f_d, episode))
+            # fixed-seed evaluation episodes (own seeds, RNG state restored: training is unchanged)
+            row.update(U.evaluate_planner(task, planner, cfg, logger, trial,
+                                          render_to=run_dir / "final_episode.gif" if trial == cfg.trials else None))
             if f_c is not None:
                 png = run_dir / f"structure_trial{trial:02d}.png"
                 f_d.structure.plot(png, truth=truth, title=f"{cfg.task.name}, trial {trial}")

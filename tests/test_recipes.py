@@ -13,7 +13,7 @@ import cady_mbrl  # noqa: E402
 
 TINY = [
     "trials=2", "task.random_steps=60", "task.max_steps=25", "planner.population=40", "planner.horizon=5",
-    "planner.iterations=2", "fit.epochs=2", "progress=false",
+    "planner.iterations=2", "fit.epochs=2", "progress=false", "eval.episodes=0", "eval.render=false",  # eval: its own tests below
 ]
 CADY_TINY = ["model.ig_samples=200", "model.ig_steps=8"]
 
@@ -79,3 +79,46 @@ def test_pusher_smoke(tmp_path, members):
 def test_cartpole_smoke_with_mppi(tmp_path):
     results = cady_mbrl.train(config(tmp_path, "logger.backend=none", "trials=1", "planner.name=mppi"))
     assert len(results["returns"]) == 2
+
+
+def test_evaluation_episodes_leave_training_unchanged(tmp_path):
+    """Evaluation has its own seeds and restores the RNG state: training is the same with and without it."""
+    plain = cady_mbrl.train(config(tmp_path / "plain", "logger.backend=none", "eval.episodes=0"))
+    evaluated = cady_mbrl.train(config(tmp_path / "eval", "logger.backend=none", "eval.episodes=2"))
+    drop = lambda rows: [{k: v for k, v in r.items() if not k.startswith(("time/", "eval/"))} for r in rows]  # noqa: E731
+    assert drop(evaluated["rows"]) == drop(plain["rows"]) and evaluated["structure"] == plain["structure"]
+    assert "eval/return" not in plain["rows"][-1]
+    returns = [r["eval/return"] for r in evaluated["rows"][1:]]
+    assert all(math.isfinite(x) and 0 < x <= 25 for x in returns)  # cartpole: 1 per step, 25-step episodes here
+    assert "eval/return" not in evaluated["rows"][0]  # trial 0 is random actions: nothing to evaluate
+
+
+@pytest.mark.parametrize("name", ["inverted_pendulum", "reacher", "point_maze", "fetch_reach"])
+def test_new_task_smoke(tmp_path, name):
+    """The registry's MuJoCo and robotics tasks through the recipe, with CADY's class defaults (no preset)."""
+    results = cady_mbrl.train(config(tmp_path, "logger.backend=none", "trials=1", "task.random_steps=30",
+                                     "task.max_steps=12", "eval.episodes=2", "eval.render=false", name=name))
+    row = results["rows"][-1]
+    assert math.isfinite(row["eval/return"]) and math.isfinite(row["model/nll_heldout"])
+    assert row["time/plan_ms_per_action"] > 0 and row["time/eval_s"] > 0
+    if name in ("point_maze", "fetch_reach"):
+        assert 0.0 <= row["eval/success"] <= 1.0
+    else:
+        assert "eval/success" not in row
+    if name in ("inverted_pendulum", "point_maze"):  # tasks with a true graph
+        assert 0.0 <= row["causal/auroc"] <= 1.0
+
+
+def test_final_episode_is_rendered_or_skipped_with_a_message(tmp_path, capsys):
+    import utils_cady_mbrl as U
+
+    cady_mbrl.train(config(tmp_path, "logger.backend=none", "trials=1", "task.random_steps=30", "task.max_steps=10",
+                           "eval.episodes=1", "eval.render=true", name="inverted_pendulum"))
+    gif = tmp_path / "final_episode.gif"
+    if U.gl_backend() is None:
+        assert not gif.exists() and "rendering skipped" in capsys.readouterr().out
+    else:
+        from PIL import Image
+
+        with Image.open(gif) as image:
+            assert image.n_frames >= 2 and image.size == (240, 240)

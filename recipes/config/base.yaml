@@ -36,3 +36,8 @@ hydra:
   output_subdir: hydra
   job:
     chdir: false
+
+eval:
+  episodes: 5          # fixed-seed evaluation episodes with the planner after every planner trial (0: none)
+  seed: 1000000        # their env seeds are seed, seed + 1, ...: the same starts in every trial, run and model
+  render: false        # render one evaluation episode after the last trial (MuJoCo and robotics task configs)

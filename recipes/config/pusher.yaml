@@ -15,3 +15,5 @@ planner:
   horizon: 25          # PETS's pusher horizon
 model:
   ig_samples: 500      # attributing 2,000 transitions x 32 path points takes ~20 s per trial here
+eval:
+  render: true         # one rendered evaluation episode after the last trial (needs an OpenGL backend)

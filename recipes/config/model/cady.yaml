@@ -7,3 +7,5 @@ contribution_members: 1  # the paper's single f^C; K > 1 fits K copies side by s
 rho_min: 0.02        # the paper's clip bound of the edge probabilities
 ig_steps: 32         # Integrated-Gradients quadrature nodes (Gauss-Legendre)
 ig_samples: 2000     # transitions attributed per estimate
+mask_mode: sample     # f^D's masks: sample M ~ Bernoulli(p) (the paper), most_likely, expected, or full (all
+                      # ones: f^D is then the fully wired architecture of f^C, the 'full' model of benchmarks/tasks.py)

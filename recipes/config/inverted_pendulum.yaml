@@ -1,0 +1,14 @@
+# gymnasium InvertedPendulum-v5 (MuJoCo): keep the pole within 0.2 rad for 1000 steps. No preset:
+# CADY uses the class defaults (docs/tasks.md).
+defaults:
+  - base
+  - _self_
+
+task:
+  name: inverted_pendulum
+  random_steps: 200    # trial 0: 200 random steps (random episodes last about 5-30 steps)
+  max_steps: 1000      # the env's episode length
+  preset: null         # no architecture preset: CADYWorldModel's defaults
+trials: 10
+eval:
+  render: true
