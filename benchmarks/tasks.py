@@ -1,7 +1,7 @@
 """Every registered plannable task through the MBRL recipe: CADY, PETS and the fully wired model.
 
     python benchmarks/tasks.py [--seeds 3] [--tasks inverted_pendulum,reacher] [--models cady,full]
-                               [--trials N] [--jobs 1] [--out runs/tasks] [--smoke] [override ...]
+                               [--trials N] [--jobs 1] [--out runs/tasks] [--figures DIR] [--smoke] [override ...]
 
 A task is plannable when it has a reward (``diff_drive`` has none: it is a system-identification
 task, skipped). Each (task, model, seed) is one run of ``recipes/cady_mbrl.py`` with the task's
@@ -21,7 +21,8 @@ fixed-seed evaluation episodes after that trial). Beside them: the mean return o
 zero actions on the same evaluation seeds. Prints return by trial per seed and model; the last
 line is one JSON object ``{"tasks": {"<name>": {"cady": [...], "pets": [...], "full": [...],
 "random": x, "zero_action": x, "seconds": s, "success": {...}}}}`` with medians over seeds per
-planner trial (1..T) and ``success`` where the task reports it.
+planner trial (1..T) and ``success`` where the task reports it. A figure per task,
+``tasks_<task>.png``, goes to ``--figures`` (default ``--out``).
 
 ``--smoke`` runs each task and model once with tiny settings (one planner trial of 10 steps,
 tiny fits and planners) in a temporary folder and checks every number is finite.
@@ -130,6 +131,38 @@ def summarise(task: str, runs: list[dict], models: list[str], base: dict, second
     return result
 
 
+def plot(task: str, runs: list[dict], models: list[str], base: dict, path: Path) -> None:
+    """Median evaluation return by trial per model (band: min-max over seeds), baselines dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    labels = {"cady": "CADY", "pets": "PETS (reduced planner: 200 x 5)", "full": "fully wired (mask_mode=full)"}
+    fig, ax = plt.subplots(figsize=(5.5, 3.4))
+    for m in models:
+        mine = [r for r in runs if r["model"] == m]
+        trials = range(1, max(len(r["rows"]) for r in mine))
+        values = [[r["rows"][t]["eval/return"] for r in mine if t < len(r["rows"]) and "eval/return" in r["rows"][t]] for t in trials]
+        keep = [(t, v) for t, v in zip(trials, values) if v]
+        ts = [t for t, _ in keep]
+        line, = ax.plot(ts, [statistics.median(v) for _, v in keep], marker="o", ms=3,
+                        label=f"{labels.get(m, m)}, {len(mine)} seed{'s' * (len(mine) > 1)}")
+        if len(mine) > 1:
+            ax.fill_between(ts, [min(v) for _, v in keep], [max(v) for _, v in keep], color=line.get_color(), alpha=0.2)
+    for key, style in (("random", ":"), ("zero_action", "--")):
+        ax.axhline(base[key], color="grey", ls=style, lw=1, label=key.replace("_", " "))
+    ax.set_xlabel("trial")
+    ax.set_ylabel("evaluation return")
+    ax.set_title(f"{task}: median over seeds, band min-max", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def check_finite(summary: dict) -> list[str]:
     """Every number in the summary, as ``path=value`` for the non-finite ones."""
     bad = []
@@ -157,6 +190,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--trials", type=int, default=None, help="planner trials (default: each task config's)")
     parser.add_argument("--jobs", type=int, default=1, help="runs in parallel processes (one torch thread each)")
     parser.add_argument("--out", default="runs/tasks")
+    parser.add_argument("--figures", default=None, help="folder of the per-task figures (default: --out)")
     parser.add_argument("--smoke", action="store_true", help="one tiny run per task and model; check all values are finite")
     parser.add_argument("overrides", nargs="*", help="Hydra overrides for every run, e.g. eval.episodes=10")
     args = parser.parse_args(argv)
@@ -189,6 +223,8 @@ def main(argv=None) -> dict:
         base = baselines(task, SMOKE if args.smoke else overrides)
         summary[task] = summarise(task, runs, models, base, time.perf_counter() - started)
         print_table(task, runs, models, seeds)
+        if not args.smoke:
+            plot(task, runs, models, base, Path(args.figures or out) / f"tasks_{task}.png")
         print(f"random actions {base['random']:.2f}, zero actions {base['zero_action']:.2f}; "
               f"{summary[task]['seconds']:.0f} s", flush=True)
         if args.smoke:  # a real episode: the planner trial ran its 10 steps

@@ -109,10 +109,14 @@ def test_new_task_smoke(tmp_path, name):
         assert 0.0 <= row["causal/auroc"] <= 1.0
 
 
-def test_final_episode_is_rendered_or_skipped_with_a_message(tmp_path, capsys):
+def test_final_episode_is_rendered_or_skipped_with_a_message(tmp_path, capsys, monkeypatch):
+    """In the run folder and in wandb (offline here) where MuJoCo can render; one message where not."""
+    pytest.importorskip("wandb")
     import utils_cady_mbrl as U
 
-    cady_mbrl.train(config(tmp_path, "logger.backend=none", "trials=1", "task.random_steps=30", "task.max_steps=10",
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.delenv("WANDB_API_KEY", raising=False)
+    cady_mbrl.train(config(tmp_path, "logger.backend=wandb", "trials=1", "task.random_steps=30", "task.max_steps=10",
                            "eval.episodes=1", "eval.render=true", name="inverted_pendulum"))
     gif = tmp_path / "final_episode.gif"
     if U.gl_backend() is None:
@@ -122,3 +126,4 @@ def test_final_episode_is_rendered_or_skipped_with_a_message(tmp_path, capsys):
 
         with Image.open(gif) as image:
             assert image.n_frames >= 2 and image.size == (240, 240)
+        assert list((tmp_path / "wandb").glob("offline-run-*/files/media/videos/eval/*.gif"))
