@@ -21,7 +21,9 @@ fixed-seed evaluation episodes after that trial). Beside them: the mean return o
 zero actions on the same evaluation seeds. Prints return by trial per seed and model; the last
 line is one JSON object ``{"tasks": {"<name>": {"cady": [...], "pets": [...], "full": [...],
 "random": x, "zero_action": x, "seconds": s, "success": {...}}}}`` with medians over seeds per
-planner trial (1..T) and ``success`` where the task reports it. A figure per task,
+planner trial (1..T) and ``success`` where the task reports it; with ``--final-episodes K``,
+``final``: the median over seeds of each run's last planner scored on K evaluation episodes (the
+baselines then on K too). A figure per task,
 ``tasks_<task>.png``, goes to ``--figures`` (default ``--out``).
 
 ``--smoke`` runs each task and model once with tiny settings (one planner trial of 10 steps,
@@ -77,7 +79,26 @@ def run(task: str, model: str, seed: int, out: str, overrides: tuple[str, ...] =
     return {"task": task, "model": model, "seed": seed, "rows": cady_mbrl.train(cfg)["rows"]}
 
 
-def baselines(task: str, overrides: tuple[str, ...] = ()) -> dict:
+def final_evaluation(run_dir: str, episodes: int) -> float:
+    """Mean return of ``episodes`` fixed-seed evaluation episodes with a finished run's last
+    planner (its f^D from the checkpoint, its config): the issue's after-the-last-trial score."""
+    import torch
+    from omegaconf import OmegaConf
+
+    import utils_cady_mbrl as U
+
+    cfg = OmegaConf.load(Path(run_dir) / "config.yaml")
+    torch.set_num_threads(cfg.threads)
+    task = U.resolve_task(cfg)
+    _, f_d = U.make_world_models(cfg, task)
+    f_d.load_state_dict(torch.load(Path(run_dir) / "checkpoint.pt", weights_only=False)["f_d"])
+    env = task.make_env()
+    planner = U.make_planner(cfg, f_d, task, env.action_spec)
+    env.close()
+    return U.evaluation_episodes(task, planner, episodes=episodes, seed=cfg.eval.seed, max_steps=cfg.task.max_steps)["eval/return"]
+
+
+def baselines(task: str, overrides: tuple[str, ...] = (), episodes: int | None = None) -> dict:
     """Mean return of random and of zero actions on the recipe's evaluation seeds."""
     import torch
     from tensordict.nn import TensorDictModule
@@ -89,7 +110,7 @@ def baselines(task: str, overrides: tuple[str, ...] = ()) -> dict:
     spec = U.resolve_task(cfg)
     action_spec = spec.make_env().action_spec
     zero = TensorDictModule(lambda obs: torch.zeros(*obs.shape[:-1], action_spec.shape[-1]), ["observation"], ["action"])
-    episodes = max(int(cfg.eval.episodes), 1)
+    episodes = episodes or max(int(cfg.eval.episodes), 1)
     batched = action_spec.expand(episodes, *action_spec.shape)  # the episodes run side by side
     kwargs = dict(episodes=episodes, seed=cfg.eval.seed, max_steps=cfg.task.max_steps)
     return {"random": U.evaluation_episodes(spec, RandomPolicy(batched), **kwargs)["eval/return"],
@@ -190,6 +211,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--trials", type=int, default=None, help="planner trials (default: each task config's)")
     parser.add_argument("--jobs", type=int, default=1, help="runs in parallel processes (one torch thread each)")
     parser.add_argument("--out", default="runs/tasks")
+    parser.add_argument("--final-episodes", type=int, default=0,
+                        help="also score each run's last planner on this many evaluation episodes ('final'; baselines on as many)")
     parser.add_argument("--figures", default=None, help="folder of the per-task figures (default: --out)")
     parser.add_argument("--smoke", action="store_true", help="one tiny run per task and model; check all values are finite")
     parser.add_argument("overrides", nargs="*", help="Hydra overrides for every run, e.g. eval.episodes=10")
@@ -220,8 +243,13 @@ def main(argv=None) -> dict:
             jobs += [(task, m, s, out, extra) for s in seeds]
         with ProcessPoolExecutor(args.jobs) if args.jobs > 1 else _Serial() as pool:
             runs = list(pool.map(run, *zip(*jobs)))
-        base = baselines(task, SMOKE if args.smoke else overrides)
+        base = baselines(task, SMOKE if args.smoke else overrides, args.final_episodes or None)
         summary[task] = summarise(task, runs, models, base, time.perf_counter() - started)
+        if args.final_episodes:
+            final = {m: [final_evaluation(f"{out}/{task}/{m}/seed{s}", args.final_episodes) for s in seeds] for m in models}
+            summary[task]["final"] = {m: round(statistics.median(v), 3) for m, v in final.items()}
+            print(f"after the last trial, mean of {args.final_episodes} evaluation episodes per seed: "
+                  f"{ {m: [round(x, 2) for x in v] for m, v in final.items()} }")
         print_table(task, runs, models, seeds)
         if not args.smoke:
             plot(task, runs, models, base, Path(args.figures or out) / f"tasks_{task}.png")
