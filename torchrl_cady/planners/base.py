@@ -20,6 +20,11 @@ Conventions, said once:
 - Inputs follow the NaN/inf and dtype policy of :mod:`torchrl_cady.checks`: the
   observation and the warm-start plan are checked once per call (NaN or inf is a ``ValueError``
   naming them) and cast to the model's dtype; the imagined rollouts are never checked.
+- A planner times itself: :attr:`MPCPlanner.timings` counts every :meth:`~MPCPlanner.plan` call
+  (one call plans one action for every env of the batch) and its wall milliseconds, measured
+  around the call on the host with no synchronisation added. On CPU that is the planning time; on
+  a GPU the call already waits for its result (the action is copied to the observation's device),
+  except when the observation lives on that GPU too, where the last kernels may still be running.
 """
 from __future__ import annotations
 
@@ -27,7 +32,9 @@ import abc
 import contextlib
 import itertools
 import math
+import time
 import warnings
+from dataclasses import dataclass
 from typing import Callable
 
 import torch
@@ -39,7 +46,7 @@ from torch import nn
 from ..checks import as_dtype, check_finite, check_number
 from ..world_models.rollout import as_world_model, check_propagation
 
-__all__ = ["MPCPlanner", "action_bounds"]
+__all__ = ["MPCPlanner", "PlannerTimings", "action_bounds"]
 
 RewardFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -93,6 +100,35 @@ def action_bounds(action_spec, action_key: NestedKey = "action") -> tuple[torch.
     return low, high
 
 
+@dataclass
+class PlannerTimings:
+    """Wall time of a planner's calls since its last :meth:`reset` (see :attr:`MPCPlanner.timings`).
+
+    Example:
+        >>> timings = PlannerTimings()
+        >>> timings.add(2.0); timings.add(4.0)
+        >>> timings.calls, timings.total_ms, timings.last_ms, timings.mean_ms
+        (2, 6.0, 4.0, 3.0)
+    """
+
+    calls: int = 0
+    total_ms: float = 0.0
+    last_ms: float = math.nan
+
+    @property
+    def mean_ms(self) -> float:
+        """Milliseconds per call (NaN before the first)."""
+        return self.total_ms / self.calls if self.calls else math.nan
+
+    def add(self, ms: float) -> None:
+        self.calls += 1
+        self.total_ms += ms
+        self.last_ms = ms
+
+    def reset(self) -> None:
+        self.calls, self.total_ms, self.last_ms = 0, 0.0, math.nan
+
+
 def _positive_int(name: str, value, minimum: int = 1) -> int:
     return check_number(name, value, low=minimum, integer=True)
 
@@ -119,7 +155,9 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
     action and plan are returned on theirs. On CPU it runs on ``num_threads`` threads.
 
     Subclasses implement :meth:`_refit` and add their own hyperparameters; the shared ones
-    (below) are documented and validated here, once.
+    (below) are documented and validated here, once. :attr:`timings` (a :class:`PlannerTimings`)
+    holds the number of :meth:`plan` calls and their wall milliseconds; ``planner.timings.reset()``
+    starts a new count.
 
     Args:
         world_model: a module with ``rollout`` (our world models) or only
@@ -241,6 +279,7 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         plan = plan_key if isinstance(plan_key, tuple) else (plan_key,)
         self.in_keys = [obs_key, plan_key] + ([init_key] if init_key is not None else [])
         self.out_keys = [action_key, ("next", *plan)]
+        self.timings = PlannerTimings()
 
     # --- the part that differs between planners ---------------------------------------------
     @abc.abstractmethod
@@ -307,7 +346,9 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
 
         ``plan`` is the warm start in normalised coordinates (``None`` or zeros: the middle of
         the box); ``next_plan`` is the optimised mean shifted by one step, its last step zero.
+        The call's wall time is added to :attr:`timings`.
         """
+        started = time.perf_counter()
         batch = obs.shape[:-1]
         if self.state_dim is not None and obs.shape[-1] != self.state_dim:
             raise ValueError(f"observation must end in dimension {self.state_dim}, got shape {list(obs.shape)}")
@@ -332,7 +373,9 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
             action = (self.action_mid + self.action_scale * mean[:, 0]).clamp(self.action_low, self.action_high)
             next_plan = torch.cat([mean[:, 1:], mean.new_zeros(n_envs, 1, self.action_dim)], 1).clamp_(-1.0, 1.0)
         action = action.to(obs.device, self.action_dtype).reshape(*batch, self.action_dim).clone()
-        return action, next_plan.to(obs.device, torch.float32).reshape(expected).clone()
+        next_plan = next_plan.to(obs.device, torch.float32).reshape(expected).clone()
+        self.timings.add(1000.0 * (time.perf_counter() - started))
+        return action, next_plan
 
     def score(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Returns ``[*B, K]`` of given action sequences ``[*B, K, horizon, p]`` (action units).

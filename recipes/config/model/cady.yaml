@@ -10,3 +10,5 @@ rho_min: 0.02        # the paper's clip bound of the edge probabilities
 estimator: paper     # attributions -> p: paper (relative to the strongest parent) or noise_floor (exists?)
 ig_steps: 32         # Integrated-Gradients quadrature nodes (Gauss-Legendre)
 ig_samples: 2000     # transitions attributed per estimate
+mask_mode: sample     # f^D's masks: sample M ~ Bernoulli(p) (the paper), most_likely, expected, or full (all
+                      # ones: f^D is then the fully wired architecture of f^C, the 'full' model of benchmarks/tasks.py)
