@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from typing import Any, Callable
 
+from torchrl_cady.causal import ESTIMATORS, MASK_MODES
 from torchrl_cady.world_models import CADY_PRESETS, PETS_PRESETS, PROPAGATIONS
 from torchrl_cady.world_models.common import ACTIVATIONS
 
@@ -98,6 +99,7 @@ COMMON: dict[str, Rule] = {
     "fit.tol": real(0.0), "fit.weight_decay": real(0.0),
     "model.name": choice("cady", "pets"),
     "logger.backend": choice("wandb", "csv", "tensorboard", "none", "", None),
+    "eval.episodes": integer(0), "eval.seed": integer(0), "eval.render": boolean,
 }
 PLANNER: dict[str, dict[str, Rule]] = {
     "cem": {"planner.elite_ratio": real(0.0, 1.0, low_open=True), "planner.alpha": real(0.0, 1.0, high_open=True),
@@ -109,11 +111,13 @@ MODEL: dict[str, dict[str, Rule]] = {
     "cady": {"model.activation": choice(*ACTIVATIONS),
              "model.encoder": choice("dense", "per_feature"), "model.contribution_members": integer(1),
              "model.rho_min": real(0.0, 0.5, low_open=True, high_open=True), "model.ig_steps": integer(1),
-             "model.ig_samples": integer(1, optional=True), "task.preset": choice(*CADY_PRESETS)},
+             "model.ig_samples": integer(1, optional=True), "task.preset": choice(*CADY_PRESETS, None),
+             "model.mask_mode": choice(*MASK_MODES), "model.estimator": choice(*ESTIMATORS)},
     "pets": {"model.preset": choice(*PETS_PRESETS), "model.propagation": choice(*PROPAGATIONS)},
 }
 OPTIONAL = {"stop_after_trial", "model.contribution_members", "planner.inverse_temperature", "planner.noise_std",
-            "planner.noise_correlation"}
+            "planner.noise_correlation", "model.mask_mode", "model.estimator", "eval.episodes", "eval.seed",
+            "eval.render"}  # configs written before these keys
 
 
 def _get(config: dict, key: str):

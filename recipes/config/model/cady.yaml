@@ -2,7 +2,8 @@
 name: cady
 activation: silu     # the paper names none; PETS (mbrl-lib) uses SiLU
 encoder: dense       # the paper's Linear(n+p, n+p); per_feature makes a masked edge exactly inert
-mask_mode: sample    # how f^D draws its masks (fitting and planning): sample (the paper) | most_likely | expected | full
+mask_mode: sample    # how f^D draws its masks (fitting and planning): sample (the paper) | most_likely | expected
+                     # | full (all ones: f^D is then f^C's fully wired architecture, benchmarks/tasks.py's 'full')
 hidden_sizes: null   # f^D's and f^C's decoder widths; null: the task's preset
 contribution_members: 1  # the paper's single f^C; K > 1 fits K copies side by side, p from their mean
                          # (5 helps the 64-epoch estimate on random data, not this recipe: docs/recipes.md)
@@ -10,5 +11,3 @@ rho_min: 0.02        # the paper's clip bound of the edge probabilities
 estimator: paper     # attributions -> p: paper (relative to the strongest parent) or noise_floor (exists?)
 ig_steps: 32         # Integrated-Gradients quadrature nodes (Gauss-Legendre)
 ig_samples: 2000     # transitions attributed per estimate
-mask_mode: sample     # f^D's masks: sample M ~ Bernoulli(p) (the paper), most_likely, expected, or full (all
-                      # ones: f^D is then the fully wired architecture of f^C, the 'full' model of benchmarks/tasks.py)
