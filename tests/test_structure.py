@@ -27,6 +27,28 @@ def test_sample_shape_and_frequency():
     assert bool(masks[:, 0, 1].all()) and not bool(masks[:, 0, 0].any())  # p = 1 and p = 0 exactly
 
 
+def test_sample_rows_layout_and_edge_resolution():
+    """layout="rows" changes the memory order only; edges are drawn at 16-bit resolution, so p = 0
+    and p = 1 stay exact and a p just above 0 still shows up at its rate."""
+    torch.manual_seed(0)
+    probs = torch.tensor([[0.0, 1.0], [0.25, 0.5], [0.75, 0.001]])
+    s = CausalStructure(probs, **NAMES)
+    masks = s.sample((4, 50000), dtype=torch.float32, layout="rows")
+    assert masks.shape == (4, 50000, 3, 2)
+    assert masks.permute(0, 3, 2, 1).is_contiguous()  # [4, n, n + p, rows] in memory: rows innermost
+    assert torch.allclose(masks.mean((0, 1)), probs, atol=0.01)
+    assert bool(masks[..., 0, 1].eq(1).all()) and bool(masks[..., 0, 0].eq(0).all())
+    assert 100 < masks[..., 2, 1].sum() < 300  # 0.001 * 200,000 = 200 expected
+    g = torch.Generator().manual_seed(5)
+    rows = s.sample((6, 7), generator=g, layout="rows")
+    g.manual_seed(5)
+    assert torch.equal(s.sample((6, 7), generator=g, layout="rows", dtype=torch.float64), rows.double())
+    with pytest.raises(ValueError, match="layout"):
+        s.sample((2,), layout="columns")
+    s.set_probs(1.0 - probs)  # the cached thresholds follow the new probabilities
+    assert torch.allclose(s.sample((20000,)).float().mean(0), 1.0 - probs, atol=0.015)
+
+
 def test_constructors_and_most_likely():
     assert CausalStructure.uniform(**NAMES).probs.eq(0.5).all()
     assert CausalStructure.full(**NAMES).probs.eq(1.0).all()

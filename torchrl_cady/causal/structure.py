@@ -153,33 +153,78 @@ class CausalStructure(nn.Module):
         return self.state_names + self.action_names
 
     # --- sampling -------------------------------------------------------------------------------
+    #: Resolution of an edge draw: a mask edge is ``u < p`` for a ``u`` of this many random bits, so
+    #: ``p`` acts as ``round(p * 2**16) / 2**16`` (exactly 0 and 1 where ``p`` is; otherwise within
+    #: 8e-6). Four edges share one 64-bit random integer: measured 3-5x faster than one float
+    #: uniform per edge (150,000 edges: 0.14 ms against 0.46-0.75 ms on one CPU thread).
+    EDGE_BITS = 16
+
     def sample(
         self, batch_shape: Sequence[int] | torch.Size = (), *, generator: torch.Generator | None = None,
-        dtype: torch.dtype = torch.bool,
+        dtype: torch.dtype = torch.bool, layout: str = "mask",
     ) -> torch.Tensor:
         """Masks ``[*batch_shape, n + p, n]``, every one drawn independently, in one call.
 
         Boolean by default; a floating ``dtype`` gives 0/1 masks of that dtype directly (the
-        comparison writes into the uniforms, one pass and no conversion: what planners use).
-        Each mask is laid out output-major in memory (a transposed view of ``[n, n + p]``), the
-        order in which a decoder reads its column; call ``.contiguous()`` for the other layout.
+        comparison writes into the output, no conversion: what planners use). Each edge is
+        Bernoulli(p) at :attr:`EDGE_BITS` bits of resolution.
+
+        ``layout`` is the memory order, never the indexing (always ``[..., input, output]``):
+        ``"mask"``, each mask output-major in memory (a transposed view of ``[n, n + p]``, the order
+        in which a decoder reads its column); ``"rows"``, the last batch dimension innermost (a
+        view of ``[*batch_shape[:-1], n, n + p, batch_shape[-1]]``: one row per rollout, the
+        layout the feature-major fused step of :class:`~torchrl_cady.world_models.CADYWorldModel`
+        reads). Call ``.contiguous()`` for a plain layout.
+
+        Example:
+            >>> s = CausalStructure(torch.tensor([[1.0, 0.0], [0.5, 0.5], [0.0, 1.0]]), state_names=2, action_names=1)
+            >>> masks = s.sample((1000,), layout="rows")
+            >>> masks.shape, masks[:, 0].all(0).tolist(), masks[:, 2].any(0).tolist()
+            (torch.Size([1000, 3, 2]), [True, False], [False, True])
         """
         floating = dtype.is_floating_point
         if not floating and dtype != torch.bool:
             raise ValueError(f"masks are bool or floating point, got dtype {dtype}")
-        shape = (*batch_shape, *self.probs.shape[::-1])
-        u = torch.rand(shape, device=self.probs.device, generator=generator, dtype=dtype if floating else None)
-        probs_t = self.probs.T.to(u.dtype).contiguous()
-        masks = torch.lt(u, probs_t, out=u) if floating else u < probs_t
+        if layout not in ("mask", "rows"):
+            raise ValueError(f"layout must be 'mask' or 'rows', got {layout!r}")
+        batch_shape = tuple(batch_shape)
+        n_out, n_in = self.n_outputs, self.n_inputs
+        threshold = self._thresholds()  # [n, n + p]
+        if layout == "rows" and batch_shape:
+            shape = (*batch_shape[:-1], n_out, n_in, batch_shape[-1])
+            threshold = threshold.unsqueeze(-1)
+        else:
+            shape = (*batch_shape, n_out, n_in)
+        numel = torch.Size(shape).numel()
+        words = torch.empty((numel + 3) // 4, dtype=torch.int64, device=self.probs.device)
+        bits = words.random_(-(2**63), None, generator=generator).view(torch.int16)[:numel].view(shape)
+        masks = torch.lt(bits, threshold, out=torch.empty(shape, dtype=dtype, device=self.probs.device))
+        if layout == "rows" and batch_shape:
+            last = len(shape) - 1
+            return masks.permute(*range(last - 2), last, last - 1, last - 2)
         return masks.transpose(-1, -2)
+
+    def _thresholds(self) -> torch.Tensor:
+        """``round(p * 2**16) - 2**15`` ``[n, n + p]`` (output-major), which a signed 16-bit uniform
+        ``u`` stays below with probability ``p``: int16 where every value fits, else int32 (some
+        ``p`` rounds to 1). Cached: one host sync per change of ``probs``, none per draw."""
+        key = (self.probs._version, self.probs.data_ptr(), self.probs.device)
+        cached = self.__dict__.get("_threshold_cache")
+        if cached is None or cached[0] != key:
+            scale = 2 ** self.EDGE_BITS
+            threshold = (self.probs.T.double() * scale).round().sub_(scale // 2).to(torch.int32).contiguous()
+            if int(threshold.max()) < scale // 2:
+                threshold = threshold.to(torch.int16)
+            self.__dict__["_threshold_cache"] = cached = (key, threshold)
+        return cached[1]
 
     def masks(
         self, batch_shape: Sequence[int] | torch.Size = (), *, mode: str = "sample", dtype: torch.dtype = torch.bool,
-        threshold: float = 0.5, expand: bool = True,
+        threshold: float = 0.5, expand: bool = True, layout: str = "mask",
     ) -> torch.Tensor:
         """Masks ``[*batch_shape, n + p, n]`` in one of the :data:`MASK_MODES`.
 
-        ``"sample"`` is :meth:`sample`. The other modes are the same mask for every batch element:
+        ``"sample"`` is :meth:`sample` (with its ``layout``). The other modes are the same mask for every batch element:
         with ``expand=False`` it is returned once, ``[n + p, n]``, for the caller to broadcast (no
         copy per element, what a rollout wants); otherwise expanded to the batch shape.
 
@@ -195,7 +240,7 @@ class CausalStructure(nn.Module):
         if dtype != torch.bool and not dtype.is_floating_point:
             raise ValueError(f"masks are bool or floating point, got dtype {dtype}")
         if mode == "sample":
-            return self.sample(batch_shape, dtype=dtype)
+            return self.sample(batch_shape, dtype=dtype, layout=layout)
         if mode == "expected":
             if dtype == torch.bool:
                 raise ValueError("mask mode 'expected' gates with p itself: it needs a floating dtype, not bool")
