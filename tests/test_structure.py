@@ -45,6 +45,13 @@ def test_sample_rows_layout_and_edge_resolution():
     assert torch.equal(s.sample((6, 7), generator=g, layout="rows", dtype=torch.float64), rows.double())
     with pytest.raises(ValueError, match="layout"):
         s.sample((2,), layout="columns")
+    g.manual_seed(5)
+    out = torch.empty(2, 3, 7).permute(2, 1, 0)  # [7, 3, 2], rows innermost
+    drawn = s.sample((7,), generator=g, dtype=torch.float32, layout="rows", out=out)
+    g.manual_seed(5)
+    assert drawn.data_ptr() == out.data_ptr() and torch.equal(out, s.sample((7,), generator=g, dtype=torch.float32, layout="rows"))
+    with pytest.raises(ValueError, match="out must be"):
+        s.sample((7,), layout="rows", out=torch.empty(7, 3, 2, dtype=torch.bool))  # contiguous: not the rows layout
     s.set_probs(1.0 - probs)  # the cached thresholds follow the new probabilities
     assert torch.allclose(s.sample((20000,)).float().mean(0), 1.0 - probs, atol=0.015)
 

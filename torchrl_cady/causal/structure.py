@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -20,6 +21,17 @@ __all__ = ["CausalStructure", "MASK_MODES", "auroc"]
 #: graph ``p > threshold``; ``"expected"``, ``p`` itself as soft gates (floating dtypes only);
 #: ``"full"``, every edge (the contribution model ``f^C``).
 MASK_MODES = ("sample", "most_likely", "expected", "full")
+
+
+def _random_words(count: int, device: torch.device, generator: torch.Generator | None) -> torch.Tensor:
+    """``count`` uniformly random int64 words: 64 random bits each."""
+    if device.type == "cpu":
+        # torch's CPU generator (mt19937) took 4-7 ns per 64-bit word on the development machine,
+        # numpy's PCG64 about 2 ns (67,500 words: 280-495 us against 129 us). PCG64 is seeded from
+        # torch's generator, so torch.manual_seed (or ``generator``) still fixes every draw.
+        seed = int(torch.randint(0, 2**63 - 1, (), generator=generator))
+        return torch.from_numpy(np.random.PCG64(seed).random_raw(count).view(np.int64))
+    return torch.empty(count, dtype=torch.int64, device=device).random_(-(2**63), None, generator=generator)
 
 
 def _as_names(names: Sequence[str] | int, prefix: str) -> tuple[str, ...]:
@@ -156,12 +168,13 @@ class CausalStructure(nn.Module):
     #: Resolution of an edge draw: a mask edge is ``u < p`` for a ``u`` of this many random bits, so
     #: ``p`` acts as ``round(p * 2**16) / 2**16`` (exactly 0 and 1 where ``p`` is; otherwise within
     #: 8e-6). Four edges share one 64-bit random integer: measured 3-5x faster than one float
-    #: uniform per edge (150,000 edges: 0.14 ms against 0.46-0.75 ms on one CPU thread).
+    #: uniform per edge (150,000 edges: 0.14 ms against 0.46-0.75 ms on one CPU thread), before
+    #: the CPU's words came from numpy's PCG64 (see ``_random_words``).
     EDGE_BITS = 16
 
     def sample(
         self, batch_shape: Sequence[int] | torch.Size = (), *, generator: torch.Generator | None = None,
-        dtype: torch.dtype = torch.bool, layout: str = "mask",
+        dtype: torch.dtype = torch.bool, layout: str = "mask", out: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Masks ``[*batch_shape, n + p, n]``, every one drawn independently, in one call.
 
@@ -174,7 +187,8 @@ class CausalStructure(nn.Module):
         in which a decoder reads its column); ``"rows"``, the last batch dimension innermost (a
         view of ``[*batch_shape[:-1], n, n + p, batch_shape[-1]]``: one row per rollout, the
         layout the feature-major fused step of :class:`~torchrl_cady.world_models.CADYWorldModel`
-        reads). Call ``.contiguous()`` for a plain layout.
+        reads). Call ``.contiguous()`` for a plain layout. ``out``: a tensor of that shape, dtype
+        and layout (e.g. a previous draw) to draw into, so that a loop allocates nothing.
 
         Example:
             >>> s = CausalStructure(torch.tensor([[1.0, 0.0], [0.5, 0.5], [0.0, 1.0]]), state_names=2, action_names=1)
@@ -196,13 +210,19 @@ class CausalStructure(nn.Module):
         else:
             shape = (*batch_shape, n_out, n_in)
         numel = torch.Size(shape).numel()
-        words = torch.empty((numel + 3) // 4, dtype=torch.int64, device=self.probs.device)
-        bits = words.random_(-(2**63), None, generator=generator).view(torch.int16)[:numel].view(shape)
-        masks = torch.lt(bits, threshold, out=torch.empty(shape, dtype=dtype, device=self.probs.device))
+        bits = _random_words((numel + 3) // 4, self.probs.device, generator).view(torch.int16)[:numel].view(shape)
         if layout == "rows" and batch_shape:
             last = len(shape) - 1
-            return masks.permute(*range(last - 2), last, last - 1, last - 2)
-        return masks.transpose(-1, -2)
+            order = (*range(last - 2), last, last - 1, last - 2)  # its own inverse
+        else:
+            order = (*range(len(shape) - 2), len(shape) - 1, len(shape) - 2)
+        if out is None:
+            target = torch.empty(shape, dtype=dtype, device=self.probs.device)
+        else:
+            target = out.permute(*order)
+            if tuple(target.shape) != shape or not target.is_contiguous() or out.dtype != dtype:
+                raise ValueError(f"out must be a {dtype} mask batch [*batch_shape, n + p, n] in layout {layout!r}")
+        return torch.lt(bits, threshold, out=target).permute(*order)
 
     def _thresholds(self) -> torch.Tensor:
         """``round(p * 2**16) - 2**15`` ``[n, n + p]`` (output-major), which a signed 16-bit uniform
