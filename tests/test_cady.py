@@ -174,11 +174,14 @@ def test_members_must_be_a_positive_integer():
             CADYWorldModel(*CARTPOLE, members=bad)
 
 
-@pytest.mark.parametrize("preset,encoder", [("cartpole", "dense"), ("cartpole", "per_feature"), ("diff_drive", "dense")])
+PUSHER_LIKE = ([f"s{i}" for i in range(20)], [f"a{i}" for i in range(7)])  # 20 outputs: batched decoders
+
+
+@pytest.mark.parametrize("preset,encoder", [("cartpole", "dense"), ("cartpole", "per_feature"), ("diff_drive", "dense"),
+                                            ("pusher", "dense")])
 def test_rollout_step_is_predict_with_constants_folded(preset, encoder):
     torch.manual_seed(0)
-    states = CARTPOLE[0] if preset == "cartpole" else ["x", "y", "theta"]
-    actions = CARTPOLE[1] if preset == "cartpole" else ["v", "omega"]
+    states, actions = {"cartpole": CARTPOLE, "diff_drive": (["x", "y", "theta"], ["v", "omega"]), "pusher": PUSHER_LIKE}[preset]
     model = CADYWorldModel.from_preset(preset, states, actions, encoder=encoder)
     n, p = len(states), len(actions)
     obs, act = torch.randn(300, n) * 3, torch.randn(300, p)
@@ -189,8 +192,19 @@ def test_rollout_step_is_predict_with_constants_folded(preset, encoder):
         _, loc, scale = model.predict(obs, act, mask)
         sample = model.rollout_step("sample")(obs, act, mask, noise, torch.empty(300, n))
         mean = model.rollout_step("mean")(obs, act, mask, None, torch.empty(300, n))
+        # feature-major arguments (transposed views of [n, R] buffers, masks drawn in layout "rows"),
+        # as rollout passes them, and one mask for every row
+        rows_mask = model.structure.sample((300,), dtype=torch.float32, layout="rows")
+        out = torch.empty(n, 300)
+        fm = model.rollout_step("sample")(obs.T.contiguous().T, act.T.contiguous().T, rows_mask, noise.T.contiguous().T, out.T)
+        _, rows_loc, rows_scale = model.predict(obs, act, rows_mask.contiguous())
+        one = model.rollout_step("mean")(obs, act, mask[0], None, torch.empty(300, n))
+        one_loc = model.predict(obs, act, mask[:1].expand(300, n + p, n))[1]
     torch.testing.assert_close(mean, loc, rtol=1e-5, atol=1e-5)
     torch.testing.assert_close(sample, loc + scale * noise, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(fm, rows_loc + rows_scale * noise, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(out.T, fm)  # written into the feature-major buffer
+    torch.testing.assert_close(one, one_loc, rtol=1e-5, atol=1e-5)
     # rebuilt after a weight change
     with torch.no_grad():
         model.weights[-1].add_(0.5)
@@ -200,7 +214,7 @@ def test_rollout_step_is_predict_with_constants_folded(preset, encoder):
 
 def test_rollout_step_absent_where_it_does_not_pay():
     assert CADYWorldModel(*CARTPOLE, members=2).rollout_step() is None
-    assert CADYWorldModel(12, 1).rollout_step() is None  # more outputs than the block-diagonal limit
+    assert CADYWorldModel(12, 1).rollout_step() is not None  # many outputs: batched decoders, not block-diagonal
     with pytest.raises(ValueError, match="propagation"):
         CADYWorldModel(*CARTPOLE).rollout_step("median")
 
@@ -241,3 +255,25 @@ def test_sample_mode_draws_a_fresh_mask_per_row_and_bad_modes_are_refused():
         model.mask_mode = "fixed"
     with pytest.raises(ValueError, match="mask_mode must be one of"):
         CADYWorldModel(4, 1, mask_mode="most likely")
+
+
+def test_fused_rollout_of_a_many_output_model_is_predict_with_its_masks():
+    """Beyond BLOCK_DIAGONAL_MAX_OUTPUTS the fused rollout runs batched decoders and draws one
+    step's masks at a time; a loop over predict with the same draws gives the same states. The
+    rollout flushes denormals only while it runs."""
+    torch.manual_seed(0)
+    model = CADYWorldModel.from_preset("pusher", *PUSHER_LIKE).eval()
+    obs = torch.randn(256, 20)
+    model.fit_normalizers(obs, torch.rand(256, 7) * 4 - 2, obs + 0.05 * torch.randn(256, 20))
+    start, actions = torch.randn(32, 20) * 0.1, torch.rand(6, 32, 7) * 4 - 2
+    with torch.no_grad():
+        torch.manual_seed(1)
+        fused = model.rollout(start, actions, propagation="mean")
+        torch.manual_seed(1)
+        masks = [model.structure.sample((32,), dtype=torch.float32, layout="rows") for _ in range(6)]  # what each step draws
+        plain = [start]
+        for t in range(6):
+            plain.append(model.predict(plain[-1], actions[t], masks[t])[1])  # (predict draws noise: masks first)
+    assert fused[1:].std(1).min() > 0
+    torch.testing.assert_close(fused, torch.stack(plain), rtol=1e-5, atol=1e-5)
+    assert torch.full((), 1e-39).mul(1.0) != 0  # denormals are not flushed after the rollout

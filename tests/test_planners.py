@@ -359,7 +359,7 @@ def test_fused_rollout_scores_like_predict():
         torch.manual_seed(1)
         fused = model.rollout(start, actions, propagation="mean")
         torch.manual_seed(1)
-        masks = model.structure.sample((10, 64), dtype=torch.float32)  # what rollout draws first
+        masks = model.structure.sample((10, 64), dtype=torch.float32, layout="rows")  # what rollout draws first
         plain = [start]
         for t in range(10):
             plain.append(model.predict(plain[-1], actions[t], masks[t])[1])

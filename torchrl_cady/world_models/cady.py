@@ -1,6 +1,7 @@
 """CADY: the causally-informed encoder-multidecoder Gaussian dynamics model."""
 from __future__ import annotations
 
+import contextlib
 import math
 from typing import Sequence
 
@@ -182,10 +183,11 @@ class CADYWorldModel(GaussianWorldModel):
             raise ValueError(f"mask_mode must be one of {MASK_MODES}, got {value!r}")
         self._mask_mode = value
 
-    def own_masks(self, batch_shape, dtype: torch.dtype) -> torch.Tensor:
+    def own_masks(self, batch_shape, dtype: torch.dtype, layout: str = "mask") -> torch.Tensor:
         """The masks of :attr:`mask_mode` for ``batch_shape`` rows: ``[*batch_shape, n + p, n]`` drawn
-        for ``"sample"``; one broadcastable ``[n + p, n]`` mask for the fixed modes."""
-        return self.structure.masks(batch_shape, mode=self.mask_mode, dtype=dtype, expand=False)
+        for ``"sample"`` (in the memory ``layout`` of :meth:`CausalStructure.sample`); one
+        broadcastable ``[n + p, n]`` mask for the fixed modes."""
+        return self.structure.masks(batch_shape, mode=self.mask_mode, dtype=dtype, expand=False, layout=layout)
 
     @property
     def state_names(self) -> tuple[str, ...]:
@@ -262,6 +264,11 @@ class CADYWorldModel(GaussianWorldModel):
         sample or the mean): it never changes which masks are drawn. With autograd on, the steps
         go through :meth:`predict`, so gradients flow through the imagined states.
 
+        The fused steps run feature-major: states, actions, noise and masks are held with the
+        rows (rollouts) as the contiguous axis (masks drawn in ``layout="rows"``), so that every
+        bias, gate and activation is a long contiguous vector; the states come back as a
+        ``[H + 1, R, n]`` (transposed) view of that buffer.
+
         Example:
             >>> model = CADYWorldModel.from_preset("cartpole", 4, 1)
             >>> with torch.no_grad():
@@ -272,90 +279,91 @@ class CADYWorldModel(GaussianWorldModel):
         index = check_propagation(propagation)
         check_rollout_shapes(obs, actions)
         horizon, rows = actions.shape[:2]
-        masks = self.own_masks((horizon, rows), obs.dtype)
+        fused = None if torch.is_grad_enabled() else self._fused_step()  # the fused step has no autograd
+        # Many outputs: one step's masks at a time, into one buffer that stays in cache (Pusher's
+        # 27 x 20 edges on 500 rows: 2.5 ms for the 25 steps' compares, 5-10 ms for the horizon's
+        # at once); few: the horizon's in one call.
+        per_step = fused is not None and not fused.blocked and fused.select is None and self.mask_mode == "sample"
+        if per_step:
+            masks = obs.new_empty(obs.shape[1], self.structure.n_inputs, rows).permute(2, 1, 0)  # [R, n + p, n]
+        else:
+            masks = self.own_masks((horizon, rows), obs.dtype, layout="mask" if fused is None else "rows")
         fixed = masks.dim() == 2
-        states = obs.new_empty(horizon + 1, *obs.shape)
-        states[0] = obs
-        step = None if torch.is_grad_enabled() else self.rollout_step(propagation)  # the fused step has no autograd
-        if step is None:
+        if fused is None:
+            states = obs.new_empty(horizon + 1, *obs.shape)
+            states[0] = obs
             for t in range(horizon):
                 states[t + 1] = self.predict(states[t], actions[t], masks if fixed else masks[t])[index]
             return states
-        noise = torch.randn(horizon, *obs.shape, dtype=obs.dtype, device=obs.device) if index == 0 else None
-        for t in range(horizon):
-            step(states[t], actions[t], masks if fixed else masks[t], None if noise is None else noise[t], states[t + 1])
-        return states
+        # One feature-major buffer [H + 1, n + p + 1, R]: step t reads its rows (state, action, a
+        # constant 1 that carries the encoder bias) and writes the next state into step t + 1's.
+        n, p = obs.shape[1], actions.shape[2]
+        inputs = obs.new_empty(horizon + 1, n + p + 1, rows)
+        inputs[0, :n] = obs.T
+        inputs[:horizon, n : n + p] = actions.transpose(1, 2)
+        inputs[:, n + p] = 1.0
+        noise = None
+        if index == 0:
+            noise = torch.randn(horizon, n, rows, dtype=obs.dtype, device=obs.device).mul_(fused.noise_scale)
+        gates, ws = fused.gates(masks), fused.workspace(rows, obs)
+        xs, nexts = inputs.unbind(0), inputs[1:, :n].unbind(0)
+        with _denormals_flushed(obs.device):
+            for t in range(horizon):
+                if per_step:
+                    self.structure.sample((rows,), dtype=obs.dtype, layout="rows", out=masks)
+                gate = gates if fixed or per_step else gates[t]
+                fused.step(xs[t], gate, None if noise is None else noise[t], nexts[t], ws)
+        return inputs[:, :n].transpose(1, 2)
 
     def rollout_step(self, propagation: str = "sample"):
-        """The planners' step function for the current weights, or ``None`` where it does not pay.
+        """One fused step for the current weights, as :meth:`rollout` takes it, or ``None`` where
+        there is none (``members > 1``: use :meth:`predict` there).
 
         ``step(obs, action, mask, noise, out) -> out`` maps rows ``obs`` ``[R, n]``, ``action``
         ``[R, p]`` and masks ``[R, n + p, n]`` (or one mask ``[n + p, n]`` for every row) to the
-        next states ``[R, n]``, written into ``out``:
-        :meth:`predict`'s sample for the standard-normal ``noise`` ``[R, n]`` given
-        (``propagation="sample"``), or its mean (``"mean"``, ``noise`` ignored). The numbers are
-        :meth:`predict`'s, in about half the kernels and without per-call checks: the input
-        normaliser is folded into the encoder (tiled once per decoder, so the mask gates a plain
-        product), the output normaliser into the last decoder layer,
-        the decoders run as block-diagonal products and the log-variance bound and its
-        exponential share three kernels. The folded weights are cached and rebuilt when a
-        parameter or buffer changes. ``None`` with ``members > 1`` or more than
-        :attr:`BLOCK_DIAGONAL_MAX_OUTPUTS` outputs: use :meth:`predict` there.
+        next states ``[R, n]``, written into ``out``: :meth:`predict`'s sample for the
+        standard-normal ``noise`` ``[R, n]`` given (``propagation="sample"``), or its mean
+        (``"mean"``, ``noise`` ignored). The numbers are :meth:`predict`'s (tested to 1e-5), in
+        about half the kernels and without per-call checks. This row-major entry point is for
+        tests and measurements: :meth:`rollout` calls the feature-major core directly, on its
+        horizon buffer, with no copy per step.
+
+        How the step is fused (weights folded once, cached, rebuilt when a parameter or buffer
+        changes). Feature-major: every product is ``W^T @ x^T`` on rows of ``R`` contiguous
+        values, so every bias, gate and activation runs along long contiguous vectors. The input
+        normaliser and the encoder bias are folded into one encoder matrix (the input carries a
+        constant 1); the output normaliser into the means of the last layer; the log-variance
+        bound ``min + softplus(max - softplus(max - raw) - min)`` and ``std * exp(logvar / 2)``
+        into ``scale = c * sqrt(1 + exp(max - min) * sigmoid(raw - max))`` (the same function),
+        with the constant ``c`` folded into the horizon's noise and ``raw - max`` into the last
+        layer. Up to :attr:`BLOCK_DIAGONAL_MAX_OUTPUTS` outputs the latent is computed tiled
+        once per decoder (so the mask gates a plain product) and the decoders run as one
+        block-diagonal product per layer; beyond it the latent is gated by a broadcast product
+        and the decoders run as one batched product (``baddbmm``) per layer.
         """
-        check_propagation(propagation)
-        if self.members > 1 or self.state_dim > self.BLOCK_DIAGONAL_MAX_OUTPUTS:
+        index = check_propagation(propagation)
+        fused = self._fused_step()
+        if fused is None:
             return None
-        tensors = (*self.parameters(), *self.buffers())
-        key = (propagation, *((t._version, t.data_ptr(), t.device, t.dtype) for t in tensors))
-        cached = self.__dict__.get("_rollout_step")
-        if cached is None or cached[0] != key:
-            with torch.no_grad():
-                step = self._build_rollout_step(propagation)
-            self.__dict__["_rollout_step"] = cached = (key, step)
-        return cached[1]
 
-    def _build_rollout_step(self, propagation: str):
-        n, inp, out = self.state_dim, self.input_normalizer, self.output_normalizer
-        index = self.encoder_index
-        if self.encoder_kind == "dense":
-            encoder_w, encoder_b = self.encoder.weight.T, self.encoder.bias
-        else:
-            encoder_w, encoder_b = torch.diag(self.encoder_weight), self.encoder_bias
-        # z = ((x - mean) / std)[index] @ A + c  =  x @ W + b, computed tiled n times ([R, n * d],
-        # one copy per decoder) so that gating by the mask is a plain product, not a broadcast one
-        w = encoder_w.new_zeros(n + self.action_dim, index.numel())
-        w[index] = encoder_w / inp.std[index, None]
-        b = (encoder_b - inp.mean @ w).repeat(n)
-        w = w.repeat(1, n)
-        w_obs, w_act = w[:n].contiguous(), w[n:].contiguous()
-        blocks = self._block_diagonal_decoders()
-        # Last layer: columns reordered to [means | raw log-variances]; the means denormalised.
-        order = torch.cat([torch.arange(0, 2 * n, 2), torch.arange(1, 2 * n, 2)]).to(index.device)
-        last_w, last_b = blocks[-1][0][:, order], blocks[-1][1][order]
-        last_w[:, :n] *= out.std
-        last_b[:n] = last_b[:n] * out.std + out.mean
-        hidden, act = blocks[:-1], self.act
-        select = index if index.numel() != n + self.action_dim else None  # the mask rows the encoder reads
-        # scale = std * exp(logvar / 2) with logvar = min + softplus(max - softplus(max - raw) - min)
-        max_lv, span = self.max_logvar, self.max_logvar - self.min_logvar
-        log_scale0 = 0.5 * self.min_logvar + out.std.log()
-
-        def step(obs, action, mask, noise, out_):
-            if select is not None:
-                mask = mask.index_select(-2, select)
-            gate = mask.transpose(-1, -2)
-            gate = gate.reshape(-1) if gate.dim() == 2 else gate.reshape(obs.shape[0], -1)
-            h = torch.addmm(b, obs, w_obs).addmm_(action, w_act).mul_(gate)
-            for lw, lb in hidden:
-                h = act(torch.addmm(lb, h, lw))
-            y = torch.addmm(last_b, h, last_w)
-            if propagation == "mean":
-                return torch.add(obs, y[:, :n], out=out_)
-            bounded = torch.nn.functional.softplus(torch.rsub(y[:, n:], max_lv))
-            scale = torch.add(log_scale0, torch.nn.functional.softplus(torch.rsub(bounded, span)), alpha=0.5).exp_()
-            return torch.addcmul(obs + y[:, :n], scale, noise, out=out_)
+        def step(obs, action, mask, noise, out):
+            x = torch.cat([obs.T, action.T, obs.new_ones(1, obs.shape[0])])
+            noise = None if index == 1 else noise.T * fused.noise_scale
+            fused.step(x, fused.gates(mask), noise, out.T, fused.workspace(obs.shape[0], obs))
+            return out
 
         return step
+
+    def _fused_step(self) -> "_FusedStep | None":
+        if self.members > 1:
+            return None
+        tensors = (*self.parameters(), *self.buffers())
+        key = tuple((t._version, t.data_ptr(), t.device, t.dtype) for t in tensors)
+        cached = self.__dict__.get("_fused")
+        if cached is None or cached[0] != key:
+            with torch.no_grad():
+                self.__dict__["_fused"] = cached = (key, _FusedStep(self))
+        return cached[1]
 
     #: Up to this many outputs, inference runs the decoders as one block-diagonal matrix product
     #: per layer (the same numbers; fewer, larger kernels beat n tiny ones, measured 230 -> 140 us
@@ -377,3 +385,118 @@ class CADYWorldModel(GaussianWorldModel):
                 blocks = [(torch.block_diag(*w.unbind(0)), b.reshape(-1)) for w, b in zip(self.weights, self.biases)]
             self.__dict__["_blocks"] = cached = (key, blocks)
         return cached[1]
+
+
+@contextlib.contextmanager
+def _denormals_flushed(device: torch.device):
+    """Flush denormal floats to zero on this CPU thread for the block, then restore the mode.
+
+    Diverging imagined trajectories saturate the activations (SiLU of a large negative input is
+    a denormal), and x86 CPUs compute on denormals many times slower: a Pusher rollout of 25
+    steps on 500 rows of an untrained model took 37.7 ms, 29.9 ms flushed. Values below 1.2e-38
+    become 0, far below anything the model resolves."""
+    if device.type != "cpu":
+        yield
+        return
+    already = bool(torch.full((), 1e-39).mul(1.0) == 0)  # torch has no getter for the mode
+    if not already:
+        torch.set_flush_denormal(True)
+    try:
+        yield
+    finally:
+        if not already:
+            torch.set_flush_denormal(False)
+
+
+class _FusedStep:
+    """The folded weights of a single-member :class:`CADYWorldModel` and its feature-major step
+    (see :meth:`CADYWorldModel.rollout_step` for what is folded where).
+
+    Block-diagonal layout: every layer's bias is the last column of its matrix, and each layer
+    reads a workspace buffer whose last row is a constant 1, so a layer is one ``mm`` written into
+    the next layer's buffer and one in-place activation: no bias broadcast, no allocation per step
+    (the buffers are made once per rollout by :meth:`workspace`)."""
+
+    def __init__(self, model: CADYWorldModel) -> None:
+        n, p, inp, out = model.state_dim, model.action_dim, model.input_normalizer, model.output_normalizer
+        index, d = model.encoder_index, model.encoder_index.numel()
+        if model.encoder_kind == "dense":
+            encoder_w, encoder_b = model.encoder.weight.T, model.encoder.bias
+        else:
+            encoder_w, encoder_b = torch.diag(model.encoder_weight), model.encoder_bias
+        # z = ((x - mean) / std)[index] @ A + c = [x, 1] @ [W; b], transposed: z^T = [W; b]^T [x, 1]^T
+        w = encoder_w.new_zeros(n + p + 1, d)
+        w[index] = encoder_w / inp.std[index, None]
+        w[-1] = encoder_b - inp.mean @ w[:-1]
+        self.blocked = n <= model.BLOCK_DIAGONAL_MAX_OUTPUTS
+        # Last layer, per decoder: [mean (denormalised), raw - max_logvar].
+        last_w, last_b = model.weights[-1].clone(), model.biases[-1].clone()  # [n, h, 2], [n, 2]
+        last_w[:, :, 0] *= out.std[:, None]
+        last_b[:, 0] = last_b[:, 0] * out.std + out.mean
+        last_b[:, 1] -= model.max_logvar
+        weights, biases = [*model.weights[:-1], last_w], [*model.biases[:-1], last_b]
+        if self.blocked:  # latent tiled n times [n * d, R]; block-diagonal decoders [W^T | b]
+            w = w.repeat(1, n)
+            layers = [torch.cat([torch.block_diag(*lw.unbind(0)).T, lb.reshape(-1, 1)], 1) for lw, lb in zip(weights, biases)]
+            order = torch.cat([torch.arange(0, 2 * n, 2), torch.arange(1, 2 * n, 2)]).to(index.device)
+            layers[-1] = layers[-1][order]  # rows: means, then bounds
+            self.layers = [layer.contiguous() for layer in layers]
+            self.sizes = [w.shape[1], *(layer.shape[0] for layer in self.layers)]
+        else:  # one latent [d, R], gated per decoder into [n, d, R]; batched decoders [n, fan_out, R]
+            self.layers = [(lw.transpose(1, 2).contiguous(), lb.unsqueeze(-1).contiguous()) for lw, lb in zip(weights, biases)]
+        self.encoder = w.T.contiguous()  # [(n *) d, n + p + 1]
+        self.n, self.d = n, d
+        self.select = index if d != n + p else None  # the mask rows the encoder reads
+        # scale = std * exp(logvar / 2), logvar = min + softplus(max - softplus(max - raw) - min)
+        #       = c * sqrt(1 + exp(max - min) * sigmoid(raw - max)),  c = std * exp(min / 2)
+        self.noise_scale = (out.std * torch.exp(0.5 * model.min_logvar)).unsqueeze(-1)  # [n, 1]
+        self.span_exp = torch.exp(model.max_logvar - model.min_logvar).unsqueeze(-1)
+        self.one = torch.ones((), dtype=w.dtype, device=w.device)
+        self.act = (torch.tanh_ if model.activation_name == "tanh" else ACTIVATIONS[model.activation_name](inplace=True))
+
+    def gates(self, mask: torch.Tensor) -> torch.Tensor:
+        """The gates of masks ``[..., n + p, n]`` (any leading shape) or of one mask ``[n + p, n]``:
+        ``[..., n * d, R]`` (block-diagonal) or ``[..., n, d, R]`` (batched); a view for masks
+        drawn in ``layout="rows"``."""
+        if self.select is not None:
+            mask = mask.index_select(-2, self.select)
+        if mask.dim() == 2:
+            return mask.T.reshape(-1, 1) if self.blocked else mask.T.unsqueeze(-1)
+        gate = mask.movedim(-3, -1).transpose(-3, -2)  # [..., n, d, R]
+        return gate.flatten(-3, -2) if self.blocked else gate
+
+    def workspace(self, rows: int, like: torch.Tensor) -> tuple:
+        """The step's buffers for ``rows`` rows, as the views the step writes: the gated latent,
+        each layer's ``(matrix, input, output)``, the last layer's means and bounds, and the scale
+        (block-diagonal layout; each input has its constant-1 row. Batched layout: none)."""
+        if not self.blocked:
+            return ()
+        inputs = [like.new_empty(size + 1, rows) for size in self.sizes[:-1]]
+        for buffer in inputs:
+            buffer[-1] = 1.0
+        y = like.new_empty(self.sizes[-1], rows)
+        layers = tuple(zip(self.layers, inputs, [*(h[:-1] for h in inputs[1:]), y]))
+        return inputs[0][:-1], layers, y[: self.n], y[self.n :], like.new_empty(self.n, rows)
+
+    def step(self, x: torch.Tensor, gate: torch.Tensor, noise: torch.Tensor | None, out: torch.Tensor, ws: tuple) -> torch.Tensor:
+        """``out`` ``[n, R]`` = the next state from ``x`` = [state; action; 1] ``[n + p + 1, R]``;
+        ``noise`` ``[n, R]`` already scaled by :attr:`noise_scale` (None: the mean); ``ws`` from
+        :meth:`workspace`."""
+        state = x[: self.n]
+        if self.blocked:
+            latent, layers, mean, bound, scale = ws
+            torch.mm(self.encoder, x, out=latent).mul_(gate)
+            for layer, h, h_next in layers[:-1]:
+                self.act(torch.mm(layer, h, out=h_next))
+            layer, h, y = layers[-1]
+            torch.mm(layer, h, out=y)
+        else:
+            h = torch.mul(torch.mm(self.encoder, x), gate)
+            for w, b in self.layers[:-1]:
+                h = self.act(torch.baddbmm(b, w, h))
+            y = torch.baddbmm(self.layers[-1][1], self.layers[-1][0], h)
+            mean, bound, scale = y[:, 0], y[:, 1], None
+        if noise is None:
+            return torch.add(state, mean, out=out)
+        scale = torch.addcmul(self.one, bound.sigmoid_(), self.span_exp, out=scale).sqrt_()
+        return torch.addcmul(mean.add_(state), scale, noise, out=out)
