@@ -1,16 +1,25 @@
-"""Planner speed on the CADY cartpole model: our CEM / MPPI against torchrl's CEMPlanner.
+"""Planner speed on CADY models: our CEM / MPPI against torchrl's CEMPlanner, Cartpole and Pusher.
 
 Setting: ``CADYWorldModel.from_preset("cartpole", ...)`` with normalisers fitted on random
 cartpole transitions; population 500, horizon 15, 5 iterations, 1 particle; one CPU thread.
-Reported: the median wall time of one planner call (one action) after warm-up. Our planners roll
-CADY out through its fused ``rollout_step``; torchrl's planner drives the same model, through its
+Reported: the median wall and CPU time of one planner call (one action) after warm-up. Our
+planners call the model's ``rollout`` (CADY's fused feature-major step); torchrl's planner drives
+the same model, through its
 ``predict``, in :class:`~torchrl_cady.envs.model_env.ModelEnv` (under ``torch.no_grad``, as ours
 runs without autograd), with ``top_k`` = our elite count. The batch row
 plans 32 envs in one call and reports time per env.
 
+Pusher: ``CADYWorldModel.from_preset("pusher", ...)`` on Pusher-v5's 20 dynamic entries (the
+goal passes through, as in the recipe), normalisers fitted on random transitions; population 500,
+horizon 25, 5 iterations, 1 particle, mask mode ``sample``; our CEMPlanner beside torchrl's on
+the same model, and the arithmetic floor of one call: its matrix-product FLOPs (population x
+horizon x iterations model steps) at this CPU's single-thread sgemm rate, measured here.
+
 Run:  python benchmarks/planning.py   (about a minute). The last line is one JSON object:
-``ours_cem_ms``, ``torchrl_cem_ms``, ``speedup``, ``ours_mppi_ms``, ``batch32_ms_per_env``.
-``--smoke`` (CI) runs the same code at population 50, horizon 4, 2 iterations, in seconds.
+``ours_cem_ms``, ``torchrl_cem_ms``, ``speedup`` (wall), ``ours_mppi_ms``, ``batch32_ms_per_env``,
+``ours_cem_cpu_ms``, ``pusher_ours_cpu_ms``, ``pusher_torchrl_cpu_ms``, ``pusher_speedup`` (CPU),
+``pusher_floor_ms``. ``--smoke`` (CI) runs the same code at population 50, horizon 4, 2
+iterations, in seconds.
 """
 from __future__ import annotations
 
@@ -30,6 +39,7 @@ from torchrl_cady.envs import (
     cartpole_reward,
     cartpole_termination,
 )
+from torchrl_cady.envs import get_task
 from torchrl_cady.envs.model_env import ModelEnv
 from torchrl_cady.planners import CEMPlanner, MPPIPlanner
 from torchrl_cady.world_models import CADYWorldModel
@@ -138,6 +148,7 @@ def main() -> dict:
         "speedup": round(torchrl_cem / ours_cem, 2),
         "ours_mppi_ms": round(ours_mppi, 3),
         f"batch{args.batch}_ms_per_env": round(batch_ms, 3),
+        "ours_cem_cpu_ms": round(cpu["ours_cem"], 3),
     }
     rows = [
         ("ours CEMPlanner", "B=1", ours_cem, cpu["ours_cem"]),
@@ -154,8 +165,66 @@ def main() -> dict:
           f"{cpu['torchrl_cem'] / cpu['ours_cem']:.1f}x CPU. One model step on {states} states: predict "
           f"{1e3 * predict_ms:.0f} us of CPU, the fused rollout_step our planners use {1e3 * step_ms:.0f} us, "
           f"so the {calls} sequential model calls take {calls * step_ms:.1f} ms of ours")
+    result.update(pusher(args.smoke, rounds=args.torchrl_repeats, repeats=max(1, args.repeats // 10)))
     print(json.dumps(result))
     return result
+
+
+def sgemm_gflops() -> float:
+    """This CPU's single-thread float32 matrix-product rate (best of 3, 1024 x 1024)."""
+    a = torch.randn(1024, 1024)
+    best = min(_cpu_seconds(lambda: a @ a) for _ in range(3))
+    return 2 * 1024**3 / best / 1e9
+
+
+def _cpu_seconds(call) -> float:
+    start = time.thread_time()
+    call()
+    return time.thread_time() - start
+
+
+def pusher(smoke: bool, rounds: int, repeats: int) -> dict:
+    """Our CEMPlanner and torchrl's on the Pusher model, CPU ms per action, and the floor."""
+    from torchrl.modules import CEMPlanner as TorchRLCEMPlanner
+
+    task = get_task("pusher")
+    env = task.make_env(seed=0)
+    with torch.no_grad():
+        data = env.rollout(100 if smoke else 500, break_when_any_done=False)
+    model = task.wrap_model(CADYWorldModel.from_preset("pusher", task.state_names, task.action_names))
+    model.fit_normalizers(data["observation"], data["action"], data["next", "observation"])
+    model.eval()
+    settings = dict(population=50, horizon=4, iterations=2) if smoke else dict(population=500, horizon=25, iterations=5)
+    cem = CEMPlanner(model, task.reward_fn, task.termination_fn, env.action_spec, elite_ratio=0.1, particles=1, **settings)
+    theirs = TorchRLCEMPlanner(
+        ModelEnv(model, env, task.reward_fn, task.termination_fn), planning_horizon=settings["horizon"],
+        optim_steps=settings["iterations"], num_candidates=settings["population"], top_k=cem.num_elites,
+    )
+    start = env.reset().select("observation")
+
+    def torchrl_call():
+        with torch.no_grad():
+            theirs(start.clone())
+
+    calls = {"ours": warm_started(cem, start.clone()), "torchrl": torchrl_call}
+    for call in calls.values():
+        call()
+    cpu = interleaved_ms(calls, {"ours": repeats, "torchrl": 1}, rounds)[1]
+    inner = model.world_model
+    macs = inner.encoder_index.numel() ** 2 + sum(w.shape[0] * w.shape[1] * w.shape[2] for w in inner.weights)
+    steps = settings["population"] * settings["horizon"] * settings["iterations"]
+    gflops = sgemm_gflops()
+    floor = 2 * macs * steps / gflops / 1e6
+    print(f"\nCADY pusher preset ({model.num_parameters()} parameters, 20 outputs), population {settings['population']}, "
+          f"horizon {settings['horizon']}, {settings['iterations']} iterations, 1 particle, mask mode {inner.mask_mode}")
+    print(f"{'planner':34s} {'CPU ms / action':>20s}")
+    print(f"{'ours CEMPlanner':34s} {cpu['ours']:20.1f}")
+    print(f"{'torchrl CEMPlanner via ModelEnv':34s} {cpu['torchrl']:20.1f}")
+    print(f"{'arithmetic floor':34s} {floor:20.1f}   ({2 * macs * steps / 1e6:.0f} MFLOP of matrix products "
+          f"at this CPU's {gflops:.0f} GFLOP/s single-thread sgemm)")
+    print(f"speedup of ours over torchrl's CEM: {cpu['torchrl'] / cpu['ours']:.1f}x CPU")
+    return {"pusher_ours_cpu_ms": round(cpu["ours"], 2), "pusher_torchrl_cpu_ms": round(cpu["torchrl"], 2),
+            "pusher_speedup": round(cpu["torchrl"] / cpu["ours"], 2), "pusher_floor_ms": round(floor, 2)}
 
 
 if __name__ == "__main__":

@@ -48,7 +48,9 @@ def plot_written(result, out):
 # script: (arguments after --smoke, keys of the last JSON line (dotted = nested), further check)
 SMOKES = {
     "compute.py": ([], [*COMPUTE_KEYS, "timing_ms_1thread.cady", "timing_batch"], compute_figures),
-    "planning.py": ([], ["ours_cem_ms", "torchrl_cem_ms", "speedup", "ours_mppi_ms", "batch32_ms_per_env"], None),
+    "planning.py": ([], ["ours_cem_ms", "torchrl_cem_ms", "speedup", "ours_mppi_ms", "batch32_ms_per_env",
+                         "ours_cem_cpu_ms", "pusher_ours_cpu_ms", "pusher_torchrl_cpu_ms", "pusher_speedup",
+                         "pusher_floor_ms"], None),
     "causal_discovery.py": (["--out", "{out}"], ["env", "members", "auroc_median", "auroc_identifiable_min",
                                                  "weak_edges_p", "shd_median", "seconds"], heatmap_written),
     "recipe_cartpole.py": (["--out", "{out}"], ["returns_median_by_trial", "auroc_final", "auroc_identifiable_final",
