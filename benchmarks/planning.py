@@ -138,7 +138,8 @@ def main() -> dict:
         mask, noise, out = model.structure.sample((states,)), torch.randn(states, 4), torch.empty(states, 4)
         step = model.rollout_step("sample")
         step_cpu = interleaved_ms({"predict": lambda: model.predict(obs, action, mask),
-                                   "step": lambda: step(obs, action, mask, noise, out)}, {"predict": reps, "step": reps}, 3)[1]
+                                   "step": lambda: step(obs, action, mask, noise, out)},
+                                  {"predict": reps, "step": reps}, 3)[1]
         predict_ms, step_ms = step_cpu["predict"], step_cpu["step"]
 
     calls = settings["horizon"] * settings["iterations"]
@@ -157,7 +158,8 @@ def main() -> dict:
         ("ours CEMPlanner", f"B={args.batch}, per env", batch_ms, cpu["batch"]),
     ]
     print(f"CADY cartpole preset ({model.num_parameters()} parameters), population {settings['population']}, "
-          f"horizon {settings['horizon']}, {settings['iterations']} iterations, 1 particle, {torch.get_num_threads()} thread")
+          f"horizon {settings['horizon']}, {settings['iterations']} iterations, 1 particle, "
+          f"{torch.get_num_threads()} thread")
     print(f"{'planner':34s} {'batch':16s} {'median ms / action':>20s} {'(CPU ms)':>10s}")
     for name, batch, value, value_cpu in rows:
         print(f"{name:34s} {batch:16s} {value:20.2f} {value_cpu:10.2f}")
@@ -195,7 +197,8 @@ def pusher(smoke: bool, rounds: int, repeats: int) -> dict:
     model.fit_normalizers(data["observation"], data["action"], data["next", "observation"])
     model.eval()
     settings = dict(population=50, horizon=4, iterations=2) if smoke else dict(population=500, horizon=25, iterations=5)
-    cem = CEMPlanner(model, task.reward_fn, task.termination_fn, env.action_spec, elite_ratio=0.1, particles=1, **settings)
+    cem = CEMPlanner(model, task.reward_fn, task.termination_fn, env.action_spec, elite_ratio=0.1, particles=1,
+                     **settings)
     theirs = TorchRLCEMPlanner(
         ModelEnv(model, env, task.reward_fn, task.termination_fn), planning_horizon=settings["horizon"],
         optim_steps=settings["iterations"], num_candidates=settings["population"], top_k=cem.num_elites,
@@ -215,8 +218,9 @@ def pusher(smoke: bool, rounds: int, repeats: int) -> dict:
     steps = settings["population"] * settings["horizon"] * settings["iterations"]
     gflops = sgemm_gflops()
     floor = 2 * macs * steps / gflops / 1e6
-    print(f"\nCADY pusher preset ({model.num_parameters()} parameters, 20 outputs), population {settings['population']}, "
-          f"horizon {settings['horizon']}, {settings['iterations']} iterations, 1 particle, mask mode {inner.mask_mode}")
+    print(f"\nCADY pusher preset ({model.num_parameters()} parameters, 20 outputs), "
+          f"population {settings['population']}, horizon {settings['horizon']}, {settings['iterations']} iterations, "
+          f"1 particle, mask mode {inner.mask_mode}")
     print(f"{'planner':34s} {'CPU ms / action':>20s}")
     print(f"{'ours CEMPlanner':34s} {cpu['ours']:20.1f}")
     print(f"{'torchrl CEMPlanner via ModelEnv':34s} {cpu['torchrl']:20.1f}")

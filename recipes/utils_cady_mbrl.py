@@ -1,10 +1,14 @@
-"""Builders for the CADY model-based RL recipe: envs, models, planner, logger, checkpoints."""
+"""Builders for the CADY model-based RL recipe (task, models, planner, logger, metrics), and the
+config, table and figure helpers that every recipe and benchmark shares."""
 from __future__ import annotations
 
+import csv
+import io
 import json
 import os
 import random
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 import torch
@@ -12,6 +16,8 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs.utils import RandomPolicy
 
+# Atomic writes, checkpoints and RNG states live in run_folder.py; the names stay here for callers.
+from run_folder import atomic_write_text, rng_state, set_rng_state  # noqa: F401
 from torchrl_cady import CADYWorldModel, CausalStructure, PETSWorldModel
 from torchrl_cady.envs import TaskSpec, get_task
 from torchrl_cady.planners import CEMPlanner, MPPIPlanner
@@ -37,13 +43,18 @@ def make_world_models(cfg, task: TaskSpec):
     names = dict(state_names=task.state_names, action_names=task.action_names)
     if cfg.model.name == "pets":
         n, p = len(task.state_names), len(task.action_names)
-        return None, task.wrap_model(PETSWorldModel.from_preset(cfg.model.preset, n, p, propagation=cfg.model.propagation)).to(cfg.device)
+        ensemble = PETSWorldModel.from_preset(cfg.model.preset, n, p, propagation=cfg.model.propagation)
+        return None, task.wrap_model(ensemble).to(cfg.device)
     if cfg.model.name != "cady":
         raise ValueError(f"unknown model {cfg.model.name!r}; choose cady or pets")
     kwargs = dict(activation=cfg.model.activation, encoder=cfg.model.encoder)
+    if cfg.model.get("hidden_sizes") is not None:
+        kwargs["hidden_sizes"] = tuple(cfg.model.hidden_sizes)
+    members = cfg.model.get("contribution_members", 1)  # 1: configs written before the option
     f_c = CADYWorldModel.from_preset(cfg.task.preset, *names.values(), structure=CausalStructure.full(**names),
-                                     members=cfg.model.get("contribution_members", 1), **kwargs)  # 1: configs before the option
-    f_d = CADYWorldModel.from_preset(cfg.task.preset, *names.values(), **kwargs)
+                                     members=members, **kwargs)
+    f_d = CADYWorldModel.from_preset(cfg.task.preset, *names.values(), mask_mode=cfg.model.get("mask_mode", "sample"),
+                                     **kwargs)
     return task.wrap_model(f_c).to(cfg.device), task.wrap_model(f_d).to(cfg.device)
 
 
@@ -63,7 +74,7 @@ def make_planner(cfg, model, task: TaskSpec, action_spec):
 
 
 def make_replay_buffer(size: int) -> TensorDictReplayBuffer:
-    """A buffer of ``size`` transitions (the checkpoint stores the whole storage, so size it to the run)."""
+    """A buffer of ``size`` transitions (size it to the whole run: nothing is evicted)."""
     return TensorDictReplayBuffer(storage=LazyTensorStorage(size))
 
 
@@ -117,9 +128,23 @@ def make_logger(cfg, run_dir: Path, state: dict | None = None):
 
     kwargs = {}
     if backend == "wandb":
-        kwargs["wandb_kwargs"] = {"mode": os.environ.get("WANDB_MODE", cfg.logger.mode), "project": cfg.logger.project, "dir": str(run_dir)}
-    return get_logger(backend, logger_name=str(run_dir / "logs"), experiment_name=f"{cfg.task.name}_{cfg.model.name}_seed{cfg.seed}",
-                      state_dict=state, **kwargs)
+        kwargs["wandb_kwargs"] = {"mode": os.environ.get("WANDB_MODE", cfg.logger.mode), "project": cfg.logger.project,
+                                  "dir": str(run_dir)}
+    return get_logger(backend, logger_name=str(run_dir / "logs"),
+                      experiment_name=f"{cfg.task.name}_{cfg.model.name}_seed{cfg.seed}", state_dict=state, **kwargs)
+
+
+def log_hparams(logger, config: dict) -> None:
+    """TensorBoard's ``add_hparams`` takes flat scalars only: nested keys become ``planner/horizon``."""
+    if type(logger).__name__ == "TensorboardLogger":
+        def flat(d, prefix=""):
+            for k, v in d.items():
+                if isinstance(v, dict):
+                    yield from flat(v, f"{prefix}{k}/")
+                else:
+                    yield f"{prefix}{k}", v if isinstance(v, (int, float, str, bool)) else str(v)
+        config = dict(flat(config))
+    logger.log_hparams(config)
 
 
 def log_image(logger, name: str, path: Path, step: int) -> None:
@@ -139,61 +164,70 @@ def log_image(logger, name: str, path: Path, step: int) -> None:
     # the CSV logger keeps only scalars: the PNG stays in the run folder
 
 
-# --- checkpoints -------------------------------------------------------------------------------
-def atomic_save(obj, path: Path) -> None:
-    """Write to a temporary file beside ``path`` then rename: a crash never leaves half a file."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-
-
-def atomic_write_text(text: str, path: Path) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def rng_state() -> dict:
-    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
-
-
-def set_rng_state(state: dict) -> None:
-    torch.set_rng_state(state["torch"])
-    np.random.set_state(state["numpy"])
-    random.setstate(state["python"])
-
-
 def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
     np.random.seed(seed % 2**32)
     random.seed(seed)
 
 
+# --- configs, tables and figures: shared by the recipes and the benchmarks ------------------------
+CONFIG_DIR = Path(__file__).resolve().parent / "config"
+
+
+def compose_recipe(config_name: str, overrides: Sequence[str] = ()):
+    """The recipe config ``config/<config_name>.yaml`` with Hydra ``overrides``, inside a Hydra app
+    (whose config folder is this one: the recipes' scripts) or outside one."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    if GlobalHydra.instance().is_initialized():
+        return compose(config_name=config_name, overrides=list(overrides))
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base=None):
+        return compose(config_name=config_name, overrides=list(overrides))
+
+
+def write_table(rows: list[dict], stem: Path, formats: Sequence[str] = ("csv", "json")) -> None:
+    """``rows`` as ``<stem>.csv`` (a column per key, in first-seen order) and ``<stem>.json``, each
+    written atomically; the folder is created."""
+    stem = Path(stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    if "csv" in formats:
+        buffer = io.StringIO()
+        writer = csv.DictWriter(buffer, fieldnames=list(dict.fromkeys(k for row in rows for k in row)))
+        writer.writeheader()
+        writer.writerows(rows)
+        atomic_write_text(buffer.getvalue(), stem.parent / f"{stem.name}.csv")
+    if "json" in formats:
+        atomic_write_text(json.dumps(rows, indent=1), stem.parent / f"{stem.name}.json")
+
+
 def write_metrics(rows: list[dict], run_dir: Path) -> None:
-    import csv
-    import io
-
-    keys = list(dict.fromkeys(k for row in rows for k in row))
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=keys)
-    writer.writeheader()
-    writer.writerows(rows)
-    atomic_write_text(buffer.getvalue(), run_dir / "metrics.csv")
-    atomic_write_text(json.dumps(rows, indent=1), run_dir / "metrics.json")
+    write_table(rows, run_dir / "metrics")
 
 
-def plot_learning_curve(rows: list[dict], path: Path, title: str) -> None:
+def pyplot():
+    """matplotlib's pyplot on the Agg backend (figures to files, no display)."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5, 3.2))
+    return plt
+
+
+def save_figure(fig, path: Path, dpi: int = 120) -> None:
+    """``fig`` laid out tightly, written to ``path`` (the folder is created) and closed."""
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    pyplot().close(fig)
+
+
+def plot_learning_curve(rows: list[dict], path: Path, title: str) -> None:
+    fig, ax = pyplot().subplots(figsize=(5, 3.2))
     ax.plot([r["trial"] for r in rows], [r["train/return"] for r in rows], marker="o")
     ax.set_xlabel("trial (0 = random actions)")
     ax.set_ylabel("episode return")
     ax.set_title(title)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)

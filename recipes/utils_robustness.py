@@ -1,5 +1,7 @@
 """Pieces of the robustness experiments (``recipes/robustness.py``): cells on disk, trained models,
-episodes on perturbed envs, the wheeled robot's data and models, and the reports.
+episodes on perturbed envs, the wheeled robot's data and models (its env, missions, controller
+and kinematics are the library's, in ``torchrl_cady.envs.diff_drive``). The reports are in
+``robustness_reports.py``.
 
 Every experiment is a grid of *cells* (one episode, or one fine-tuning run). Each cell's result is
 one JSON file written atomically (temporary file, then rename), so a killed run resumes where it
@@ -8,27 +10,22 @@ stopped and a finished cell is never run twice.
 from __future__ import annotations
 
 import copy
-import csv
-import io
 import json
-import math
 import re
 from pathlib import Path
 from typing import Callable, Sequence
 
 import torch
 from omegaconf import DictConfig, OmegaConf
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
-from torchrl.envs import Compose, GymEnv, TransformedEnv
+from torchrl.envs import Compose, TransformedEnv
 
+import run_folder as RF
 import utils_cady_mbrl as U
 import torchrl_cady.envs as envs
 from torchrl_cady import CADYWorldModel, CausalStructure, PETSWorldModel, fit_cady, fit_world_model
-from torchrl_cady.envs.diff_drive import wrap_angle
-
-RECIPE_CONFIG_DIR = Path(__file__).resolve().parent / "config"
 
 
 def pick_device(name: str) -> torch.device:
@@ -60,37 +57,26 @@ class CellStore:
 
 
 # --- models of the model-based RL recipe -------------------------------------------------------
-def compose_recipe(config_name: str, overrides: Sequence[str]) -> DictConfig:
-    """The config of ``recipes/cady_mbrl.py`` for ``overrides``, inside or outside a Hydra app."""
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-
-    if GlobalHydra.instance().is_initialized():
-        return compose(config_name=config_name, overrides=list(overrides))
-    with initialize_config_dir(config_dir=str(RECIPE_CONFIG_DIR), version_base=None):
-        return compose(config_name=config_name, overrides=list(overrides))
-
-
 def train_with_recipe(task_name: str, overrides: Sequence[str], run_dir: Path, device: torch.device) -> Path:
-    """Train with ``cady_mbrl.train`` into ``run_dir`` unless a finished run is there (a cut one resumes)."""
+    """Train with ``cady_mbrl.train`` into ``run_dir``: a cut run resumes, a finished one returns at
+    once, and a run there with other settings is refused (the recipe compares them)."""
     import cady_mbrl
 
-    cfg = compose_recipe(task_name, [*overrides, f"run_dir={run_dir}", "resume=true", "logger.backend=csv",
+    cfg = U.compose_recipe(task_name, [*overrides, f"run_dir={run_dir}", "resume=true", "logger.backend=csv",
                                      "progress=false", f"device={device.type}"])
-    metrics = run_dir / "metrics.json"
-    if not (metrics.exists() and json.loads(metrics.read_text())[-1]["trial"] >= cfg.trials):
-        cady_mbrl.train(cfg)
+    cady_mbrl.train(cfg)
     return run_dir
 
 
 def load_trained(run_dir: Path, device: torch.device):
     """``(training config, task functions, f^D)`` of a finished recipe run, f^D in eval mode on
-    ``device``; the config's device becomes the CPU, where the real envs step."""
-    cfg = OmegaConf.load(run_dir / "config.yaml")
+    ``device``; the config (the checkpoint's own) gets the CPU as device, where the real envs step."""
+    ckpt = RF.load_checkpoint(run_dir / "checkpoint.pt")  # tensors and plain data only, digest checked
+    cfg = OmegaConf.create(ckpt["config"])
     cfg.device = "cpu"
     task = U.resolve_task(cfg)
     _, f_d = U.make_world_models(cfg, task)
-    f_d.load_state_dict(torch.load(run_dir / "checkpoint.pt", map_location="cpu", weights_only=False)["f_d"])
+    f_d.load_state_dict(ckpt["f_d"])
     return cfg, task, f_d.to(device).eval()
 
 
@@ -129,81 +115,13 @@ def with_transforms(env, *transforms):
 DIFF_DRIVE_NAMES = dict(state_names=envs.DIFF_DRIVE_STATE_NAMES, action_names=envs.DIFF_DRIVE_ACTION_NAMES)
 
 
-def random_mission(seed: int, *, waypoints: int, arena: float, min_gap: float, reach_radius: float,
-                   max_steps: int) -> envs.Mission:
-    """Waypoints uniform in ``[-arena, arena]^2``, each at least ``min_gap`` from the previous one;
-    the start at the origin with a uniform heading (so the data covers every heading)."""
-    g = torch.Generator().manual_seed(seed)
-    points, last = [], torch.zeros(2)
-    while len(points) < waypoints:
-        p = (torch.rand(2, generator=g) * 2 - 1) * arena
-        if float((p - last).norm()) >= min_gap:
-            points.append(tuple(p.tolist()))
-            last = p
-    heading = float((torch.rand((), generator=g) * 2 - 1) * math.pi)
-    return envs.Mission(points, start=(0.0, 0.0, heading), reach_radius=reach_radius, max_steps=max_steps,
-                        name=f"random{seed}")
-
-
-def diff_drive_env(mission: envs.Mission | str):
-    """The torchrl env of a mission, with ``waypoint_index``, ``target``, ``success`` and
-    ``distance_travelled`` from the info dict in every tensordict."""
-    if isinstance(mission, str):
-        env = GymEnv(envs.DIFF_DRIVE_ENV_ID, mission=mission)
-    else:
-        env = GymEnv(envs.DIFF_DRIVE_ENV_ID, waypoints=mission.waypoints, start=mission.start,
-                     reach_radius=mission.reach_radius, max_steps=mission.max_steps)
-    env.auto_register_info_dict()
-    return env
-
-
-class PurePursuit:
-    """Steers at the env's active waypoint (``target`` in the tensordict) with exploration noise.
-
-    ``v = speed * max(cos e, 0)``, ``omega = turn_gain * e`` for the heading error ``e``, plus
-    Gaussian noise of std ``noise`` on each; with probability ``random_prob`` a uniform random
-    action instead. Clipped to the robot's bounds.
-
-    The env's heading is continuous (never wrapped), and turning the short way to each waypoint
-    would let it drift without bound (to +-12 rad over 4,000 steps): a model would then have to
-    learn ``cos theta`` over many periods. So the desired heading is taken within ``pi`` of a
-    centre ``c`` drawn uniformly in ``[-pi, pi)`` per controller, ``e = c + wrap(bearing - c) -
-    theta``: the robot sometimes turns the long way round, and its heading stays in ``[c - pi,
-    c + pi]``, so data from several seeds covers ``[-2 pi, 2 pi]``.
-    """
-
-    def __init__(self, *, speed: float, turn_gain: float, noise: Sequence[float], random_prob: float, seed: int) -> None:
-        self.speed, self.turn_gain, self.random_prob = float(speed), float(turn_gain), float(random_prob)
-        self.noise = torch.as_tensor(list(noise), dtype=torch.float32)
-        self.high = torch.tensor([envs.diff_drive.V_MAX, envs.diff_drive.OMEGA_MAX])
-        self.generator = torch.Generator().manual_seed(seed)
-        self.centre = float((torch.rand((), generator=self.generator) * 2 - 1) * math.pi)
-
-    def __call__(self, td: TensorDictBase) -> TensorDictBase:
-        obs, target = td["observation"], td["target"]
-        bearing = torch.atan2(target[1] - obs[1], target[0] - obs[0])
-        error = self.centre + wrap_angle(bearing - self.centre) - obs[2]
-        action = torch.stack([self.speed * error.cos().clamp_min(0.0), self.turn_gain * error])
-        action = action + self.noise * torch.randn(2, generator=self.generator)
-        if float(torch.rand((), generator=self.generator)) < self.random_prob:
-            action = (torch.rand(2, generator=self.generator) * 2 - 1) * self.high
-        return td.set("action", torch.maximum(torch.minimum(action, self.high), -self.high))
-
-
-def drive(env, controller: PurePursuit, steps: int, seed: int) -> TensorDictBase:
-    """``steps`` transitions of ``controller`` on ``env`` (fewer if the mission ends first)."""
-    env.set_seed(seed)
-    with torch.no_grad():
-        return env.rollout(steps, controller, break_when_any_done=True)
-
-
 def nominal_data(cfg: DictConfig, seeds: Sequence[int]) -> TensorDictBase:
     """Nominal pure-pursuit transitions, one random mission per seed."""
     d = cfg.diff_drive
     pieces = []
     for seed in seeds:
-        mission = random_mission(seed, max_steps=d.episode_steps, **d.mission)
-        pieces.append(drive(diff_drive_env(mission), PurePursuit(**d.controller, seed=seed), d.episode_steps, seed))
+        env = envs.make_mission_env(envs.random_mission(seed, max_steps=d.episode_steps, **d.mission))
+        pieces.append(run_episode(env, envs.PurePursuit(**d.controller, seed=seed), d.episode_steps, seed))
     return torch.cat(pieces)
 
 
@@ -217,7 +135,9 @@ def make_diff_drive_model(kind: str) -> nn.Module:
     raise ValueError(f"unknown diff-drive model {kind!r}; choose cady, pets or pets_s")
 
 
-def fit_diff_drive_model(kind: str, data: TensorDictBase, cfg: DictConfig, seed: int, device: torch.device) -> nn.Module:
+def fit_diff_drive_model(
+    kind: str, data: TensorDictBase, cfg: DictConfig, seed: int, device: torch.device
+) -> nn.Module:
     """Fit one model on ``data``; CADY as the paper does: f^C, Integrated Gradients, then f^D."""
     fit = OmegaConf.to_container(cfg.diff_drive.fit[kind])
     g = torch.Generator().manual_seed(seed)
@@ -236,31 +156,41 @@ def fit_diff_drive_model(kind: str, data: TensorDictBase, cfg: DictConfig, seed:
 
 
 def diff_drive_models(cfg: DictConfig, kinds: Sequence[str], device: torch.device) -> dict[str, nn.Module]:
-    """The models fitted on nominal data, cached in ``diff_drive.models_dir`` (fitted once);
-    ``truth`` is the env's own kinematics, a perfect model for reference."""
+    """The models fitted on nominal data, cached in ``diff_drive.models_dir`` (fitted once)."""
     root = Path(cfg.diff_drive.models_dir)
     root.mkdir(parents=True, exist_ok=True)
     data_path = root / "nominal_data.pt"
-    if data_path.exists():
-        data = torch.load(data_path, weights_only=False)
+    data = _cached(data_path)
+    if data is not None:
+        data = TensorDict(data["data"], batch_size=data["batch_size"])
     else:
         data = nominal_data(cfg, [cfg.seed * 1000 + i for i in range(cfg.diff_drive.train_episodes)])
-        U.atomic_save(data, data_path)
+        RF.save_checkpoint({"data": data.to_dict(), "batch_size": list(data.batch_size)}, data_path)
     models = {}
     for kind in kinds:
-        if kind == "truth":
-            models[kind] = DiffDriveKinematics()
-            continue
         path = root / f"{kind}.pt"
         model = make_diff_drive_model(kind)
-        if path.exists():
-            model.load_state_dict(torch.load(path, map_location="cpu", weights_only=False))
+        state = _cached(path)
+        if state is not None:
+            model.load_state_dict(state)
             model = model.to(device).eval()
         else:
             model = fit_diff_drive_model(kind, data, cfg, cfg.seed, device)
-            U.atomic_save(model.state_dict(), path)
+            RF.save_checkpoint(model.state_dict(), path)
         models[kind] = model
     return models
+
+
+def _cached(path: Path):
+    """A cache file's content, or None when there is none or it cannot be used safely (old format,
+    damaged, not plain data): it is a cache, so it is recomputed, never unpickled."""
+    if not path.exists():
+        return None
+    try:
+        return RF.load_checkpoint(path)
+    except RF.CheckpointError as err:
+        print(f"{err}: recomputing it")
+        return None
 
 
 @torch.no_grad()
@@ -280,88 +210,3 @@ def finetuned(model: nn.Module, data: TensorDictBase, settings: DictConfig, seed
     fit_world_model(model, data.to(next(model.parameters()).device), tol=0.0, fit_normalizers=False,
                     generator=torch.Generator().manual_seed(seed), progress=False, **settings)
     return model.eval()
-
-
-class SyncedPlanner(TensorDictModuleBase):
-    """A planner whose :class:`~torchrl_cady.envs.DiffDriveObjective` follows the env's active
-    waypoint: before every call, ``objective.set_index`` reads ``waypoint_index`` (the real env's
-    info, true even under observation noise) from the tensordict."""
-
-    def __init__(self, planner, objective: envs.DiffDriveObjective, index_key: str = "waypoint_index") -> None:
-        super().__init__()
-        self.planner, self.objective, self.index_key = planner, objective, index_key
-        self.in_keys = [*planner.in_keys, index_key]
-        self.out_keys = list(planner.out_keys)
-
-    def forward(self, td: TensorDictBase) -> TensorDictBase:
-        self.objective.set_index(td.get(self.index_key))
-        return self.planner(td)
-
-
-class DiffDriveKinematics(nn.Module):
-    """The env's own kinematics behind the world-model ``predict`` interface (a perfect model)."""
-
-    state_dim, action_dim = 3, 2
-
-    def predict(self, obs, action, mask=None, *, generator=None):
-        next_obs = envs.diff_drive_dynamics(obs, action)
-        return next_obs, next_obs, torch.zeros_like(next_obs)
-
-
-# --- reports -----------------------------------------------------------------------------------
-def mean(values) -> float:
-    values = [v for v in values if v is not None and not (isinstance(v, float) and math.isnan(v))]
-    return sum(values) / len(values) if values else float("nan")
-
-
-def std(values) -> float:
-    values = [v for v in values if v is not None and not math.isnan(v)]
-    if len(values) < 2:
-        return float("nan")
-    m = sum(values) / len(values)
-    return math.sqrt(sum((v - m) ** 2 for v in values) / (len(values) - 1))
-
-
-def write_report(rows: list[dict], columns: Sequence[str], stem: Path, title: str, note: str = "") -> str:
-    """``stem.csv`` (every column of ``rows``) and ``stem.md`` (``columns``); returns the markdown."""
-    stem.parent.mkdir(parents=True, exist_ok=True)
-    keys = list(dict.fromkeys(k for row in rows for k in row))
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=keys)
-    writer.writeheader()
-    writer.writerows(rows)
-    U.atomic_write_text(buffer.getvalue(), stem.with_suffix(".csv"))
-
-    def fmt(v):
-        if isinstance(v, float):
-            return "nan" if math.isnan(v) else f"{v:.4g}"
-        return str(v)
-
-    lines = [f"**{title}**", "", "| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
-    lines += ["| " + " | ".join(fmt(row.get(c, "")) for c in columns) + " |" for row in rows]
-    if note:
-        lines += ["", note]
-    text = "\n".join(lines) + "\n"
-    U.atomic_write_text(text, stem.with_suffix(".md"))
-    return text
-
-
-def pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def grouped_bars(ax, groups: Sequence[str], series: dict[str, Sequence[float]], errors: dict | None = None) -> None:
-    """Bars of each series side by side for every group."""
-    width = 0.8 / max(len(series), 1)
-    for k, (name, values) in enumerate(series.items()):
-        x = [i + (k - (len(series) - 1) / 2) * width for i in range(len(groups))]
-        ax.bar(x, values, width, label=name, yerr=None if errors is None else errors.get(name), capsize=2)
-    ax.set_xticks(range(len(groups)))
-    ax.set_xticklabels(groups, rotation=30, ha="right", fontsize=8)
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3, axis="y")

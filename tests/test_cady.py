@@ -165,7 +165,8 @@ def test_members_are_independent_copies_trained_side_by_side(encoder):
         locs = torch.stack([s.predict(obs, action, ones)[1] for s in singles])
         variances = torch.stack([s.predict(obs, action, ones)[2] for s in singles]).square()
     torch.testing.assert_close(loc, locs.mean(0))
-    torch.testing.assert_close(scale.square(), (variances + locs.square()).mean(0) - locs.mean(0).square(), rtol=1e-4, atol=1e-6)
+    mixture_variance = (variances + locs.square()).mean(0) - locs.mean(0).square()
+    torch.testing.assert_close(scale.square(), mixture_variance, rtol=1e-4, atol=1e-6)
 
 
 def test_members_must_be_a_positive_integer():
@@ -177,11 +178,13 @@ def test_members_must_be_a_positive_integer():
 PUSHER_LIKE = ([f"s{i}" for i in range(20)], [f"a{i}" for i in range(7)])  # 20 outputs: batched decoders
 
 
-@pytest.mark.parametrize("preset,encoder", [("cartpole", "dense"), ("cartpole", "per_feature"), ("diff_drive", "dense"),
-                                            ("pusher", "dense")])
+@pytest.mark.parametrize("preset,encoder",
+                         [("cartpole", "dense"), ("cartpole", "per_feature"), ("diff_drive", "dense"),
+                          ("pusher", "dense")])
 def test_rollout_step_is_predict_with_constants_folded(preset, encoder):
     torch.manual_seed(0)
-    states, actions = {"cartpole": CARTPOLE, "diff_drive": (["x", "y", "theta"], ["v", "omega"]), "pusher": PUSHER_LIKE}[preset]
+    variables = {"cartpole": CARTPOLE, "diff_drive": (["x", "y", "theta"], ["v", "omega"]), "pusher": PUSHER_LIKE}
+    states, actions = variables[preset]
     model = CADYWorldModel.from_preset(preset, states, actions, encoder=encoder)
     n, p = len(states), len(actions)
     obs, act = torch.randn(300, n) * 3, torch.randn(300, p)
@@ -196,7 +199,8 @@ def test_rollout_step_is_predict_with_constants_folded(preset, encoder):
         # as rollout passes them, and one mask for every row
         rows_mask = model.structure.sample((300,), dtype=torch.float32, layout="rows")
         out = torch.empty(n, 300)
-        fm = model.rollout_step("sample")(obs.T.contiguous().T, act.T.contiguous().T, rows_mask, noise.T.contiguous().T, out.T)
+        feature_major = [t.T.contiguous().T for t in (obs, act, noise)]
+        fm = model.rollout_step("sample")(feature_major[0], feature_major[1], rows_mask, feature_major[2], out.T)
         _, rows_loc, rows_scale = model.predict(obs, act, rows_mask.contiguous())
         one = model.rollout_step("mean")(obs, act, mask[0], None, torch.empty(300, n))
         one_loc = model.predict(obs, act, mask[:1].expand(300, n + p, n))[1]
@@ -209,7 +213,8 @@ def test_rollout_step_is_predict_with_constants_folded(preset, encoder):
     with torch.no_grad():
         model.weights[-1].add_(0.5)
         _, loc, _ = model.predict(obs, act, mask)
-        torch.testing.assert_close(model.rollout_step("mean")(obs, act, mask, None, torch.empty(300, n)), loc, rtol=1e-5, atol=1e-5)
+        stepped = model.rollout_step("mean")(obs, act, mask, None, torch.empty(300, n))
+        torch.testing.assert_close(stepped, loc, rtol=1e-5, atol=1e-5)
 
 
 def test_rollout_step_absent_where_it_does_not_pay():
@@ -270,7 +275,8 @@ def test_fused_rollout_of_a_many_output_model_is_predict_with_its_masks():
         torch.manual_seed(1)
         fused = model.rollout(start, actions, propagation="mean")
         torch.manual_seed(1)
-        masks = [model.structure.sample((32,), dtype=torch.float32, layout="rows") for _ in range(6)]  # what each step draws
+        # what each step draws
+        masks = [model.structure.sample((32,), dtype=torch.float32, layout="rows") for _ in range(6)]
         plain = [start]
         for t in range(6):
             plain.append(model.predict(plain[-1], actions[t], masks[t])[1])  # (predict draws noise: masks first)

@@ -1,4 +1,4 @@
-"""The sampling-based MPC loop that :class:`CEMPlanner` and :class:`MPPIPlanner` share.
+"""The sampling-based MPC loop that :class:`~torchrl_cady.planners.CEMPlanner` and :class:`~torchrl_cady.planners.MPPIPlanner` share.
 
 A planner keeps a Gaussian over action sequences ``[horizon, action_dim]``. Each iteration it
 samples a population of sequences, rolls every one out through the world model ``particles``
@@ -17,11 +17,15 @@ Conventions, said once:
   The step on which ``termination_fn`` first fires keeps the reward ``reward_fn`` gives it (for
   the cartpole that is ``0``, as in the env); every later step counts zero. A return that is
   NaN (or a reward that is NaN before termination) ranks last: it is treated as ``-inf``.
+- Inputs follow the NaN/inf and dtype policy of :mod:`torchrl_cady.world_models.common`: the
+  observation and the warm-start plan are checked once per call (NaN or inf is a ``ValueError``
+  naming them) and cast to the model's dtype; the imagined rollouts are never checked.
 """
 from __future__ import annotations
 
 import abc
 import contextlib
+import itertools
 import math
 import warnings
 from typing import Callable
@@ -32,6 +36,7 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import nn
 
+from ..world_models.common import as_dtype, check_finite, check_number
 from ..world_models.rollout import as_world_model, check_propagation
 
 __all__ = ["MPCPlanner", "action_bounds"]
@@ -67,7 +72,9 @@ def action_bounds(action_spec, action_key: NestedKey = "action") -> tuple[torch.
     space = getattr(action_spec, "space", None)
     low, high = getattr(space, "low", None), getattr(space, "high", None)
     if low is None or high is None:
-        raise ValueError(f"the planner needs a bounded action spec (space.low / space.high), got {type(action_spec).__name__}")
+        raise ValueError(
+            f"the planner needs a bounded action spec (space.low / space.high), got {type(action_spec).__name__}"
+        )
     low, high = torch.as_tensor(low), torch.as_tensor(high)
     if low.dim() == 0:
         raise ValueError("the action spec must have at least one dimension (shape [..., action_dim])")
@@ -76,17 +83,18 @@ def action_bounds(action_spec, action_key: NestedKey = "action") -> tuple[torch.
         raise ValueError("action bounds differ across the env batch; one planner needs one action box")
     low, high = low[0].float(), high[0].float()
     huge = torch.finfo(torch.float32).max / 2  # torchrl's Unbounded spec reports +-float max
-    if not (torch.isfinite(low).all() and torch.isfinite(high).all()) or low.abs().max() > huge or high.abs().max() > huge:
-        raise ValueError(f"the planner needs a bounded action spec (finite bounds), got low={low.tolist()} high={high.tolist()}")
+    finite = torch.isfinite(low).all() and torch.isfinite(high).all()
+    if not finite or low.abs().max() > huge or high.abs().max() > huge:
+        raise ValueError(
+            f"the planner needs a bounded action spec (finite bounds), got low={low.tolist()} high={high.tolist()}"
+        )
     if not (high > low).all():
         raise ValueError(f"action bounds must satisfy high > low, got low={low.tolist()} high={high.tolist()}")
     return low, high
 
 
 def _positive_int(name: str, value, minimum: int = 1) -> int:
-    if isinstance(value, bool) or int(value) != value or int(value) < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
+    return check_number(name, value, low=minimum, integer=True)
 
 
 class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
@@ -110,8 +118,8 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
     ``planner.to(device)`` moves both); observations may come from another device, and the
     action and plan are returned on theirs. On CPU it runs on ``num_threads`` threads.
 
-    Subclasses implement :meth:`_refit`. Hyperparameters are validated here; see the subclasses
-    for their meaning.
+    Subclasses implement :meth:`_refit` and add their own hyperparameters; the shared ones
+    (below) are documented and validated here, once.
 
     Args:
         world_model: a module with ``rollout`` (our world models) or only
@@ -123,8 +131,10 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         action_spec: the env's (bounded) action spec; the bounds are its ``space.low/high``.
 
     Keyword Args:
-        horizon, population, iterations, particles: sizes of the search (all >= 1,
-            ``population >= 2``).
+        horizon: planned steps. Default 15.
+        population: candidates per iteration (>= 2). Default 500 (the PETS tutorial's).
+        iterations: refits of the sampling distribution per action. Default 5.
+        particles: model rollouts per candidate, scored by their mean return. Default 1.
         initial_std: std of the sampling Gaussian at the start of a call, in normalised units
             (fraction of the half-range), shape ``[p]`` or scalar.
         noise_correlation: ``c`` above, in ``[0, 1)``; ``0`` gives independent steps.
@@ -162,9 +172,9 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         termination_fn: RewardFn | None = None,
         action_spec=None,
         *,
-        horizon: int,
-        population: int,
-        iterations: int,
+        horizon: int = 15,
+        population: int = 500,
+        iterations: int = 5,
         particles: int = 1,
         initial_std: float | torch.Tensor = 0.5,
         noise_correlation: float = 0.0,
@@ -181,7 +191,9 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         self.iterations = _positive_int("iterations", iterations)
         self.particles = _positive_int("particles", particles)
         if not callable(reward_fn):
-            raise TypeError(f"reward_fn must be callable (obs, action, next_obs) -> reward, got {type(reward_fn).__name__}")
+            raise TypeError(
+                f"reward_fn must be callable (obs, action, next_obs) -> reward, got {type(reward_fn).__name__}"
+            )
         if termination_fn is not None and not callable(termination_fn):
             raise TypeError(f"termination_fn must be callable or None, got {type(termination_fn).__name__}")
         if not 0.0 <= float(noise_correlation) < 1.0:
@@ -264,7 +276,8 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         from torchrl.data import Bounded
         from torchrl.envs import TensorDictPrimer
 
-        spec = Bounded(-1.0, 1.0, shape=(self.horizon, self.action_dim), dtype=torch.float32, device=self.action_low.device)
+        spec = Bounded(-1.0, 1.0, shape=(self.horizon, self.action_dim), dtype=torch.float32,
+                       device=self.action_low.device)
         return TensorDictPrimer({self.plan_key: spec}, expand_specs=True)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -281,7 +294,8 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         if plan is not None and self.init_key is not None:
             is_init = tensordict.get(self.init_key, None)
             if is_init is not None:
-                plan = torch.where(is_init.reshape(*batch, 1, 1).bool(), torch.zeros((), dtype=plan.dtype, device=plan.device), plan)
+                zero = torch.zeros((), dtype=plan.dtype, device=plan.device)
+                plan = torch.where(is_init.reshape(*batch, 1, 1).bool(), zero, plan)
         action, next_plan = self.plan(obs, plan)
         tensordict.set(self.action_key, action)
         tensordict.set(("next", *((self.plan_key,) if isinstance(self.plan_key, str) else self.plan_key)), next_plan)
@@ -300,11 +314,14 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         expected = (*batch, self.horizon, self.action_dim)
         if plan is not None and tuple(plan.shape) != expected:
             raise ValueError(f"plan {self.plan_key!r} must have shape {list(expected)}, got {list(plan.shape)}")
+        dtype = self._model_dtype()
+        check_finite("observation", as_dtype("observation", obs, dtype))
+        if plan is not None:
+            check_finite(f"plan {self.plan_key!r}", as_dtype(f"plan {self.plan_key!r}", plan, dtype))
         device = self.action_low.device  # the planner's (and its model's) device, not the env's
         with torch.inference_mode(), self._threads(device):
             n_envs = math.prod(batch)
-            obs_flat = obs.reshape(n_envs, obs.shape[-1]).to(device)
-            dtype = obs_flat.dtype if obs_flat.is_floating_point() else torch.float32
+            obs_flat = obs.reshape(n_envs, obs.shape[-1]).to(device, dtype)
             shape = (n_envs, self.horizon, self.action_dim)
             if plan is None:
                 mean = torch.zeros(shape, dtype=dtype, device=device)
@@ -329,14 +346,24 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
                 f"actions must have shape [*B, K, {self.horizon}, {self.action_dim}] with B = {list(batch)}, "
                 f"got {list(actions.shape)}"
             )
+        dtype = self._model_dtype()
+        check_finite("observation", as_dtype("observation", obs, dtype))
+        check_finite("actions", as_dtype("actions", actions, dtype))
         device = self.action_low.device
         with torch.inference_mode(), self._threads(device):
             n_envs, population = math.prod(batch), actions.shape[-3]
-            obs_flat = obs.reshape(n_envs, obs.shape[-1]).to(device)
+            obs_flat = obs.reshape(n_envs, obs.shape[-1]).to(device, dtype)
             actions = actions.reshape(n_envs, population, self.horizon, self.action_dim).to(device, obs_flat.dtype)
             normalised = ((actions - self.action_mid) / self.action_scale).clamp(-1.0, 1.0)
             returns = self._evaluate(normalised, self._start_states(obs_flat, population))
         return returns.reshape(*batch, population).to(obs.device).clone()
+
+    def _model_dtype(self) -> torch.dtype:
+        """The world model's floating dtype (float32 for a model without floating tensors)."""
+        for tensor in itertools.chain(self.world_model.parameters(), self.world_model.buffers()):
+            if tensor.is_floating_point():
+                return tensor.dtype
+        return torch.float32
 
     @contextlib.contextmanager
     def _threads(self, device: torch.device):

@@ -10,7 +10,7 @@ from torch import nn
 
 from ..causal.structure import MASK_MODES, CausalStructure, _as_names
 from .base import GaussianWorldModel
-from .common import ACTIVATIONS, soft_clamp_logvar
+from .common import ACTIVATIONS, check_number, soft_clamp_logvar
 from .rollout import check_propagation, check_rollout_shapes
 
 __all__ = ["CADYWorldModel", "CADY_PRESETS"]
@@ -48,7 +48,7 @@ class CADYWorldModel(GaussianWorldModel):
         action_names: names of the ``p`` action variables, or ``p``.
 
     Keyword Args:
-        structure: the :class:`CausalStructure` masks are drawn from; default all edges at 0.5
+        structure: the :class:`~torchrl_cady.causal.CausalStructure` masks are drawn from; default all edges at 0.5
             (the paper's initial structure). Use ``CausalStructure.full`` for the contribution
             model ``f^C``.
         hidden_sizes: decoder hidden widths (the paper: three layers of 3 / 13 / 20).
@@ -67,7 +67,7 @@ class CADYWorldModel(GaussianWorldModel):
             ``"full"`` (every edge). Read by fitting and by every planner, since both call the
             model; settable later (``model.mask_mode = "most_likely"``).
         mask_key: the TensorDict key of an explicit mask ``[..., n + p, n]``; when present it is
-            used instead of the mask mode's (how :class:`CausalMaskSampler` plugs in).
+            used instead of the mask mode's (how :class:`~torchrl_cady.causal.CausalMaskSampler` plugs in).
         members: independently initialised copies of the whole model (encoder and decoders)
             held side by side and trained together, one batched product per layer for all of
             them; default 1, the paper's single model. With ``members > 1``,
@@ -122,11 +122,13 @@ class CADYWorldModel(GaussianWorldModel):
             raise ValueError(f"hidden sizes must be positive, got {tuple(hidden_sizes)}")
         if isinstance(members, bool) or int(members) != members or members < 1:
             raise ValueError(f"members must be a positive integer, got {members!r}")
+        min_logvar, max_logvar = float(check_number("min_logvar", min_logvar)), float(check_number("max_logvar", max_logvar))
         if not min_logvar < max_logvar:
             raise ValueError(f"min_logvar ({min_logvar}) must be below max_logvar ({max_logvar})")
         self.structure = structure
         self.mask_mode = mask_mode
         self.encoder_kind, self.activation_name, self.members = encoder, activation, int(members)
+        self.hidden_sizes, self.logvar_bounds = tuple(int(h) for h in hidden_sizes), (min_logvar, max_logvar)
         names = state_names + action_names
         self.register_buffer("encoder_index", torch.as_tensor(self._resolve(encoder_inputs, names), dtype=torch.long))
         d, n = self.encoder_index.numel(), self.state_dim
@@ -189,6 +191,14 @@ class CADYWorldModel(GaussianWorldModel):
         broadcastable ``[n + p, n]`` mask for the fixed modes."""
         return self.structure.masks(batch_shape, mode=self.mask_mode, dtype=dtype, expand=False, layout=layout)
 
+    def settings(self) -> dict:
+        """Saved with the weights and compared on load (the variable names by the structure)."""
+        names = self.structure.input_names
+        return {"activation": self.activation_name, "encoder": self.encoder_kind,
+                "encoder_inputs": [names[i] for i in self.encoder_index.tolist()],
+                "hidden_sizes": list(self.hidden_sizes), "members": self.members,
+                "min_logvar": self.logvar_bounds[0], "max_logvar": self.logvar_bounds[1], "mask_mode": self.mask_mode}
+
     @property
     def state_names(self) -> tuple[str, ...]:
         return self.structure.state_names
@@ -207,14 +217,17 @@ class CADYWorldModel(GaussianWorldModel):
             x = x.repeat(*([1] * (x.dim() - 1)), self.members)
         return x * self.encoder_weight + self.encoder_bias
 
-    def normalized_forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def normalized_forward(
+        self, x: torch.Tensor, mask: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Mean and log-variance of the normalised delta; ``mask`` ``[..., n + p, n]`` or the mask mode's."""
         batch = x.shape[:-1]
         if mask is None:
             mask = self.own_masks(batch, x.dtype)
         elif mask.shape[-2:] != self.structure.probs.shape:
             raise ValueError(
-                f"causal mask must end in [n_inputs, n_outputs] = {list(self.structure.probs.shape)}, got {list(mask.shape)}"
+                f"causal mask must end in [n_inputs, n_outputs] = {list(self.structure.probs.shape)}, "
+                f"got {list(mask.shape)}"
             )
         if self.encoder_index.numel() != self.structure.n_inputs:  # a copy, so only when needed
             mask = mask.index_select(-2, self.encoder_index)
@@ -278,6 +291,7 @@ class CADYWorldModel(GaussianWorldModel):
         """
         index = check_propagation(propagation)
         check_rollout_shapes(obs, actions)
+        self._warn_if_unfitted()
         horizon, rows = actions.shape[:2]
         fused = None if torch.is_grad_enabled() else self._fused_step()  # the fused step has no autograd
         # Many outputs: one step's masks at a time, into one buffer that stays in cache (Pusher's
@@ -293,7 +307,7 @@ class CADYWorldModel(GaussianWorldModel):
             states = obs.new_empty(horizon + 1, *obs.shape)
             states[0] = obs
             for t in range(horizon):
-                states[t + 1] = self.predict(states[t], actions[t], masks if fixed else masks[t])[index]
+                states[t + 1] = self.predict_unchecked(states[t], actions[t], masks if fixed else masks[t])[index]
             return states
         # One feature-major buffer [H + 1, n + p + 1, R]: step t reads its rows (state, action, a
         # constant 1 that carries the encoder bias) and writes the next state into step t + 1's.
@@ -437,13 +451,15 @@ class _FusedStep:
         weights, biases = [*model.weights[:-1], last_w], [*model.biases[:-1], last_b]
         if self.blocked:  # latent tiled n times [n * d, R]; block-diagonal decoders [W^T | b]
             w = w.repeat(1, n)
-            layers = [torch.cat([torch.block_diag(*lw.unbind(0)).T, lb.reshape(-1, 1)], 1) for lw, lb in zip(weights, biases)]
+            layers = [torch.cat([torch.block_diag(*lw.unbind(0)).T, lb.reshape(-1, 1)], 1)
+                      for lw, lb in zip(weights, biases)]
             order = torch.cat([torch.arange(0, 2 * n, 2), torch.arange(1, 2 * n, 2)]).to(index.device)
             layers[-1] = layers[-1][order]  # rows: means, then bounds
             self.layers = [layer.contiguous() for layer in layers]
             self.sizes = [w.shape[1], *(layer.shape[0] for layer in self.layers)]
         else:  # one latent [d, R], gated per decoder into [n, d, R]; batched decoders [n, fan_out, R]
-            self.layers = [(lw.transpose(1, 2).contiguous(), lb.unsqueeze(-1).contiguous()) for lw, lb in zip(weights, biases)]
+            self.layers = [(lw.transpose(1, 2).contiguous(), lb.unsqueeze(-1).contiguous())
+                           for lw, lb in zip(weights, biases)]
         self.encoder = w.T.contiguous()  # [(n *) d, n + p + 1]
         self.n, self.d = n, d
         self.select = index if d != n + p else None  # the mask rows the encoder reads
@@ -452,7 +468,8 @@ class _FusedStep:
         self.noise_scale = (out.std * torch.exp(0.5 * model.min_logvar)).unsqueeze(-1)  # [n, 1]
         self.span_exp = torch.exp(model.max_logvar - model.min_logvar).unsqueeze(-1)
         self.one = torch.ones((), dtype=w.dtype, device=w.device)
-        self.act = (torch.tanh_ if model.activation_name == "tanh" else ACTIVATIONS[model.activation_name](inplace=True))
+        name = model.activation_name
+        self.act = torch.tanh_ if name == "tanh" else ACTIVATIONS[name](inplace=True)
 
     def gates(self, mask: torch.Tensor) -> torch.Tensor:
         """The gates of masks ``[..., n + p, n]`` (any leading shape) or of one mask ``[n + p, n]``:
@@ -478,7 +495,9 @@ class _FusedStep:
         layers = tuple(zip(self.layers, inputs, [*(h[:-1] for h in inputs[1:]), y]))
         return inputs[0][:-1], layers, y[: self.n], y[self.n :], like.new_empty(self.n, rows)
 
-    def step(self, x: torch.Tensor, gate: torch.Tensor, noise: torch.Tensor | None, out: torch.Tensor, ws: tuple) -> torch.Tensor:
+    def step(
+        self, x: torch.Tensor, gate: torch.Tensor, noise: torch.Tensor | None, out: torch.Tensor, ws: tuple
+    ) -> torch.Tensor:
         """``out`` ``[n, R]`` = the next state from ``x`` = [state; action; 1] ``[n + p + 1, R]``;
         ``noise`` ``[n, R]`` already scaled by :attr:`noise_scale` (None: the mean); ``ws`` from
         :meth:`workspace`."""

@@ -6,6 +6,7 @@ from typing import Sequence
 import torch
 
 from .base import GaussianWorldModel, WorldModelBase
+from .common import as_dtype, check_finite
 from .rollout import check_rollout_shapes
 
 __all__ = ["PartialStateModel"]
@@ -26,11 +27,11 @@ class PartialStateModel(WorldModelBase):
 
     What is full-size and what is the inner model's:
 
-    - observations (``obs``, ``next_obs``) are always the full ``[..., n]``; :attr:`state_dim` is
+    - observations (``obs``, ``next_obs``) are always the full ``[..., n]``; ``state_dim`` is
       ``n``. :meth:`predict` returns full ``(sample, loc, scale)``, with the passthrough entries of
       ``sample`` and ``loc`` copied from ``obs`` and their ``scale`` exactly 0;
     - everything causal or normalised is the inner model's: ``mask`` ``[..., m + p, m]`` (and the
-      TensorDict entry at :attr:`mask_key`), :attr:`structure` (its variable names are the
+      TensorDict entry at ``mask_key``), :attr:`structure` (its variable names are the
       modelled entries'), :meth:`inputs` ``[..., m + p]`` (it takes the full ``obs``),
       :meth:`normalized_forward`, :attr:`input_normalizer` and :attr:`output_normalizer`.
 
@@ -57,10 +58,14 @@ class PartialStateModel(WorldModelBase):
         ([2], True)
     """
 
-    def __init__(self, world_model: GaussianWorldModel, state_dim: int, modelled_index: Sequence[int] | torch.Tensor) -> None:
+    def __init__(
+        self, world_model: GaussianWorldModel, state_dim: int, modelled_index: Sequence[int] | torch.Tensor
+    ) -> None:
         super().__init__()
         if not isinstance(world_model, GaussianWorldModel):
-            raise TypeError(f"world_model must be a GaussianWorldModel (CADY or PETS), got {type(world_model).__name__}")
+            raise TypeError(
+                f"world_model must be a GaussianWorldModel (CADY or PETS), got {type(world_model).__name__}"
+            )
         state_dim = int(state_dim)
         index = torch.as_tensor(modelled_index)
         if index.dim() != 1 or index.numel() == 0 or index.is_floating_point() or index.dtype == torch.bool:
@@ -72,7 +77,8 @@ class PartialStateModel(WorldModelBase):
             raise ValueError(f"modelled_index {index.tolist()} repeats entries")
         if world_model.state_dim != index.numel():
             raise ValueError(
-                f"the world model predicts {world_model.state_dim} state entries but modelled_index selects {index.numel()}"
+                f"the world model predicts {world_model.state_dim} state entries but modelled_index selects "
+                f"{index.numel()}"
             )
         passthrough = torch.ones(state_dim, dtype=torch.bool)
         passthrough[index] = False
@@ -105,6 +111,10 @@ class PartialStateModel(WorldModelBase):
         self.world_model.mask_mode = value
 
     @property
+    def dtype(self) -> torch.dtype:
+        return self.world_model.dtype
+
+    @property
     def input_normalizer(self):
         return self.world_model.input_normalizer
 
@@ -127,29 +137,46 @@ class PartialStateModel(WorldModelBase):
         """The inner model's normalised input ``[..., m + p]`` from the full ``obs`` ``[..., n]``."""
         return self.world_model.inputs(self.modelled_entries(obs), action)
 
-    def normalized_forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def normalized_forward(
+        self, x: torch.Tensor, mask: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """The inner model's: mean and log-variance ``[..., m]`` from its normalised inputs ``[..., m + p]``."""
         return self.world_model.normalized_forward(x, mask)
 
     def fit_normalizers(self, obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor) -> None:
         """Fit the inner model's statistics on the modelled entries of full transitions."""
-        self.world_model.fit_normalizers(self.modelled_entries(obs), action, self.modelled_entries(next_obs, "next observation"))
+        next_state = self.modelled_entries(next_obs, "next observation")
+        self.world_model.fit_normalizers(self.modelled_entries(obs), action, next_state)
 
     def loss(self, obs, action, next_obs, mask=None, **kwargs) -> torch.Tensor:
         """The inner model's training loss on the modelled entries; ``kwargs`` go to it (PETS: ``per_member``)."""
-        return self.world_model.loss(self.modelled_entries(obs), action, self.modelled_entries(next_obs, "next observation"), mask, **kwargs)
+        next_state = self.modelled_entries(next_obs, "next observation")
+        return self.world_model.loss(self.modelled_entries(obs), action, next_state, mask, **kwargs)
 
     def predict(
-        self, obs: torch.Tensor, action: torch.Tensor, mask: torch.Tensor | None = None, *, generator: torch.Generator | None = None
+        self, obs: torch.Tensor, action: torch.Tensor, mask: torch.Tensor | None = None, *,
+        generator: torch.Generator | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """One step in raw units, full size: ``(sample, loc, scale)``, each ``[..., n]``.
 
         The modelled entries are the inner model's prediction (``mask`` ``[..., m + p, m]`` is its
-        mask); the others are ``obs``'s in ``sample`` and ``loc`` and 0 in ``scale``.
+        mask); the others are ``obs``'s in ``sample`` and ``loc`` and 0 in ``scale``. Inputs are cast
+        and checked as the inner model's ``predict`` does (every entry of ``obs``, passthrough too).
         """
-        sample, loc, scale = self.world_model.predict(self.modelled_entries(obs), action, mask, generator=generator)
+        obs, action = as_dtype("observation", obs, self.dtype), as_dtype("action", action, self.dtype)
+        self.modelled_entries(obs)  # the shape check, before the values are
+        check_finite("observation", obs)
+        check_finite("action", action)
+        return self.predict_unchecked(obs, action, mask, generator=generator)
+
+    def predict_unchecked(
+        self, obs: torch.Tensor, action: torch.Tensor, mask: torch.Tensor | None = None, *, generator: torch.Generator | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """:meth:`predict` without its casts and value checks: the step of rollouts and imagined envs."""
+        sample, loc, scale = self.world_model.predict_unchecked(self.modelled_entries(obs), action, mask, generator=generator)
         index = self.modelled_index
-        return obs.index_copy(-1, index, sample), obs.index_copy(-1, index, loc), torch.zeros_like(obs).index_copy(-1, index, scale)
+        full_scale = torch.zeros_like(obs).index_copy(-1, index, scale)
+        return obs.index_copy(-1, index, sample), obs.index_copy(-1, index, loc), full_scale
 
     def rollout(self, obs: torch.Tensor, actions: torch.Tensor, *, propagation: str = "sample") -> torch.Tensor:
         """The inner model's rollout of the modelled entries; the others stay at ``obs``'s values."""
