@@ -45,6 +45,7 @@ def test_sample_rows_layout_and_edge_resolution():
     assert torch.equal(s.sample((6, 7), generator=g, layout="rows", dtype=torch.float64), rows.double())
     with pytest.raises(ValueError, match="layout"):
         s.sample((2,), layout="columns")
+    assert s.sample((0, 4)).shape == (0, 4, 3, 2) and s.sample((4, 0), layout="rows").shape == (4, 0, 3, 2)
     g.manual_seed(5)
     out = torch.empty(2, 3, 7).permute(2, 1, 0)  # [7, 3, 2], rows innermost
     drawn = s.sample((7,), generator=g, dtype=torch.float32, layout="rows", out=out)

@@ -25,6 +25,8 @@ MASK_MODES = ("sample", "most_likely", "expected", "full")
 
 def _random_words(count: int, device: torch.device, generator: torch.Generator | None) -> torch.Tensor:
     """``count`` uniformly random int64 words: 64 random bits each."""
+    if count == 0:  # (numpy's empty array comes with a stride torch cannot reinterpret)
+        return torch.empty(0, dtype=torch.int64, device=device)
     if device.type == "cpu":
         # torch's CPU generator (mt19937) took 4-7 ns per 64-bit word on the development machine,
         # numpy's PCG64 about 2 ns (67,500 words: 280-495 us against 129 us). PCG64 is seeded from
@@ -245,14 +247,15 @@ class CausalStructure(nn.Module):
 
     def _thresholds(self) -> torch.Tensor:
         """``round(p * 2**16) - 2**15`` ``[n, n + p]`` (output-major), which a signed 16-bit uniform
-        ``u`` stays below with probability ``p``: int16 where every value fits, else int32 (some
-        ``p`` rounds to 1). Cached: one host sync per change of ``probs``, none per draw."""
+        ``u`` stays below with probability ``p``: on CPU int16 where every value fits, else int32
+        (some ``p`` rounds to 1); int32 on other devices, so that no draw waits for the device.
+        Cached per change of ``probs``."""
         key = (self.probs._version, self.probs.data_ptr(), self.probs.device)
         cached = self.__dict__.get("_threshold_cache")
         if cached is None or cached[0] != key:
             scale = 2 ** self.EDGE_BITS
             threshold = (self.probs.T.double() * scale).round().sub_(scale // 2).to(torch.int32).contiguous()
-            if int(threshold.max()) < scale // 2:
+            if threshold.device.type == "cpu" and int(threshold.max()) < scale // 2:
                 threshold = threshold.to(torch.int16)
             self.__dict__["_threshold_cache"] = cached = (key, threshold)
         return cached[1]
