@@ -53,16 +53,17 @@ SMOKES = {
                          "pusher_floor_ms"], None),
     "causal_discovery.py": (["--out", "{out}"], ["env", "members", "auroc_median", "auroc_identifiable_min",
                                                  "weak_edges_p", "shd_median", "seconds"], heatmap_written),
-    "recipe_cartpole.py": (["--out", "{out}"], ["returns_median_by_trial", "auroc_final", "auroc_identifiable_final",
+    "recipe_cartpole.py": (["--out", "{out}"], ["returns_median_by_trial", "auroc_final", "auroc_identifiable_final", "min_after_first_200",
                                                 "wall_s_median"], run_folder_written),
     "learning_curves.py": (["--out", "{out}"], [
         "cady_returns_mean_by_trial", "pets_returns_mean_by_trial", "cady_returns_min_by_trial",
         "pets_returns_min_by_trial", "first_mean_200", "cady_plan_ms", "pets_plan_ms", "plan_cpu_ms_isolated.cady",
         "plan_cpu_ms_isolated.pets", "plan_cpu_ms_isolated.pets_full", "cady_settings", "pets_settings", "run_wall_s",
         "wall_s", "seeds", "trials", "device"], figure_and_csv_written),
-    "plot_runs.py": (["--out", "{out}/runs.png"], ["returns_median_by_trial", "window_mean", "trial_s",
+    "structure_quality.py": (["both"], ["part", "rows", "gap_ratio_max", "nonedge_p_max", "ident_p_min", "seconds"],
+                             None),
+    "plot_runs.py": (["--out", "{out}/runs.png", "--target", "20"], ["returns_median_by_trial", "window_mean", "trial_s",
                                                    "plan_ms_median"], plot_written),
-    "faults.py": ([], ["cases", "clear_error", "recovered", "silent", "data_lost"], None),
 }
 
 
@@ -82,8 +83,9 @@ def snapshot(folder: Path) -> dict:
     return {p: (p.stat().st_mtime_ns, p.stat().st_size) for p in folder.rglob("*") if p.is_file()}
 
 
-#: modules the benchmarks import, not scripts: each has tests of its own
-HELPERS = {"seed_stats.py": "tests/test_seed_stats.py"}
+#: files of benchmarks/ tested in a file of their own: a helper module the benchmarks import, and
+#: faults.py, whose --smoke rows tests/test_faults.py asserts one by one
+HELPERS = {"seed_stats.py": "tests/test_seed_stats.py", "faults.py": "tests/test_faults.py"}
 
 
 def test_every_benchmark_has_a_smoke_test():
