@@ -186,7 +186,7 @@ class CausalStructure(nn.Module):
         return self.state_names + self.action_names
 
     # --- sampling -------------------------------------------------------------------------------
-    #: Resolution of an edge draw: a mask edge is ``u < p`` for a ``u`` of this many random bits, so
+    #: Bits of resolution of an edge draw. A mask edge is ``u < p`` for a ``u`` of this many random bits, so
     #: ``p`` acts as ``round(p * 2**16) / 2**16`` (exactly 0 and 1 where ``p`` is; otherwise within
     #: 8e-6). Four edges share one 64-bit random integer: measured 3-5x faster than one float
     #: uniform per edge (150,000 edges: 0.14 ms against 0.46-0.75 ms on one CPU thread), before

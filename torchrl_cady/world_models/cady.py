@@ -210,7 +210,7 @@ class CADYWorldModel(GaussianWorldModel):
 
     def own_masks(self, batch_shape, dtype: torch.dtype, layout: str = "mask") -> torch.Tensor:
         """The masks of :attr:`mask_mode` for ``batch_shape`` rows: ``[*batch_shape, n + p, n]`` drawn
-        for ``"sample"`` (in the memory ``layout`` of :meth:`CausalStructure.sample`); one
+        for ``"sample"`` (in the memory ``layout`` of :meth:`~torchrl_cady.causal.CausalStructure.sample`); one
         broadcastable ``[n + p, n]`` mask for the fixed modes."""
         return self.structure.masks(batch_shape, mode=self.mask_mode, dtype=dtype, expand=False, layout=layout)
 
