@@ -56,6 +56,12 @@ SMOKE_CADY = ("model.ig_samples=100", "model.ig_steps=4")
 SMOKE_PETS = ("planner.particles=2",)
 
 
+def get_task(name: str):
+    from torchrl_cady.envs import get_task as registered
+
+    return registered(name)
+
+
 def plannable_tasks() -> list[str]:
     """Registered tasks with a reward and a recipe config, in registry order."""
     from torchrl_cady.envs import TASKS
@@ -91,7 +97,9 @@ def final_evaluation(run_dir: str, episodes: int) -> float:
     torch.set_num_threads(cfg.threads)
     task = U.resolve_task(cfg)
     _, f_d = U.make_world_models(cfg, task)
-    f_d.load_state_dict(torch.load(Path(run_dir) / "checkpoint.pt", weights_only=False)["f_d"])
+    import run_folder
+
+    f_d.load_state_dict(run_folder.load_checkpoint(Path(run_dir) / "checkpoint.pt")["f_d"])
     env = task.make_env()
     planner = U.make_planner(cfg, f_d, task, env.action_spec)
     env.close()
@@ -255,11 +263,13 @@ def main(argv=None) -> dict:
             plot(task, runs, models, base, Path(args.figures or out) / f"tasks_{task}.png")
         print(f"random actions {base['random']:.2f}, zero actions {base['zero_action']:.2f}; "
               f"{summary[task]['seconds']:.0f} s", flush=True)
-        if args.smoke:  # a real episode: the planner trial ran its 10 steps
+        if args.smoke:  # a real episode: the planner trial ran its 10 steps, unless the env itself ended it
             steps = {r["model"]: r["rows"][-1]["train/episode_length"] for r in runs}
             print(f"smoke: planner-trial episode length per model {steps}")
-            if min(steps.values()) < 10:
-                raise SystemExit(f"{task}: a planner-trial episode shorter than 10 steps: {steps}")
+            # a task that terminates (the pendulum falls) may end an untrained planner's episode early
+            short = {m: n for m, n in steps.items() if n < 10 and (n < 1 or get_task(task).termination_fn is None)}
+            if short:
+                raise SystemExit(f"{task}: a planner-trial episode shorter than 10 steps: {short}")
     result = {"tasks": summary}
     if args.smoke:
         bad = check_finite(result)

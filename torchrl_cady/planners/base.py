@@ -20,7 +20,7 @@ Conventions, said once:
 - Inputs follow the NaN/inf and dtype policy of :mod:`torchrl_cady.checks`: the
   observation and the warm-start plan are checked once per call (NaN or inf is a ``ValueError``
   naming them) and cast to the model's dtype; the imagined rollouts are never checked.
-- A planner times itself: :attr:`MPCPlanner.timings` counts every :meth:`~MPCPlanner.plan` call
+- A planner times itself: ``MPCPlanner.timings`` counts every :meth:`~MPCPlanner.plan` call
   (one call plans one action for every env of the batch) and its wall milliseconds, measured
   around the call on the host with no synchronisation added. On CPU that is the planning time; on
   a GPU the call already waits for its result (the action is copied to the observation's device),
@@ -102,7 +102,7 @@ def action_bounds(action_spec, action_key: NestedKey = "action") -> tuple[torch.
 
 @dataclass
 class PlannerTimings:
-    """Wall time of a planner's calls since its last :meth:`reset` (see :attr:`MPCPlanner.timings`).
+    """Wall time of a planner's calls since its last :meth:`reset` (see ``MPCPlanner.timings``).
 
     Example:
         >>> timings = PlannerTimings()
