@@ -10,7 +10,7 @@ fingers, has no effect here); an episode lasts 50 steps and never terminates.
 
 The dense reward is ``-||gripper - goal||`` after the step; ``info["is_success"]`` says the
 distance is below 0.05. The env needs the joint-accessor fix of
-:mod:`torchrl_cady.envs._robotics_compat` under our mujoco, applied when the env is made.
+``torchrl_cady.envs._robotics_compat`` under our mujoco, applied when the env is made.
 The arm's causal graph is not written down here (its mocap weld couples the axes through the arm).
 """
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """What the gymnasium-robotics tasks share: importing the package quietly and making its envs.
 
 ``import gymnasium_robotics`` registers its envs and prints a notice about its Adroit envs (which
-no task here uses) to stderr; :func:`import_gymnasium_robotics` swallows that print. The Fetch
-envs also need :mod:`torchrl_cady.envs._robotics_compat` under our mujoco, applied here.
+no task here uses) to stderr; ``import_gymnasium_robotics`` swallows that print. The Fetch
+envs also need ``torchrl_cady.envs._robotics_compat`` under our mujoco, applied here.
 """
 from __future__ import annotations
 

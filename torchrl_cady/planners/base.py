@@ -102,7 +102,7 @@ def action_bounds(action_spec, action_key: NestedKey = "action") -> tuple[torch.
 
 @dataclass
 class PlannerTimings:
-    """Wall time of a planner's calls since its last :meth:`reset` (see ``MPCPlanner.timings``).
+    """Wall time of a planner's calls since its last ``reset()`` (see ``MPCPlanner.timings``).
 
     Example:
         >>> timings = PlannerTimings()
@@ -155,7 +155,7 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
     action and plan are returned on theirs. On CPU it runs on ``num_threads`` threads.
 
     Subclasses implement :meth:`_refit` and add their own hyperparameters; the shared ones
-    (below) are documented and validated here, once. :attr:`timings` (a :class:`PlannerTimings`)
+    (below) are documented and validated here, once. ``timings`` (a :class:`PlannerTimings`)
     holds the number of :meth:`plan` calls and their wall milliseconds; ``planner.timings.reset()``
     starts a new count.
 
@@ -346,7 +346,7 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
 
         ``plan`` is the warm start in normalised coordinates (``None`` or zeros: the middle of
         the box); ``next_plan`` is the optimised mean shifted by one step, its last step zero.
-        The call's wall time is added to :attr:`timings`.
+        The call's wall time is added to ``timings``.
         """
         started = time.perf_counter()
         batch = obs.shape[:-1]
