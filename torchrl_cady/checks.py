@@ -35,7 +35,7 @@ import numbers
 
 import torch
 
-__all__ = ["check_finite", "check_number", "as_dtype"]
+__all__ = ["check_finite", "check_number", "as_dtype", "transition_fields"]
 
 
 def check_finite(name: str, tensor: torch.Tensor) -> None:
@@ -98,3 +98,21 @@ def check_number(name: str, value, *, low: float | None = None, high: float | No
     if not ok:
         raise ValueError(f"{name} must be {kind}{span}, got {value!r}")
     return int(value) if integer else value
+
+
+def transition_fields(data, keys) -> list[torch.Tensor]:
+    """The entries ``keys`` of a TensorDict or a torchrl replay buffer of transitions, each flat
+    ``[N, dim]``: how fitting and estimation read the same data (values are not checked here)."""
+    from tensordict import TensorDictBase
+    from torchrl.data import ReplayBuffer
+
+    if isinstance(data, ReplayBuffer):
+        if len(data) == 0:
+            raise ValueError("the replay buffer is empty")
+        data = data[:]
+    if not isinstance(data, TensorDictBase):
+        raise TypeError(f"expected a TensorDict or a torchrl ReplayBuffer, got {type(data).__name__}")
+    missing = [k for k in keys if k not in data.keys(include_nested=True)]
+    if missing:
+        raise KeyError(f"transitions need keys {missing}; the data has {list(data.keys(True, True))}")
+    return [data.get(k).reshape(-1, data.get(k).shape[-1]) for k in keys]

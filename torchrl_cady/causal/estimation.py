@@ -5,10 +5,8 @@ from typing import Callable
 
 import numpy as np
 import torch
-from tensordict import TensorDictBase
-from torchrl.data import ReplayBuffer
 
-from ..checks import as_dtype, check_finite, check_number
+from ..checks import as_dtype, check_finite, check_number, transition_fields
 from .structure import CausalStructure
 
 __all__ = ["integrated_gradients", "quadrature", "edge_probabilities", "detection_probabilities",
@@ -192,17 +190,8 @@ def _observations_and_actions(data) -> tuple[torch.Tensor, torch.Tensor]:
         raise TypeError(
             "estimate_causal_structure(model, obs, action): pass the actions too, or a TensorDict / replay buffer"
         )
-    if isinstance(data, ReplayBuffer):
-        if len(data) == 0:
-            raise ValueError("the replay buffer is empty")
-        data = data[:]
-    if not isinstance(data, TensorDictBase):
-        raise TypeError(f"expected tensors, a TensorDict or a torchrl ReplayBuffer, got {type(data).__name__}")
-    missing = [k for k in ("observation", "action") if k not in data.keys(include_nested=True)]
-    if missing:
-        raise KeyError(f"the transitions need keys {missing}; they have {list(data.keys(True, True))}")
-    obs, action = data.get("observation"), data.get("action")
-    return obs.reshape(-1, obs.shape[-1]), action.reshape(-1, action.shape[-1])
+    obs, action = transition_fields(data, ("observation", "action"))
+    return obs, action
 
 
 def _noise_level(model, x: torch.Tensor) -> torch.Tensor:

@@ -10,7 +10,7 @@ from torchrl.objectives import LossModule
 from tqdm.auto import tqdm
 
 from .base import GaussianWorldModel
-from .common import check_finite, check_number
+from ..checks import check_finite, check_number, transition_fields
 
 __all__ = ["as_transitions", "fit_world_model", "FitResult", "GaussianNLLLoss", "PATIENCE"]
 
@@ -23,17 +23,7 @@ PATIENCE = 5
 def as_transitions(data: TensorDictBase | ReplayBuffer, *, obs_key="observation", action_key="action",
                    next_obs_key=NEXT_OBS) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """``(obs, action, next_obs)`` as flat ``[N, dim]`` tensors from a TensorDict or a replay buffer."""
-    if isinstance(data, ReplayBuffer):
-        if len(data) == 0:
-            raise ValueError("the replay buffer is empty")
-        data = data[:]
-    if not isinstance(data, TensorDictBase):
-        raise TypeError(f"expected a TensorDict or a torchrl ReplayBuffer, got {type(data).__name__}")
-    missing = [k for k in (obs_key, action_key, next_obs_key) if k not in data.keys(include_nested=True)]
-    if missing:
-        raise KeyError(f"transitions need keys {missing}; the data has {list(data.keys(True, True))}")
-    obs, action, next_obs = (data.get(k) for k in (obs_key, action_key, next_obs_key))
-    obs, action, next_obs = (t.reshape(-1, t.shape[-1]).float() for t in (obs, action, next_obs))
+    obs, action, next_obs = (t.float() for t in transition_fields(data, (obs_key, action_key, next_obs_key)))
     for name, t in (("observation", obs), ("action", action), ("next observation", next_obs)):
         check_finite(name, t)
     return obs, action, next_obs
