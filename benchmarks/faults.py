@@ -375,17 +375,22 @@ def _hold(run_dir, ready):
     time.sleep(600)
 
 
+def start_holder(run_dir):
+    """A forked process that holds ``run_dir``'s lock, and its PID once it holds it."""
+    context = multiprocessing.get_context("fork")
+    ready, child = context.Pipe()
+    holder = context.Process(target=_hold, args=(run_dir, child), daemon=True)
+    holder.start()
+    return holder, ready.recv()
+
+
 @case("a second run while another process holds the folder", 4, "refused naming folder and PID", smoke=True)
 def second_run(ws):
     import run_folder as RF
 
     run_dir = ws.folder("second run")
-    context = multiprocessing.get_context("fork")
-    ready, child = context.Pipe()
-    holder = context.Process(target=_hold, args=(run_dir, child), daemon=True)
-    holder.start()
+    holder, pid = start_holder(run_dir)
     try:
-        pid = ready.recv()
         return refused(lambda: ws.train(ws.config(run_dir)), RF.RunFolderBusyError,
                        re.escape(f"run folder {run_dir} is in use by another run: PID {pid}"),
                        then=lambda: "config.yaml was written" if (run_dir / "config.yaml").exists() else None)
@@ -399,11 +404,7 @@ def stale_lock(ws):
     import run_folder as RF
 
     run_dir = ws.folder("stale lock")
-    context = multiprocessing.get_context("fork")
-    ready, child = context.Pipe()
-    holder = context.Process(target=_hold, args=(run_dir, child), daemon=True)
-    holder.start()
-    pid = ready.recv()
+    holder, pid = start_holder(run_dir)
     os.kill(pid, signal.SIGKILL)
     holder.join()
     with RF.RunFolder(run_dir) as folder:

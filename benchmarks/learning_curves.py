@@ -27,7 +27,6 @@ planning with population 30; runs, figure and CSV in a fresh temporary folder un
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
@@ -42,6 +41,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from recipe_cartpole import SMOKE_CADY_OVERRIDES, SMOKE_OVERRIDES, run  # noqa: E402  (puts recipes/ on the path)
 import utils_cady_mbrl as U  # noqa: E402
+from seed_stats import seed_parser  # noqa: E402
 
 MODELS = ("cady", "pets")
 #: mbrl-lib's PETS tutorial on cartpole (REFERENCE section 4): returns of planner trials 1..10.
@@ -215,17 +215,12 @@ def print_tables(result: dict) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--seeds", type=int, default=3)
-    parser.add_argument("--trials", type=int, default=10)
-    parser.add_argument("--jobs", type=int, default=1, help="runs in parallel processes (one torch thread each)")
-    parser.add_argument("--out", default=None, help="run folders (default runs/learning_curves)")
+    parser = seed_parser(__doc__, out="runs/learning_curves", smoke_help="CI check: 1 seed, 1 tiny trial, outputs under --out",
+                         overrides_help="Hydra overrides for both models, e.g. planner.horizon=10")
     parser.add_argument("--pets-population", type=int, default=200)
     parser.add_argument("--pets-particles", type=int, default=5)
     parser.add_argument("--figure", default=None, help="default docs/figures/learning_curves_cartpole.png")
     parser.add_argument("--csv", default=None, help="default docs/results/learning_curves_cartpole.csv")
-    parser.add_argument("--smoke", action="store_true", help="CI check: 1 seed, 1 tiny trial, outputs under --out")
-    parser.add_argument("overrides", nargs="*", help="Hydra overrides for both models, e.g. planner.horizon=10")
     args = parser.parse_args()
     overrides, cady_overrides = args.overrides, []
     if args.smoke:

@@ -12,7 +12,6 @@ and :data:`SMOKE_CADY_OVERRIDES`, run folders in a fresh temporary folder unless
 """
 from __future__ import annotations
 
-import argparse
 import json
 import statistics
 import sys
@@ -24,7 +23,7 @@ RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 sys.path.insert(0, str(RECIPES))
 import cady_mbrl  # noqa: E402
 import utils_cady_mbrl as U  # noqa: E402
-from seed_stats import first_reaching, min_after_first  # noqa: E402  (beside this script)
+from seed_stats import first_reaching, min_after_first, seed_parser  # noqa: E402  (beside this script)
 
 #: The recipe at tiny sizes, for the benchmarks' ``--smoke`` runs (any model; CADY's own below).
 SMOKE_OVERRIDES = ["task.random_steps=40", "task.max_steps=20", "planner.horizon=4", "planner.iterations=2",
@@ -40,14 +39,7 @@ def run(seed: int, trials: int, overrides: list[str], out: str) -> dict:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--seeds", type=int, default=3)
-    parser.add_argument("--trials", type=int, default=10)
-    parser.add_argument("--jobs", type=int, default=1, help="seeds run in parallel processes (one torch thread each)")
-    parser.add_argument("--out", default=None, help="run folders (default runs/bench_cartpole)")
-    parser.add_argument("--smoke", action="store_true", help="CI check: 1 seed, 1 tiny trial, seconds")
-    parser.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. fit=paper")
-    args = parser.parse_args()
+    args = seed_parser(__doc__, out="runs/bench_cartpole").parse_args()
     if args.smoke:
         args.seeds, args.trials = 1, 1
         args.overrides = [*SMOKE_OVERRIDES, *SMOKE_CADY_OVERRIDES, *args.overrides]

@@ -1,4 +1,5 @@
-"""Statistics of multi-seed results, one helper for every benchmark that runs several seeds.
+"""Statistics of multi-seed results, one helper for every benchmark that runs several seeds, and
+the command line those benchmarks share (:func:`seed_parser`).
 
 With 3-5 seeds a mean is at the mercy of one run; these are the robust summaries the RL
 literature recommends for few runs (Agarwal et al., 2021): the median, the interquartile mean
@@ -12,11 +13,31 @@ literature recommends for few runs (Agarwal et al., 2021): the median, the inter
 """
 from __future__ import annotations
 
+import argparse
 from typing import Callable, Sequence
 
 import numpy as np
 
-__all__ = ["iqm", "bootstrap_ci", "summarize", "first_reaching", "min_after_first"]
+__all__ = ["iqm", "bootstrap_ci", "summarize", "first_reaching", "min_after_first", "seed_parser"]
+
+
+def seed_parser(doc: str, *, out: str, trials: int | None = 10, trials_help: str | None = None,
+                smoke_help: str = "CI check: 1 seed, 1 tiny trial, seconds",
+                overrides_help: str = "Hydra overrides for every run, e.g. fit=paper") -> argparse.ArgumentParser:
+    """``--seeds``, ``--trials``, ``--jobs``, ``--out``, ``--smoke`` and the Hydra overrides of a
+    multi-seed recipe benchmark; the benchmark adds its own options to the parser returned.
+
+        >>> seed_parser("x", out="runs/x").parse_args(["--seeds", "5", "fit=paper"]).overrides
+        ['fit=paper']
+    """
+    parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--trials", type=int, default=trials, help=trials_help)
+    parser.add_argument("--jobs", type=int, default=1, help="runs in parallel processes (one torch thread each)")
+    parser.add_argument("--out", default=None, help=f"run folders (default {out})")
+    parser.add_argument("--smoke", action="store_true", help=smoke_help)
+    parser.add_argument("overrides", nargs="*", help=overrides_help)
+    return parser
 
 
 def _finite(values: Sequence[float]) -> np.ndarray:

@@ -31,7 +31,6 @@ tiny fits and planners) in a temporary folder and checks every number is finite.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import statistics
@@ -43,6 +42,7 @@ from pathlib import Path
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 sys.path.insert(0, str(RECIPES))
+from seed_stats import seed_parser  # noqa: E402  (beside this script)
 
 #: Recipe overrides per model; one more entry is one more model in every table.
 MODELS: dict[str, tuple[str, ...]] = {
@@ -211,20 +211,17 @@ def check_finite(summary: dict) -> list[str]:
 
 
 def main(argv=None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--seeds", type=int, default=3)
+    parser = seed_parser(__doc__, out="runs/tasks", trials=None, trials_help="planner trials (default: each task config's)",
+                         smoke_help="one tiny run per task and model; check all values are finite",
+                         overrides_help="Hydra overrides for every run, e.g. eval.episodes=10")
     parser.add_argument("--tasks", default=None, help="comma-separated task names (default: every plannable one)")
     parser.add_argument("--models", "--modes", dest="models", default=",".join(MODELS),
                         help=f"comma-separated entries of MODELS ({', '.join(MODELS)})")
-    parser.add_argument("--trials", type=int, default=None, help="planner trials (default: each task config's)")
-    parser.add_argument("--jobs", type=int, default=1, help="runs in parallel processes (one torch thread each)")
-    parser.add_argument("--out", default="runs/tasks")
     parser.add_argument("--final-episodes", type=int, default=0,
                         help="also score each run's last planner on this many evaluation episodes ('final'; baselines on as many)")
     parser.add_argument("--figures", default=None, help="folder of the per-task figures (default: --out)")
-    parser.add_argument("--smoke", action="store_true", help="one tiny run per task and model; check all values are finite")
-    parser.add_argument("overrides", nargs="*", help="Hydra overrides for every run, e.g. eval.episodes=10")
     args = parser.parse_args(argv)
+    args.out = args.out or "runs/tasks"
 
     tasks = args.tasks.split(",") if args.tasks else plannable_tasks()
     models = args.models.split(",")

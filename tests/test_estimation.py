@@ -117,10 +117,6 @@ def test_members_average_attributions_of_their_mean_prediction():
 
 def synthetic_fit(name="linear4", transitions=2000, epochs=16, seed=0):
     """f^C fitted on a synthetic system of ``tests/synthetic_systems.py`` (known graph, minor edges)."""
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).parent))
     from synthetic_systems import SYSTEMS
 
     system = SYSTEMS[name]

@@ -5,6 +5,8 @@ import pytest
 import torch
 from torchrl.envs.utils import check_env_specs
 
+from gym_episodes import episode
+
 from torchrl_cady.envs import (
     INVERTED_PENDULUM_TASK,
     REACHER_TASK,
@@ -16,25 +18,9 @@ from torchrl_cady.envs import (
 )
 
 
-def rollout(env_id, seed, steps=None, **kwargs):
-    """One episode (or ``steps`` steps) of random actions: float64 obs, action, next_obs, reward, terminated."""
-    env = gymnasium.make(env_id, **kwargs)
-    obs, _ = env.reset(seed=seed)
-    env.action_space.seed(seed)
-    out = []
-    while True:
-        action = env.action_space.sample()
-        next_obs, reward, terminated, truncated, _ = env.step(action)
-        out.append((obs, action, next_obs, reward, terminated))
-        obs = next_obs
-        if terminated or truncated or (steps is not None and len(out) >= steps):
-            break
-    return tuple(torch.as_tensor(np.stack(x), dtype=torch.float64) for x in zip(*out))
-
-
 def test_inverted_pendulum_reward_and_termination_match_the_env():
     for seed in range(4):
-        obs, action, next_obs, reward, terminated = rollout("InvertedPendulum-v5", seed)
+        obs, action, next_obs, reward, terminated, _ = episode("InvertedPendulum-v5", seed)
         assert terminated[-1] == 1.0  # random actions drop the pole well within 1000 steps
         torch.testing.assert_close(inverted_pendulum_reward(obs, action, next_obs), reward, atol=0.0, rtol=0.0)
         assert torch.equal(inverted_pendulum_termination(obs, action, next_obs), terminated.bool())
@@ -68,14 +54,14 @@ def test_inverted_pendulum_true_graph_is_the_step_jacobians_support():
 
 def test_reacher_reward_matches_the_env_and_the_target_is_constant():
     for seed in range(3):
-        obs, action, next_obs, reward, terminated = rollout("Reacher-v5", seed)
+        obs, action, next_obs, reward, terminated, _ = episode("Reacher-v5", seed)
         assert len(reward) == 50 and not terminated.any()
         # the env squares the float32 action in float32: agreement to float32 precision
         torch.testing.assert_close(reacher_reward(obs, action, next_obs), reward, atol=1e-6, rtol=0.0)
         target = next_obs[:, 4:6]
         assert torch.equal(target, target[:1].expand_as(target)) and torch.equal(obs[0, 4:6], target[0])
     weights = {"dist_weight": 0.5, "control_weight": 2.0}
-    obs, action, next_obs, reward, _ = rollout("Reacher-v5", 7, reward_dist_weight=0.5, reward_control_weight=2.0)
+    obs, action, next_obs, reward, *_ = episode("Reacher-v5", 7, reward_dist_weight=0.5, reward_control_weight=2.0)
     torch.testing.assert_close(reacher_reward(obs, action, next_obs, **weights), reward, atol=1e-6, rtol=0.0)
 
 

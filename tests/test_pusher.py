@@ -9,6 +9,8 @@ from gymnasium.envs.mujoco.pusher_v5 import PusherEnv
 from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
+from gym_episodes import episode
+
 from torchrl_cady.envs.pusher import (
     PUSHER_ACTION_NAMES,
     PUSHER_DYNAMIC_INDEX,
@@ -20,29 +22,6 @@ from torchrl_cady.envs.pusher import (
     pusher_reward,
     pusher_termination,
 )
-
-
-def rollout(env, policy, seed):
-    """One full episode: float64 tensors obs [T, 23], actions [T, 7], next_obs [T, 23], rewards [T]."""
-    obs, _ = env.reset(seed=seed)
-    env.action_space.seed(seed)
-    observations, actions, next_observations, rewards = [], [], [], []
-    while True:
-        action = policy(env)
-        next_obs, reward, terminated, truncated, _ = env.step(action)
-        observations.append(obs)
-        actions.append(action)
-        next_observations.append(next_obs)
-        rewards.append(reward)
-        obs = next_obs
-        if terminated or truncated:
-            break
-    return tuple(torch.as_tensor(np.stack(x), dtype=torch.float64)
-                 for x in (observations, actions, next_observations, rewards))
-
-
-def random_policy(env):
-    return env.action_space.sample()
 
 
 def zero_policy(env):
@@ -71,7 +50,7 @@ def test_default_weights_are_the_envs():
 
 def test_reward_matches_env_and_goal_is_constant():
     env = gymnasium.make(PUSHER_ENV_ID)
-    obs, action, next_obs, rewards = rollout(env, random_policy, seed=0)
+    obs, action, next_obs, rewards, *_ = episode(env, 0)
     assert obs.shape == (100, 23)
     ours = pusher_reward(obs, action, next_obs)
     assert ours.dtype == torch.float64
@@ -89,14 +68,14 @@ def test_reward_matches_env_and_goal_is_constant():
 def test_reward_matches_env_with_other_weights():
     weights = {"near_weight": 0.3, "dist_weight": 2.0, "control_weight": 0.05}
     env = gymnasium.make(PUSHER_ENV_ID, **{f"reward_{k}": v for k, v in weights.items()})
-    obs, action, next_obs, rewards = rollout(env, random_policy, seed=1)
+    obs, action, next_obs, rewards, *_ = episode(env, 1)
     torch.testing.assert_close(pusher_reward(obs, action, next_obs, **weights), rewards, atol=1e-5, rtol=0.0)
 
 
 def test_zero_and_random_returns():
     env = gymnasium.make(PUSHER_ENV_ID)
-    zero = [rollout(env, zero_policy, seed)[3].sum().item() for seed in range(5)]
-    rand = [rollout(env, random_policy, seed)[3].sum().item() for seed in range(5)]
+    zero = [episode(env, seed, policy=zero_policy)[3].sum().item() for seed in range(5)]
+    rand = [episode(env, seed)[3].sum().item() for seed in range(5)]
     print(f"Pusher-v5 returns, seeds 0-4: zero action {np.round(zero, 2)} (mean {np.mean(zero):.2f}); "
           f"random {np.round(rand, 2)} (mean {np.mean(rand):.2f})")
     # REFERENCE: about -54 with zero torques; random torques pay about 100 steps x 0.1 x 7 x 4/3 in control.

@@ -7,6 +7,8 @@ import pytest
 import torch
 from torchrl.envs.utils import check_env_specs
 
+from gym_episodes import episode
+
 from torchrl_cady.envs import (
     FETCH_REACH_TASK,
     POINT_MAZE_TASK,
@@ -25,32 +27,27 @@ def flat(obs_dict):
     return np.concatenate([obs_dict["observation"], obs_dict["desired_goal"]])
 
 
-def rollout(env_id, seed):
-    """One full episode of random actions: flat float64 obs, action, next_obs, reward, info success."""
-    env = gymnasium.make(env_id)
-    obs, _ = env.reset(seed=seed)
-    env.action_space.seed(seed)
-    out = []
-    while True:
-        action = env.action_space.sample()
-        next_obs, reward, terminated, truncated, info = env.step(action)
-        success = info.get("success", info.get("is_success"))
-        out.append((flat(obs), action, flat(next_obs), reward, float(success)))
-        obs = next_obs
-        if terminated or truncated:
-            break
-    return tuple(torch.as_tensor(np.stack(x), dtype=torch.float64) for x in zip(*out))
+def _distance(next_obs, position, goal):
+    return torch.linalg.vector_norm(next_obs[:, position] - next_obs[:, goal], dim=-1)
 
 
-def test_point_maze_reward_and_success_match_the_env():
-    for seed in range(2):
-        obs, action, next_obs, reward, success = rollout("PointMaze_UMazeDense-v3", seed)
-        assert len(reward) == 300
-        torch.testing.assert_close(point_maze_reward(obs, action, next_obs), reward, atol=1e-12, rtol=0.0)
-        distance = torch.linalg.vector_norm(next_obs[:, :2] - next_obs[:, 4:6], dim=-1)
-        assert torch.equal(distance <= 0.45, success.bool())
-        goal = next_obs[:, 4:6]
-        assert torch.equal(goal, goal[:1].expand_as(goal))  # passed through: constant in an episode
+@pytest.mark.parametrize("env_id, reward_fn, seeds, steps, success_of, goal", [
+    ("PointMaze_UMazeDense-v3", point_maze_reward, 2, 300, lambda o: _distance(o, slice(0, 2), slice(4, 6)) <= 0.45,
+     slice(4, 6)),
+    ("FetchReachDense-v4", fetch_reach_reward, 3, 50, lambda o: _distance(o, slice(0, 3), slice(10, 13)) < 0.05,
+     slice(10, 13)),
+], ids=["point_maze", "fetch_reach"])
+def test_reward_and_success_match_the_env(env_id, reward_fn, seeds, steps, success_of, goal):
+    for seed in range(seeds):
+        obs, action, next_obs, reward, _, success = episode(env_id, seed, flatten=flat)
+        assert len(reward) == steps
+        torch.testing.assert_close(reward_fn(obs, action, next_obs), reward, atol=1e-12, rtol=0.0)
+        assert torch.equal(success_of(next_obs), success.bool())
+        goals = next_obs[:, goal]
+        assert torch.equal(goals, goals[:1].expand_as(goals))  # passed through: constant in an episode
+        if env_id.startswith("Fetch"):
+            fingers = torch.cat([next_obs[:, 3:5], next_obs[:, 8:10]], 1)
+            assert fingers.abs().max() < 5e-3  # blocked shut: passed through, not modelled
 
 
 def _maze_step_jacobian(env, state, action):
@@ -80,7 +77,7 @@ def test_point_mass_graph_holds_away_from_walls_and_the_filter_finds_contact():
     assert not away_from_walls(obs, None, obs).item()
     assert away_from_walls(torch.tensor([[0.0, 1.0, 0.0, 0.0, 0.0, 0.0]]), None, torch.tensor([[0.05, 1.0, 0.0, 0.0, 0.0, 0.0]])).item()
     # a random episode has transitions of both kinds
-    obs, action, next_obs, _, _ = rollout("PointMaze_UMazeDense-v3", 3)
+    obs, action, next_obs, *_ = episode("PointMaze_UMazeDense-v3", 3, flatten=flat)
     free = away_from_walls(obs, action, next_obs)
     assert 0 < free.sum() < len(free)
 
@@ -110,17 +107,6 @@ def test_fetch_joint_accessors_slice_like_the_model_addresses():
 def test_fetch_compat_is_needed_exactly_from_mujoco_3_12():
     major, minor = (int(x) for x in mujoco.__version__.split(".")[:2])
     assert joint_type_check_is_broken() == ((major, minor) >= (3, 12))
-
-
-def test_fetch_reach_reward_and_success_match_the_env():
-    for seed in range(3):
-        obs, action, next_obs, reward, success = rollout("FetchReachDense-v4", seed)
-        assert len(reward) == 50
-        torch.testing.assert_close(fetch_reach_reward(obs, action, next_obs), reward, atol=1e-12, rtol=0.0)
-        distance = torch.linalg.vector_norm(next_obs[:, :3] - next_obs[:, 10:13], dim=-1)
-        assert torch.equal(distance < 0.05, success.bool())
-        fingers = torch.cat([next_obs[:, 3:5], next_obs[:, 8:10]], 1)
-        assert fingers.abs().max() < 5e-3  # blocked shut: passed through, not modelled
 
 
 @pytest.mark.parametrize("task", [POINT_MAZE_TASK, FETCH_REACH_TASK], ids=lambda t: t.name)

@@ -9,7 +9,6 @@ import os
 import re
 import signal
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -24,7 +23,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 import cady_mbrl  # noqa: E402
 import config_check  # noqa: E402
 import convert_checkpoint  # noqa: E402
-from faults import TINY, Killed, crafted, die_at, flip_bit, old_format  # noqa: E402
+from faults import TINY, Killed, crafted, die_at, flip_bit, old_format, start_holder  # noqa: E402
 import run_folder as RF  # noqa: E402
 import utils_cady_mbrl as U  # noqa: E402
 
@@ -145,20 +144,13 @@ def test_the_keys_that_may_change_on_resume():
 
 
 # --- 4. one run per folder; unique temporary names -------------------------------------------
-def _hold(run_dir, ready):
-    RF.RunFolder(run_dir).__enter__()
-    ready.send(os.getpid())
-    time.sleep(120)
-
-
+# Two processes writing one checkpoint or metrics path: benchmarks/faults.py's smoke cases
+# (tests/test_faults.py), 300 writes and reads each.
 def test_a_second_run_refuses_naming_folder_and_pid_and_a_dead_holder_is_taken_over(tmp_path):
     run_dir = tmp_path / "run"
-    context = multiprocessing.get_context("fork")  # a separate process, without a second interpreter start-up
-    ready, child_end = context.Pipe()
-    holder = context.Process(target=_hold, args=(run_dir, child_end))
-    holder.start()
+    holder, pid = start_holder(run_dir)  # a forked process, without a second interpreter start-up
     try:
-        assert ready.recv() == holder.pid
+        assert pid == holder.pid
         with pytest.raises(RF.RunFolderBusyError, match=f"run folder {run_dir} is in use by another run: PID {holder.pid}"):
             cady_mbrl.train(config(run_dir))
         assert not (run_dir / "config.yaml").exists()
@@ -171,32 +163,6 @@ def test_a_second_run_refuses_naming_folder_and_pid_and_a_dead_holder_is_taken_o
             RF.RunFolder(run_dir).__enter__()  # the same process twice is refused too
     with RF.RunFolder(run_dir) as folder:
         assert folder.stale_lock is None  # a clean exit leaves no stale lock
-
-
-def _hammer(path, seed, rounds, errors):
-    torch.manual_seed(seed)
-    for i in range(rounds):
-        try:
-            RF.save_checkpoint({"writer": seed, "i": i, "w": torch.randn(2000)}, path)
-            RF.load_checkpoint(path)
-        except Exception as err:  # noqa: BLE001 - counted, not hidden
-            errors.put(f"{type(err).__name__}: {err}")
-
-
-def test_two_writers_of_one_path_never_collide_or_tear(tmp_path):
-    path = tmp_path / "checkpoint.pt"
-    context = multiprocessing.get_context("fork")
-    errors = context.Queue()
-    writers = [context.Process(target=_hammer, args=(path, seed, 60, errors)) for seed in (1, 2)]
-    for w in writers:
-        w.start()
-    for w in writers:
-        w.join(120)
-    found = []
-    while not errors.empty():
-        found.append(errors.get())
-    assert found == [] and [w.exitcode for w in writers] == [0, 0]
-    assert not list(tmp_path.glob("*.tmp")) and RF.load_checkpoint(path)["i"] == 59
 
 
 # --- 5. integrity: a damaged checkpoint is named, and resume falls back -------------------------

@@ -10,7 +10,7 @@ from torch import nn
 
 from ..causal.structure import MASK_MODES, CausalStructure, _as_names
 from .base import GaussianWorldModel
-from .common import ACTIVATIONS, check_number, soft_clamp_logvar
+from .common import ACTIVATIONS, Choice, check_number, soft_clamp_logvar
 from .rollout import check_propagation, check_rollout_shapes
 
 __all__ = ["CADYWorldModel", "CADY_PRESETS", "default_hidden_sizes"]
@@ -109,6 +109,8 @@ class CADYWorldModel(GaussianWorldModel):
         (torch.Size([8, 4]), True)
     """
 
+    mask_mode = Choice(MASK_MODES, "How masks are drawn when none is given (see the class docstring).")
+
     def __init__(
         self,
         state_names: Sequence[str] | int,
@@ -196,17 +198,6 @@ class CADYWorldModel(GaussianWorldModel):
         if preset not in CADY_PRESETS:
             raise ValueError(f"unknown preset {preset!r}; choose from {sorted(CADY_PRESETS)}")
         return cls(state_names, action_names, **{**CADY_PRESETS[preset], **overrides})
-
-    @property
-    def mask_mode(self) -> str:
-        """How masks are drawn when none is given (see the class docstring)."""
-        return self._mask_mode
-
-    @mask_mode.setter
-    def mask_mode(self, value: str) -> None:
-        if value not in MASK_MODES:
-            raise ValueError(f"mask_mode must be one of {MASK_MODES}, got {value!r}")
-        self._mask_mode = value
 
     def own_masks(self, batch_shape, dtype: torch.dtype, layout: str = "mask") -> torch.Tensor:
         """The masks of :attr:`mask_mode` for ``batch_shape`` rows: ``[*batch_shape, n + p, n]`` drawn

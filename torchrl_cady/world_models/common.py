@@ -1,5 +1,5 @@
 """Pieces every Gaussian world model here shares: normalisation, the log-variance bound, the NLL,
-and the warning of an unfitted model. The checks at the public boundaries, and the policy on
+a validated setting, and the warning of an unfitted model. The checks at the public boundaries, and the policy on
 non-finite values and dtypes, are :mod:`torchrl_cady.checks`'s.
 """
 from __future__ import annotations
@@ -13,9 +13,40 @@ from torch.nn import functional as F
 from ..checks import as_dtype, check_finite, check_number  # noqa: F401  (re-exported: their old home)
 
 __all__ = ["Normalizer", "soft_clamp_logvar", "gaussian_nll", "check_finite", "check_number", "as_dtype",
-           "UnfittedModelWarning", "ACTIVATIONS"]
+           "UnfittedModelWarning", "ACTIVATIONS", "Choice"]
 
 ACTIVATIONS = {"silu": nn.SiLU, "relu": nn.ReLU, "tanh": nn.Tanh, "leaky_relu": nn.LeakyReLU, "elu": nn.ELU}
+
+
+class Choice:
+    """A setting that must be one of ``options``: a model attribute checked on every assignment.
+
+    Example:
+        >>> class Model:
+        ...     mode = Choice(("a", "b"), "How it runs.")
+        >>> m = Model()
+        >>> m.mode = "b"
+        >>> m.mode
+        'b'
+        >>> m.mode = "c"
+        Traceback (most recent call last):
+        ...
+        ValueError: mode must be one of ('a', 'b'), got 'c'
+    """
+
+    def __init__(self, options, doc: str) -> None:
+        self.options, self.__doc__ = tuple(options), doc
+
+    def __set_name__(self, owner, name: str) -> None:
+        self.name = name
+
+    def __get__(self, obj, objtype=None):
+        return self if obj is None else obj.__dict__[self.name]
+
+    def __set__(self, obj, value) -> None:
+        if value not in self.options:
+            raise ValueError(f"{self.name} must be one of {self.options}, got {value!r}")
+        obj.__dict__[self.name] = value
 
 
 class UnfittedModelWarning(UserWarning):

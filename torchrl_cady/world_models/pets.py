@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from .base import GaussianWorldModel
-from .common import ACTIVATIONS, check_number, gaussian_nll, soft_clamp_logvar
+from .common import ACTIVATIONS, Choice, check_number, gaussian_nll, soft_clamp_logvar
 
 __all__ = ["PETSWorldModel", "PETS_PRESETS", "PROPAGATIONS"]
 
@@ -96,6 +96,8 @@ class PETSWorldModel(GaussianWorldModel):
         torch.Size([5, 10, 4])
     """
 
+    propagation = Choice(PROPAGATIONS, '``"ts1"`` or ``"tsinf"``: how prediction picks a member per batch element.')
+
     def __init__(
         self,
         state_dim: int | Sequence[str],
@@ -163,17 +165,6 @@ class PETSWorldModel(GaussianWorldModel):
         """Saved with the weights and compared on load (the bounds are learned: they load as weights)."""
         return {"activation": self.activation_name, "ensemble_size": self.ensemble_size,
                 "hidden_sizes": list(self.hidden_sizes)}
-
-    @property
-    def propagation(self) -> str:
-        """``"ts1"`` or ``"tsinf"``: how prediction picks a member per batch element."""
-        return self._propagation
-
-    @propagation.setter
-    def propagation(self, value: str) -> None:
-        if value not in PROPAGATIONS:
-            raise ValueError(f"propagation must be one of {PROPAGATIONS}, got {value!r}")
-        self._propagation = value
 
     def bound_penalty(self) -> torch.Tensor:
         """``bound_penalty_weight * (sum max_logvar - sum min_logvar)``, mbrl-lib's term."""
