@@ -41,7 +41,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
-sys.path.insert(0, str(RECIPES))
+sys.path[:0] = [str(RECIPES), str(Path(__file__).resolve().parent)]
 from seed_stats import seed_parser  # noqa: E402  (beside this script)
 
 #: Recipe overrides per model; one more entry is one more model in every table.
@@ -92,6 +92,7 @@ def final_evaluation(run_dir: str, episodes: int) -> float:
     from omegaconf import OmegaConf
 
     import utils_cady_mbrl as U
+    from evaluation import evaluation_episodes
 
     cfg = OmegaConf.load(Path(run_dir) / "config.yaml")
     torch.set_num_threads(cfg.threads)
@@ -103,7 +104,7 @@ def final_evaluation(run_dir: str, episodes: int) -> float:
     env = task.make_env()
     planner = U.make_planner(cfg, f_d, task, env.action_spec)
     env.close()
-    return U.evaluation_episodes(task, planner, episodes=episodes, seed=cfg.eval.seed, max_steps=cfg.task.max_steps)["eval/return"]
+    return evaluation_episodes(task, planner, episodes=episodes, seed=cfg.eval.seed, max_steps=cfg.task.max_steps)["eval/return"]
 
 
 def baselines(task: str, overrides: tuple[str, ...] = (), episodes: int | None = None) -> dict:
@@ -113,6 +114,7 @@ def baselines(task: str, overrides: tuple[str, ...] = (), episodes: int | None =
     from torchrl.envs.utils import RandomPolicy
 
     import utils_cady_mbrl as U
+    from evaluation import evaluation_episodes
 
     cfg = compose(task, list(overrides))
     spec = U.resolve_task(cfg)
@@ -121,8 +123,8 @@ def baselines(task: str, overrides: tuple[str, ...] = (), episodes: int | None =
     episodes = episodes or max(int(cfg.eval.episodes), 1)
     batched = action_spec.expand(episodes, *action_spec.shape)  # the episodes run side by side
     kwargs = dict(episodes=episodes, seed=cfg.eval.seed, max_steps=cfg.task.max_steps)
-    return {"random": U.evaluation_episodes(spec, RandomPolicy(batched), **kwargs)["eval/return"],
-            "zero_action": U.evaluation_episodes(spec, zero, **kwargs)["eval/return"]}
+    return {"random": evaluation_episodes(spec, RandomPolicy(batched), **kwargs)["eval/return"],
+            "zero_action": evaluation_episodes(spec, zero, **kwargs)["eval/return"]}
 
 
 def median_by_trial(runs: list[dict], key: str) -> list[float | None]:

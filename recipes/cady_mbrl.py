@@ -26,6 +26,7 @@ from tqdm.auto import tqdm
 import run_folder as RF
 import utils_cady_mbrl as U
 from config_check import check_config
+from evaluation import evaluate_planner
 from torchrl_cady import fit_cady, fit_world_model
 from torchrl_cady.world_models import as_transitions
 
@@ -122,7 +123,7 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
             plan_ms = planner.timings.mean_ms  # the planner's own time per action, not the collector's
             row.update(evaluate(f_d, episode))
             # fixed-seed evaluation episodes (own seeds, RNG state restored: training is unchanged)
-            row.update(U.evaluate_planner(task, planner, cfg, logger, trial,
+            row.update(evaluate_planner(task, planner, cfg, logger, trial,
                                           render_to=run_dir / "final_episode.gif" if trial == cfg.trials else None))
             if f_c is not None:
                 png = run_dir / f"structure_trial{trial:02d}.png"

@@ -10,6 +10,7 @@ from hydra import compose, initialize_config_dir
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 sys.path.insert(0, str(RECIPES))
 import cady_mbrl  # noqa: E402
+from evaluation import gl_backend  # noqa: E402
 
 TINY = [
     "trials=2", "task.random_steps=60", "task.max_steps=25", "planner.population=40", "planner.horizon=5",
@@ -119,7 +120,7 @@ def test_final_episode_is_rendered_or_skipped_with_a_message(tmp_path, capsys, m
     cady_mbrl.train(config(tmp_path, "logger.backend=wandb", "trials=1", "task.random_steps=30", "task.max_steps=10",
                            "eval.episodes=1", "eval.render=true", name="inverted_pendulum"))
     gif = tmp_path / "final_episode.gif"
-    if U.gl_backend() is None:
+    if gl_backend() is None:
         assert not gif.exists() and "rendering skipped" in capsys.readouterr().out
     else:
         from PIL import Image
