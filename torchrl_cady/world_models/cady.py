@@ -61,6 +61,13 @@ class CADYWorldModel(GaussianWorldModel):
       latent channel, but the other channels still mix input ``i`` in, so masking alone does not
       guarantee zero effect. The learned structure shapes what each decoder may rely on.
 
+    Why ``"dense"`` stays the default, presets or not (docs/structure_quality.md, section 0):
+    ``"per_feature"`` closes f^D's accuracy gap (f^D with the true graph within 1.05x of f^C on the
+    synthetic systems, where dense misses it by up to 225x), but a fully wired f^C with it can
+    lose inputs (their single shared scale driven to about 0 in the fit) and the structure
+    estimated from it regresses (product12: AUROC below 0.98 on three seeds of four, down to 0.81,
+    against 0.979-1.0 dense). A class default would set both f^C and f^D.
+
     Args:
         state_names: names of the ``n`` state variables, or ``n``.
         action_names: names of the ``p`` action variables, or ``p``.
