@@ -64,9 +64,10 @@ class CADYWorldModel(GaussianWorldModel):
     Why ``"dense"`` stays the default, presets or not (docs/structure_quality.md, section 0):
     ``"per_feature"`` closes f^D's accuracy gap (f^D with the true graph within 1.05x of f^C on the
     synthetic systems, where dense misses it by up to 225x), but a fully wired f^C with it can
-    lose inputs (their single shared scale driven to about 0 in the fit) and the structure
-    estimated from it regresses (product12: AUROC below 0.98 on three seeds of four, down to 0.81,
-    against 0.979-1.0 dense). A class default would set both f^C and f^D.
+    fail to fit some outputs (seen with the per-input scales of several inputs driven to about
+    0 in the fit), and the structure estimated from it regresses (product12: AUROC below 0.98 on
+    three seeds of four, down to 0.81, against 0.979-1.0 dense). A class default would set both
+    f^C and f^D.
 
     Args:
         state_names: names of the ``n`` state variables, or ``n``.
