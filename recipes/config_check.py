@@ -17,7 +17,8 @@ from __future__ import annotations
 import math
 from typing import Any, Callable
 
-from torchrl_cady.causal import ESTIMATORS, MASK_MODES
+from torchrl_cady.causal import ESTIMATORS
+from torchrl_cady.world_models import CADY_MASK_MODES
 from torchrl_cady.world_models import CADY_PRESETS, PETS_PRESETS, PROPAGATIONS
 from torchrl_cady.world_models.common import ACTIVATIONS
 
@@ -112,7 +113,7 @@ MODEL: dict[str, dict[str, Rule]] = {
              "model.encoder": choice("dense", "per_feature"), "model.contribution_members": integer(1),
              "model.rho_min": real(0.0, 0.5, low_open=True, high_open=True), "model.ig_steps": integer(1),
              "model.ig_samples": integer(1, optional=True), "task.preset": choice(*CADY_PRESETS, None),
-             "model.mask_mode": choice(*MASK_MODES), "model.estimator": choice(*ESTIMATORS)},
+             "model.mask_mode": choice(*CADY_MASK_MODES), "model.estimator": choice(*ESTIMATORS)},
     "pets": {"model.preset": choice(*PETS_PRESETS), "model.propagation": choice(*PROPAGATIONS)},
 }
 OPTIONAL = {"stop_after_trial", "model.contribution_members", "planner.inverse_temperature", "planner.noise_std",

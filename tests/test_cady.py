@@ -1,9 +1,11 @@
+import copy
+
 import pytest
 import torch
 from tensordict import TensorDict
 
 from torchrl_cady.causal import CausalStructure
-from torchrl_cady.world_models import CADYWorldModel, default_hidden_sizes
+from torchrl_cady.world_models import CADYWorldModel, default_hidden_sizes, fit_world_model
 
 CARTPOLE = (["x", "x_dot", "theta", "theta_dot"], ["force"])
 
@@ -260,6 +262,25 @@ def test_sample_mode_draws_a_fresh_mask_per_row_and_bad_modes_are_refused():
         model.mask_mode = "fixed"
     with pytest.raises(ValueError, match="mask_mode must be one of"):
         CADYWorldModel(4, 1, mask_mode="most likely")
+
+
+def test_dropout_mode_samples_while_fitting_and_plans_with_the_most_likely_graph():
+    torch.manual_seed(0)
+    structure = CausalStructure(torch.rand(5, 4), state_names=4, action_names=1)
+    model = CADYWorldModel(4, 1, structure=structure, mask_mode="dropout")
+    obs, action = torch.zeros(64, 4), torch.zeros(64, 1)
+    with torch.no_grad():
+        assert model.train().drawn_mode == "sample" and model.predict(obs, action)[1].std(0).min() > 0
+        model.eval()
+        loc = model.predict(obs, action)[1]
+        fixed = copy.deepcopy(model)
+        fixed.mask_mode = "most_likely"
+        torch.testing.assert_close(loc, fixed.predict(obs, action)[1], rtol=0.0, atol=0.0)
+        torch.testing.assert_close(model.rollout(obs, action[None], propagation="mean")[1], loc, rtol=1e-5, atol=1e-5)
+    data = TensorDict({"observation": torch.randn(64, 4), "action": torch.rand(64, 1),
+                       ("next", "observation"): torch.randn(64, 4)}, batch_size=[64])
+    fit_world_model(model, data, epochs=1, progress=False)
+    assert not model.training and model.drawn_mode == "most_likely"  # the fit leaves it ready to plan
 
 
 def test_fused_rollout_of_a_many_output_model_is_predict_with_its_masks():

@@ -13,7 +13,12 @@ from .base import GaussianWorldModel
 from .common import ACTIVATIONS, Choice, check_number, soft_clamp_logvar
 from .rollout import check_propagation, check_rollout_shapes
 
-__all__ = ["CADYWorldModel", "CADY_PRESETS", "default_hidden_sizes"]
+__all__ = ["CADYWorldModel", "CADY_PRESETS", "CADY_MASK_MODES", "default_hidden_sizes"]
+
+#: :class:`CADYWorldModel`'s mask modes: the structure's :data:`~torchrl_cady.causal.MASK_MODES`
+#: and ``"dropout"``, which draws as ``"sample"`` while the model is in training mode (fitting) and
+#: uses the fixed ``"most_likely"`` graph otherwise (prediction, attribution, planning).
+CADY_MASK_MODES = (*MASK_MODES, "dropout")
 
 #: Architectures of the paper's experiments. Dimensions and names come from the env, not from here.
 CADY_PRESETS: dict[str, dict] = {
@@ -88,12 +93,15 @@ class CADYWorldModel(GaussianWorldModel):
         min_logvar, max_logvar: fixed bounds of the normalised log-variance (PETS: -10, 0.5),
             stored as buffers, so they are not trainable parameters.
         mask_mode: how the model draws its own masks when none is given, one of
-            :data:`~torchrl_cady.causal.MASK_MODES`: ``"sample"`` (the paper: a fresh
+            :data:`CADY_MASK_MODES`: ``"sample"`` (the paper: a fresh
             ``M ~ Bernoulli(p)`` per row and call, in fitting, :meth:`predict` and
             :meth:`rollout` alike), ``"most_likely"`` (the fixed graph ``p > 0.5``: the paper's
-            fixed-graph ablation), ``"expected"`` (``p`` itself as soft gates, nothing drawn) or
-            ``"full"`` (every edge). Read by fitting and by every planner, since both call the
-            model; settable later (``model.mask_mode = "most_likely"``).
+            fixed-graph ablation), ``"expected"`` (``p`` itself as soft gates, nothing drawn),
+            ``"full"`` (every edge) or ``"dropout"`` (``"sample"`` in training mode, as
+            :func:`~torchrl_cady.world_models.fit_world_model` sets it, ``"most_likely"`` in
+            eval mode, which the fit leaves the model in: the decoders learn under sampled
+            structures and planning uses the single most likely one). Read by fitting and by
+            every planner, since both call the model; settable later (``model.mask_mode = "most_likely"``).
         mask_key: the TensorDict key of an explicit mask ``[..., n + p, n]``; when present it is
             used instead of the mask mode's (how :class:`~torchrl_cady.causal.CausalMaskSampler` plugs in).
         members: independently initialised copies of the whole model (encoder and decoders)
@@ -117,7 +125,7 @@ class CADYWorldModel(GaussianWorldModel):
         (torch.Size([8, 4]), True)
     """
 
-    mask_mode = Choice(MASK_MODES, "How masks are drawn when none is given (see the class docstring).")
+    mask_mode = Choice(CADY_MASK_MODES, "How masks are drawn when none is given (see the class docstring).")
 
     def __init__(
         self,
@@ -207,11 +215,19 @@ class CADYWorldModel(GaussianWorldModel):
             raise ValueError(f"unknown preset {preset!r}; choose from {sorted(CADY_PRESETS)}")
         return cls(state_names, action_names, **{**CADY_PRESETS[preset], **overrides})
 
+    @property
+    def drawn_mode(self) -> str:
+        """The structure's mask mode that :attr:`mask_mode` draws now (``"dropout"`` resolved by
+        :attr:`training`)."""
+        if self.mask_mode == "dropout":
+            return "sample" if self.training else "most_likely"
+        return self.mask_mode
+
     def own_masks(self, batch_shape, dtype: torch.dtype, layout: str = "mask") -> torch.Tensor:
         """The masks of :attr:`mask_mode` for ``batch_shape`` rows: ``[*batch_shape, n + p, n]`` drawn
         for ``"sample"`` (in the memory ``layout`` of :meth:`~torchrl_cady.causal.CausalStructure.sample`); one
         broadcastable ``[n + p, n]`` mask for the fixed modes."""
-        return self.structure.masks(batch_shape, mode=self.mask_mode, dtype=dtype, expand=False, layout=layout)
+        return self.structure.masks(batch_shape, mode=self.drawn_mode, dtype=dtype, expand=False, layout=layout)
 
     def settings(self) -> dict:
         """Saved with the weights and compared on load (the variable names by the structure)."""
@@ -319,7 +335,7 @@ class CADYWorldModel(GaussianWorldModel):
         # Many outputs: one step's masks at a time, into one buffer that stays in cache (Pusher's
         # 27 x 20 edges on 500 rows: 2.5 ms for the 25 steps' compares, 5-10 ms for the horizon's
         # at once); few: the horizon's in one call.
-        per_step = fused is not None and not fused.blocked and fused.select is None and self.mask_mode == "sample"
+        per_step = fused is not None and not fused.blocked and fused.select is None and self.drawn_mode == "sample"
         if per_step:
             masks = obs.new_empty(obs.shape[1], self.structure.n_inputs, rows).permute(2, 1, 0)  # [R, n + p, n]
         else:
