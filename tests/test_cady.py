@@ -4,6 +4,7 @@ from tensordict import TensorDict
 
 from torchrl_cady.causal import CausalStructure
 from torchrl_cady.world_models import CADYWorldModel, default_hidden_sizes
+from torchrl_cady.world_models import cady as cady_module
 
 CARTPOLE = (["x", "x_dot", "theta", "theta_dot"], ["force"])
 
@@ -262,27 +263,63 @@ def test_sample_mode_draws_a_fresh_mask_per_row_and_bad_modes_are_refused():
         CADYWorldModel(4, 1, mask_mode="most likely")
 
 
-def test_fused_rollout_of_a_many_output_model_is_predict_with_its_masks():
+@pytest.mark.parametrize("encoder_inputs", [None, list(range(3, 27))])
+def test_fused_rollout_of_a_many_output_model_is_predict_with_its_masks(monkeypatch, encoder_inputs):
     """Beyond BLOCK_DIAGONAL_MAX_OUTPUTS the fused rollout runs batched decoders and draws one
-    step's masks at a time; a loop over predict with the same draws gives the same states. The
-    rollout flushes denormals only while it runs."""
+    step's masks at a time from random bytes: edge (i, j) is ``u <= round(256 p) - 129`` for a
+    signed byte ``u``, and an edge whose ``p`` rounds to 0 is never read. A loop over predict with
+    the masks those bytes give yields the same states, for p = 0, 1 and in between, and for an
+    encoder that reads some inputs only. The rollout flushes denormals only while it runs."""
     torch.manual_seed(0)
-    model = CADYWorldModel.from_preset("pusher", *PUSHER_LIKE).eval()
+    probs = torch.rand(27, 20)
+    probs[:, :4], probs[:, 4:8], probs[0, 8:] = 0.0, 1.0, 0.001  # 0.001 rounds to 0 at 8 bits
+    structure = CausalStructure(probs, state_names=PUSHER_LIKE[0], action_names=PUSHER_LIKE[1])
+    model = CADYWorldModel.from_preset("pusher", *PUSHER_LIKE, structure=structure,
+                                       encoder_inputs=encoder_inputs).eval()
     obs = torch.randn(256, 20)
     model.fit_normalizers(obs, torch.rand(256, 7) * 4 - 2, obs + 0.05 * torch.randn(256, 20))
     start, actions = torch.randn(32, 20) * 0.1, torch.rand(6, 32, 7) * 4 - 2
+    drawn, bytes_of = [], cady_module._random_bytes
+
+    def recorded(device, generator):
+        source = bytes_of(device, generator)
+        return lambda count: drawn.append(source(count)) or drawn[-1]
+
+    monkeypatch.setattr(cady_module, "_random_bytes", recorded)
     with torch.no_grad():
-        torch.manual_seed(1)
         fused = model.rollout(start, actions, propagation="mean")
-        torch.manual_seed(1)
-        # what each step draws
-        masks = [model.structure.sample((32,), dtype=torch.float32, layout="rows") for _ in range(6)]
+        index = model.encoder_index
+        level = (probs[index].T.double() * 256).round()  # [20, d]
         plain = [start]
         for t in range(6):
-            plain.append(model.predict(plain[-1], actions[t], masks[t])[1])  # (predict draws noise: masks first)
-    assert fused[1:].std(1).min() > 0
+            u = drawn[t].view(20, index.numel() + 1, 32)[:, :-1].double()  # [n, d, R]; the last row is the constant
+            mask = torch.zeros(32, 27, 20)
+            mask[:, index] = ((u <= level[..., None] - 129) & (level[..., None] > 0)).permute(2, 1, 0).float()
+            plain.append(model.predict(plain[-1], actions[t], mask)[1])
+    assert len(drawn) == 6 and fused[1:].std(1).min() > 0
     torch.testing.assert_close(fused, torch.stack(plain), rtol=1e-5, atol=1e-5)
     assert torch.full((), 1e-39).mul(1.0) != 0  # denormals are not flushed after the rollout
+
+
+def test_many_output_masks_are_drawn_at_8_bits():
+    """The rollout's per-step masks of a many-output model: p acts as round(256 p) / 256, with
+    p = 0 and p = 1 exact (a p that rounds to 0 is an edge the first layer never reads)."""
+    torch.manual_seed(0)
+    probs = torch.tensor([0.0, 1.0, 0.5, 0.3, 0.001, 0.999, 0.02, 0.98]).repeat(27, 20)[:, :20]
+    structure = CausalStructure(probs, state_names=PUSHER_LIKE[0], action_names=PUSHER_LIKE[1])
+    fused = CADYWorldModel.from_preset("pusher", *PUSHER_LIKE, structure=structure).eval()._fused_step()
+    rows = 20000
+    draw = fused.sampled_gates(fused.workspace(rows, torch.empty(0)))
+    first, gate = draw()
+    frequency = gate[:, :-1].mean(-1).T  # [n + p, n]
+    assert bool(gate[:, -1].eq(1).all())  # the constant row
+    read = first[:, :-1, :-1].abs().sum(1).T > 0  # [n + p, n]: the first layer reads the edge
+    acting = (probs.double() * 256).round() / 256
+    assert torch.equal(read, acting > 0)
+    torch.testing.assert_close(torch.where(read, frequency.double(), 0.0), acting, atol=0.012, rtol=0)
+    assert bool(frequency[acting == 1].eq(1).all())
+    before = gate.clone()
+    assert draw()[1] is gate and not torch.equal(gate, before)  # a fresh draw per step, into the same buffer
 
 
 def test_class_default_widths_grow_with_the_system_and_presets_keep_the_papers():

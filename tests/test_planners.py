@@ -385,6 +385,18 @@ def test_fused_rollout_scores_like_predict():
             plain.append(model.predict(plain[-1], actions[t], masks[t])[1])
     assert fused[1:].std(1).min() > 0  # the candidates differ, so the comparison is not vacuous
     torch.testing.assert_close(fused, torch.stack(plain), rtol=1e-5, atol=1e-5)
+    # sampled: the same masks, then the horizon's standard-normal noise [H, n, R] in one call
+    with torch.no_grad():
+        torch.manual_seed(2)
+        fused = model.rollout(start, actions, propagation="sample")
+        torch.manual_seed(2)
+        masks = model.structure.sample((10, 64), dtype=torch.float32, layout="rows")
+        noise = torch.randn(10, 4, 64)
+        plain = [start]
+        for t in range(10):
+            _, loc, scale = model.predict(plain[-1], actions[t], masks[t])
+            plain.append(loc + scale * noise[t].T)
+    torch.testing.assert_close(fused, torch.stack(plain), rtol=1e-5, atol=1e-5)
 
     # the planner's score is the objective summed over the model's own rollout, nothing more
     planner = CEMPlanner(model, lambda o, a, n: -n.square().sum(-1), None, Bounded(-1.0, 1.0, shape=(1,)),

@@ -36,6 +36,23 @@ def _random_words(count: int, device: torch.device, generator: torch.Generator |
     return torch.empty(count, dtype=torch.int64, device=device).random_(-(2**63), None, generator=generator)
 
 
+def _random_bytes(device: torch.device, generator: torch.Generator | None):
+    """A source ``draw(count) -> int8 [count]`` of uniformly random bytes, for a loop that draws
+    many times: on CPU one numpy PCG64 seeded once from torch's generator (reseeding per draw, as
+    :func:`_random_words` does, cost 15 us a draw: a torch ``randint`` and a new PCG64), else torch's
+    generator on the device."""
+    if device.type != "cpu":
+        return lambda count: _random_words((count + 7) // 8, device, generator).view(torch.int8)[:count]
+    words = np.random.PCG64(int(torch.randint(0, 2**63 - 1, (), generator=generator))).random_raw
+
+    def draw(count: int) -> torch.Tensor:
+        if count == 0:  # (numpy's empty array comes with a stride torch cannot reinterpret)
+            return torch.empty(0, dtype=torch.int8)
+        return torch.from_numpy(words((count + 7) // 8).view(np.int8))[:count]
+
+    return draw
+
+
 def _as_names(names: Sequence[str] | int, prefix: str) -> tuple[str, ...]:
     if isinstance(names, int):
         if names < 0:
@@ -190,7 +207,8 @@ class CausalStructure(nn.Module):
     #: ``p`` acts as ``round(p * 2**16) / 2**16`` (exactly 0 and 1 where ``p`` is; otherwise within
     #: 8e-6). Four edges share one 64-bit random integer: measured 3-5x faster than one float
     #: uniform per edge (150,000 edges: 0.14 ms against 0.46-0.75 ms on one CPU thread), before
-    #: the CPU's words came from numpy's PCG64 (see ``_random_words``).
+    #: the CPU's words came from numpy's PCG64 (see ``_random_words``). (The fused rollout of a
+    #: many-output :class:`~torchrl_cady.world_models.CADYWorldModel` draws its own masks at 8 bits.)
     EDGE_BITS = 16
 
     def sample(

@@ -8,7 +8,7 @@ from typing import Sequence
 import torch
 from torch import nn
 
-from ..causal.structure import MASK_MODES, CausalStructure, _as_names
+from ..causal.structure import MASK_MODES, CausalStructure, _as_names, _random_bytes
 from .base import GaussianWorldModel
 from .common import ACTIVATIONS, check_number, soft_clamp_logvar
 from .rollout import check_propagation, check_rollout_shapes
@@ -301,7 +301,9 @@ class CADYWorldModel(GaussianWorldModel):
         go through :meth:`predict`, so gradients flow through the imagined states.
 
         The fused steps run feature-major: states, actions, noise and masks are held with the
-        rows (rollouts) as the contiguous axis (masks drawn in ``layout="rows"``), so that every
+        rows (rollouts) as the contiguous axis (masks drawn in ``layout="rows"``, or beyond
+        :attr:`BLOCK_DIAGONAL_MAX_OUTPUTS` outputs in mask mode ``"sample"`` one step at a time at
+        8 bits an edge: ``p`` acts as ``round(256 p) / 256``, see :meth:`rollout_step`), so that every
         bias, gate and activation is a long contiguous vector; the states come back as a
         ``[H + 1, R, n]`` (transposed) view of that buffer.
 
@@ -317,15 +319,12 @@ class CADYWorldModel(GaussianWorldModel):
         self._warn_if_unfitted()
         horizon, rows = actions.shape[:2]
         fused = None if torch.is_grad_enabled() else self._fused_step()  # the fused step has no autograd
-        # Many outputs: one step's masks at a time, into one buffer that stays in cache (Pusher's
-        # 27 x 20 edges on 500 rows: 2.5 ms for the 25 steps' compares, 5-10 ms for the horizon's
-        # at once); few: the horizon's in one call.
-        per_step = fused is not None and not fused.blocked and fused.select is None and self.mask_mode == "sample"
-        if per_step:
-            masks = obs.new_empty(obs.shape[1], self.structure.n_inputs, rows).permute(2, 1, 0)  # [R, n + p, n]
-        else:
-            masks = self.own_masks((horizon, rows), obs.dtype, layout="mask" if fused is None else "rows")
-        fixed = masks.dim() == 2
+        # Many outputs: one step's masks at a time, at 8 bits an edge, into the step's own gate
+        # buffer, which stays in cache (see _FusedStep.sampled_gates); few: the horizon's in one call.
+        per_step = fused is not None and not fused.blocked and self.mask_mode == "sample"
+        layout = "mask" if fused is None else "rows"
+        masks = None if per_step else self.own_masks((horizon, rows), obs.dtype, layout=layout)
+        fixed = masks is not None and masks.dim() == 2
         if fused is None:
             states = obs.new_empty(horizon + 1, *obs.shape)
             states[0] = obs
@@ -342,13 +341,13 @@ class CADYWorldModel(GaussianWorldModel):
         noise = None
         if index == 0:
             noise = torch.randn(horizon, n, rows, dtype=obs.dtype, device=obs.device).mul_(fused.noise_scale)
-        gates, ws = fused.gates(masks), fused.workspace(rows, obs)
+        ws = fused.workspace(rows, obs)
+        draw = fused.sampled_gates(ws) if per_step else None
+        gates = None if per_step else fused.gates(masks)
         xs, nexts = inputs.unbind(0), inputs[1:, :n].unbind(0)
         with _denormals_flushed(obs.device):
             for t in range(horizon):
-                if per_step:
-                    self.structure.sample((rows,), dtype=obs.dtype, layout="rows", out=masks)
-                gate = gates if fixed or per_step else gates[t]
+                gate = draw() if per_step else gates if fixed else gates[t]
                 fused.step(xs[t], gate, None if noise is None else noise[t], nexts[t], ws)
         return inputs[:, :n].transpose(1, 2)
 
@@ -375,8 +374,16 @@ class CADYWorldModel(GaussianWorldModel):
         with the constant ``c`` folded into the horizon's noise and ``raw - max`` into the last
         layer. Up to :attr:`BLOCK_DIAGONAL_MAX_OUTPUTS` outputs the latent is computed tiled
         once per decoder (so the mask gates a plain product) and the decoders run as one
-        block-diagonal product per layer; beyond it the latent is gated by a broadcast product
-        and the decoders run as one batched product (``baddbmm``) per layer.
+        block-diagonal product per layer; beyond it the decoders run as one batched product
+        (``bmm``) per layer, decoder-major ``[n, fan, R]``, each layer's bias folded into its
+        matrix as in the block-diagonal layout and each hidden layer's output carrying its own
+        constant-1 row (a matrix row ``[0 ... 0 1]``), so that no layer needs a bias or a copy.
+        There the latent is gated by a broadcast product into ``[n, d + 1, R]``, or, for one mask
+        for every row (the fixed mask modes), the mask is folded into the first layer's columns
+        and nothing is gated. In mask mode ``"sample"`` the rollout draws each step's masks into
+        that gate buffer at 8 bits an edge, ``p`` acting as ``round(256 p) / 256`` (0 and 1
+        exact; :meth:`~torchrl_cady.causal.CausalStructure.sample` and the few-output path keep
+        16 bits).
         """
         index = check_propagation(propagation)
         fused = self._fused_step()
@@ -465,7 +472,7 @@ class _FusedStep:
         w = encoder_w.new_zeros(n + p + 1, d)
         w[index] = encoder_w / inp.std[index, None]
         w[-1] = encoder_b - inp.mean @ w[:-1]
-        self.blocked = n <= model.BLOCK_DIAGONAL_MAX_OUTPUTS
+        self.blocked, self.n, self.d = n <= model.BLOCK_DIAGONAL_MAX_OUTPUTS, n, d
         # Last layer, per decoder: [mean (denormalised), raw - max_logvar].
         last_w, last_b = model.weights[-1].clone(), model.biases[-1].clone()  # [n, h, 2], [n, 2]
         last_w[:, :, 0] *= out.std[:, None]
@@ -480,11 +487,24 @@ class _FusedStep:
             layers[-1] = layers[-1][order]  # rows: means, then bounds
             self.layers = [layer.contiguous() for layer in layers]
             self.sizes = [w.shape[1], *(layer.shape[0] for layer in self.layers)]
-        else:  # one latent [d, R], gated per decoder into [n, d, R]; batched decoders [n, fan_out, R]
-            self.layers = [(lw.transpose(1, 2).contiguous(), lb.unsqueeze(-1).contiguous())
-                           for lw, lb in zip(weights, biases)]
+        else:  # latent [d + 1, R], gated per decoder into [n, d + 1, R]; batched decoders [n, fan_out + 1, R]
+            self.layers = []
+            for k, (lw, lb) in enumerate(zip(weights, biases)):
+                layer = torch.cat([lw.transpose(1, 2), lb.unsqueeze(-1)], 2)  # [n, fan_out, fan_in + 1]
+                if k < len(weights) - 1:  # the output's constant row: 0 . h + 1 . 1 = 1
+                    one = layer.new_zeros(n, 1, layer.shape[2])
+                    one[:, :, -1] = 1.0
+                    layer = torch.cat([layer, one], 1)
+                self.layers.append(layer.contiguous())
+            # 8-bit edges for the rollout's draws: u <= t for a uniform signed byte u is true with
+            # probability (t + 129) / 256, so t = round(256 p) - 129 makes p act as round(256 p) / 256
+            # for every level but 0, which t cannot reach (-129): those edges are zeroed in the first
+            # layer instead, so that it never reads them. The constant row is always present (t = 127).
+            level = (model.structure.probs[index].T.double() * 256).round()  # [n, d]
+            threshold = torch.cat([level - 129, level.new_full((n, 1), 127.0)], 1).clamp_(min=-128)
+            self.byte_threshold = threshold.to(torch.int8).unsqueeze(-1)  # [n, d + 1, 1]
+            self.sampled_first = self._folded(level.T > 0)
         self.encoder = w.T.contiguous()  # [(n *) d, n + p + 1]
-        self.n, self.d = n, d
         self.select = index if d != n + p else None  # the mask rows the encoder reads
         # scale = std * exp(logvar / 2), logvar = min + softplus(max - softplus(max - raw) - min)
         #       = c * sqrt(1 + exp(max - min) * sigmoid(raw - max)),  c = std * exp(min / 2)
@@ -494,23 +514,56 @@ class _FusedStep:
         name = model.activation_name
         self.act = torch.tanh_ if name == "tanh" else ACTIVATIONS[name](inplace=True)
 
-    def gates(self, mask: torch.Tensor) -> torch.Tensor:
-        """The gates of masks ``[..., n + p, n]`` (any leading shape) or of one mask ``[n + p, n]``:
-        ``[..., n * d, R]`` (block-diagonal) or ``[..., n, d, R]`` (batched); a view for masks
-        drawn in ``layout="rows"``."""
+    def gates(self, mask: torch.Tensor):
+        """The gates of masks ``[..., n + p, n]`` (any leading shape) or of one mask ``[n + p, n]``.
+
+        Block-diagonal: ``[..., n * d, R]`` (a view for masks drawn in ``layout="rows"``) or
+        ``[n * d, 1]``. Batched: ``(first layer, gate)``, the first layer's matrix and the gates
+        ``[..., n, d + 1, R]`` (a copy, with the constant row), or for one mask the first layer
+        with the mask folded into its columns and ``None``: one plain product, nothing gated."""
         if self.select is not None:
             mask = mask.index_select(-2, self.select)
+        if self.blocked:
+            if mask.dim() == 2:
+                return mask.T.reshape(-1, 1)
+            return mask.movedim(-3, -1).transpose(-3, -2).flatten(-3, -2)  # [..., n * d, R]
         if mask.dim() == 2:
-            return mask.T.reshape(-1, 1) if self.blocked else mask.T.unsqueeze(-1)
-        gate = mask.movedim(-3, -1).transpose(-3, -2)  # [..., n, d, R]
-        return gate.flatten(-3, -2) if self.blocked else gate
+            return self._folded(mask), None
+        gate = mask.movedim(-3, -1).transpose(-3, -2).to(self.encoder.dtype)  # [..., n, d, R]
+        return self.layers[0], torch.cat([gate, torch.ones_like(gate[..., :1, :])], -2)
+
+    def _folded(self, mask: torch.Tensor) -> torch.Tensor:
+        """The batched first layer ``[n, fan_out + 1, d + 1]`` reading the latent through one mask
+        ``[d, n]``: ``W_j (z * m_j) = (W_j * m_j) z``."""
+        first = self.layers[0]
+        gate = torch.cat([mask.T.to(first.dtype), first.new_ones(self.n, 1)], 1)
+        return first * gate.unsqueeze(1)
+
+    def sampled_gates(self, ws: tuple):
+        """``draw() -> (first layer, gate)``: a fresh mask ``M ~ Bernoulli(p)`` per row and edge at
+        8 bits an edge (see ``byte_threshold``), written into the gate buffer of the batched
+        workspace ``ws``, one step at a time. (One step's 0/1 gates straight from a compare of
+        random bytes: 25 Pusher steps on 500 rows took half the time of 16-bit edges.)"""
+        gate = ws[1]
+        random_bytes = _random_bytes(gate.device, None)
+
+        def draw():
+            torch.le(random_bytes(gate.numel()).view(gate.shape), self.byte_threshold, out=gate)
+            return self.sampled_first, gate
+
+        return draw
 
     def workspace(self, rows: int, like: torch.Tensor) -> tuple:
         """The step's buffers for ``rows`` rows, as the views the step writes: the gated latent,
         each layer's ``(matrix, input, output)``, the last layer's means and bounds, and the scale
-        (block-diagonal layout; each input has its constant-1 row. Batched layout: none)."""
+        (block-diagonal layout; each input has its constant-1 row). Batched layout: the latent
+        ``[d + 1, R]`` with its constant-1 row, the gated latent ``[n, d + 1, R]``, each layer's
+        output ``[n, fan_out + 1, R]`` (the last ``[n, 2, R]``) and the scale."""
         if not self.blocked:
-            return ()
+            latent = like.new_empty(self.d + 1, rows)
+            latent[-1] = 1.0
+            outputs = [like.new_empty(self.n, layer.shape[1], rows) for layer in self.layers]
+            return latent, like.new_empty(self.n, self.d + 1, rows), outputs, like.new_empty(self.n, rows)
         inputs = [like.new_empty(size + 1, rows) for size in self.sizes[:-1]]
         for buffer in inputs:
             buffer[-1] = 1.0
@@ -533,11 +586,17 @@ class _FusedStep:
             layer, h, y = layers[-1]
             torch.mm(layer, h, out=y)
         else:
-            h = torch.mul(torch.mm(self.encoder, x), gate)
-            for w, b in self.layers[:-1]:
-                h = self.act(torch.baddbmm(b, w, h))
-            y = torch.baddbmm(self.layers[-1][1], self.layers[-1][0], h)
-            mean, bound, scale = y[:, 0], y[:, 1], None
+            latent, gated, outputs, scale = ws
+            first, gate = gate
+            torch.mm(self.encoder, x, out=latent[:-1])
+            if gate is None:  # one mask, folded into the first layer
+                torch.mm(first.view(-1, first.shape[-1]), latent, out=outputs[0].view(-1, latent.shape[1]))
+            else:
+                torch.bmm(first, torch.mul(gate, latent, out=gated), out=outputs[0])
+            for layer, h, h_next in zip(self.layers[1:], outputs, outputs[1:]):
+                self.act(h[:, :-1])
+                torch.bmm(layer, h, out=h_next)
+            mean, bound = outputs[-1][:, 0], outputs[-1][:, 1]
         if noise is None:
             return torch.add(state, mean, out=out)
         scale = torch.addcmul(self.one, bound.sigmoid_(), self.span_exp, out=scale).sqrt_()
