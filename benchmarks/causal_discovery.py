@@ -61,7 +61,7 @@ def run_seed(task: dict, seed: int, args) -> dict:
     g = torch.Generator().manual_seed(seed)
     fit = fit_world_model(f_c, data, epochs=args.epochs, batch_size=args.batch_size, patience=1, generator=g,
                           progress=False)  # patience 1: the paper's stopping rule, as measured in docs/causal_discovery.md
-    p = estimate_causal_structure(f_c, data["observation"], data["action"], generator=g)
+    p = estimate_causal_structure(f_c, data["observation"], data["action"], generator=g, estimator=args.estimator)
     truth = task["truth"]()
     identifiable = torch.ones_like(truth)
     for i, j in task["weak"]:
@@ -83,6 +83,7 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=64, help="f^C's maximum epochs (the paper's 64)")
     parser.add_argument("--batch-size", type=int, default=8, help="the paper's 8")
     parser.add_argument("--members", type=int, default=5, help="copies of f^C fitted side by side (1: the paper's)")
+    parser.add_argument("--estimator", default="paper", help="attributions -> p (default: the paper's, as measured)")
     parser.add_argument("--out", default=None, help="heatmap folder (default benchmarks/out)")
     parser.add_argument("--smoke", action="store_true", help="CI check: tiny sizes, seconds")
     args = parser.parse_args()

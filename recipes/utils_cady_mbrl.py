@@ -187,6 +187,7 @@ def structure_to_score(task: TaskSpec, f_c, f_d, buffer, cfg, seed: int) -> Caus
     if not keep.any():
         return f_d.structure
     return estimate_causal_structure(f_c, data[keep], steps=cfg.model.ig_steps, rho_min=cfg.model.rho_min,
+                                     estimator=cfg.model.get("estimator", "paper"),
                                      max_samples=cfg.model.ig_samples, generator=torch.Generator().manual_seed(seed))
 
 

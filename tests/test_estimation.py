@@ -111,7 +111,7 @@ def test_members_average_attributions_of_their_mean_prediction():
         for m in range(3)
     ]
     expected = edge_probabilities(torch.stack(per_member).mean(0).abs().mean(0))
-    s = estimate_causal_structure(fc, x[:, :2], x[:, 2:], max_samples=None)  # unit normalisers: x is the input
+    s = estimate_causal_structure(fc, x[:, :2], x[:, 2:], max_samples=None, estimator="paper")  # unit normalisers
     torch.testing.assert_close(s.probs, expected)
 
 
@@ -146,16 +146,19 @@ def test_noise_floor_finds_a_weak_but_real_edge_that_the_paper_map_halves(seed=0
     assert noise.shd(truth) == 0 and noise.auroc(truth) == 1.0
 
 
-def test_paper_estimator_is_the_default_and_unchanged():
-    """``estimator="paper"`` is exactly IG -> mean |IG| -> edge_probabilities, bit for bit."""
+def test_noise_floor_is_the_default_and_the_paper_estimator_is_unchanged():
+    """``estimator="paper"`` is exactly IG -> mean |IG| -> edge_probabilities, bit for bit; the
+    default is ``"noise_floor"``."""
     torch.manual_seed(0)
     names = dict(state_names=["a", "b"], action_names=["u"])
     fc = CADYWorldModel(*names.values(), hidden_sizes=(4,), structure=CausalStructure.full(**names))
     obs, act = torch.randn(50, 2), torch.randn(50, 1)
     default = estimate_causal_structure(fc, obs, act, max_samples=None)
+    noise = estimate_causal_structure(fc, obs, act, max_samples=None, estimator="noise_floor")
     paper = estimate_causal_structure(fc, obs, act, max_samples=None, estimator="paper")
     expected = edge_probabilities(integrated_gradients(fc.attributed_mean, fc.inputs(obs, act)).abs().mean(0))
-    assert torch.equal(default.probs, expected) and torch.equal(paper.probs, expected)
+    assert torch.equal(paper.probs, expected) and torch.equal(default.probs, noise.probs)
+    assert not torch.equal(default.probs, paper.probs)
     with pytest.raises(ValueError, match="estimator"):
         estimate_causal_structure(fc, obs, act, estimator="bogus")
 

@@ -214,7 +214,7 @@ def estimate_causal_structure(
     smoothing: str = "cbrt",
     max_samples: int | None = 2000,
     generator: torch.Generator | None = None,
-    estimator: str = "paper",
+    estimator: str = "noise_floor",
 ) -> CausalStructure:
     """Edge probabilities ``p^D`` from Integrated Gradients of a fitted contribution model ``f^C``.
 
@@ -231,7 +231,7 @@ def estimate_causal_structure(
 
     What ``p`` means depends on ``estimator``, the map from the mean ``|IG|`` ``A`` to ``p``:
 
-    - ``"paper"`` (the default, the paper's Eq. 5, :func:`edge_probabilities`): how strong an
+    - ``"paper"`` (the paper's Eq. 5, :func:`edge_probabilities`): how strong an
       edge is *relative to the output's strongest parent*, ``cbrt(A_ij) / max_i cbrt(A_ij)``
       clipped to ``[rho_min, 1 - rho_min]``. The strongest parent of every output gets
       ``1 - rho_min``; a real parent 10x weaker than it gets about 0.46, so a mask drawn from
@@ -242,7 +242,11 @@ def estimate_causal_structure(
       samples (a fit's dependence on a non-parent is part of its error, so stays below that
       scale), and ``p = clip(r^2 / (1 + r^2), rho_min, 1 - rho_min)``: ``p = 0.5`` where the
       attribution equals the noise, ``1 - rho_min`` from 7x the noise up, ``rho_min`` below a
-      seventh of it, whatever the other parents' strength.
+      seventh of it, whatever the other parents' strength. The default: on the systems with a
+      known graph its p is calibrated where the paper's is not, and in the Cartpole recipe (5
+      seeds) it keeps gravity's edge ``theta -> d theta_dot``, which the paper's map puts at
+      about 0.55, and the runs fall less after first reaching 200 (docs/cartpole_ablation.md).
+      ``estimator="paper"`` reproduces the paper.
 
     Args:
         contribution_model: the fitted, fully wired ``f^C``.
@@ -272,11 +276,11 @@ def estimate_causal_structure(
         >>> f_c = CADYWorldModel(**names, structure=CausalStructure.full(**names), hidden_sizes=(16, 16))
         >>> _ = fit_world_model(f_c, data, epochs=16, batch_size=32, progress=False, generator=g)
         >>> ig = dict(max_samples=200, steps=8)  # a small, quick estimate
-        >>> estimate_causal_structure(f_c, data, estimator="noise_floor", **ig).probs.round(decimals=2)
+        >>> estimate_causal_structure(f_c, data, **ig).probs.round(decimals=2)  # noise_floor: does the edge exist?
         tensor([[0.0200, 0.0200],
                 [0.9800, 0.0400],
                 [0.9100, 0.9800]])
-        >>> estimate_causal_structure(f_c, data, **ig).probs[2, 0] < 0.9  # the paper's: weaker than v, so lower
+        >>> estimate_causal_structure(f_c, data, estimator="paper", **ig).probs[2, 0] < 0.9  # weaker than v, so lower
         tensor(True)
 
     Returns:
