@@ -140,7 +140,8 @@ def test_causal_discovery_diff_drive_recovers_the_graph(tmp_path):
 
     import causal_discovery
 
-    args = argparse.Namespace(transitions=2000, epochs=64, batch_size=8, out=str(tmp_path), env="diff_drive", members=1)
+    args = argparse.Namespace(transitions=2000, epochs=64, batch_size=8, out=str(tmp_path), env="diff_drive", members=1,
+                              estimator="paper")
     row = causal_discovery.run_seed(causal_discovery.TASKS["diff_drive"], 0, args)
     assert row["auroc"] == 1.0
 
