@@ -215,8 +215,8 @@ def print_tables(result: dict) -> None:
 
 
 def main() -> None:
-    parser = seed_parser(__doc__, out="runs/learning_curves", smoke_help="CI check: 1 seed, 1 tiny trial, outputs under --out",
-                         overrides_help="Hydra overrides for both models, e.g. planner.horizon=10")
+    parser = seed_parser(__doc__, out="runs/learning_curves",
+                         smoke_help="CI check: 1 seed, 1 tiny trial, outputs under --out", overrides_help="Hydra overrides for both models, e.g. planner.horizon=10")
     parser.add_argument("--pets-population", type=int, default=200)
     parser.add_argument("--pets-particles", type=int, default=5)
     parser.add_argument("--figure", default=None, help="default docs/figures/learning_curves_cartpole.png")

@@ -104,7 +104,8 @@ def final_evaluation(run_dir: str, episodes: int) -> float:
     env = task.make_env()
     planner = U.make_planner(cfg, f_d, task, env.action_spec)
     env.close()
-    return evaluation_episodes(task, planner, episodes=episodes, seed=cfg.eval.seed, max_steps=cfg.task.max_steps)["eval/return"]
+    row = evaluation_episodes(task, planner, episodes=episodes, seed=cfg.eval.seed, max_steps=cfg.task.max_steps)
+    return row["eval/return"]
 
 
 def baselines(task: str, overrides: tuple[str, ...] = (), episodes: int | None = None) -> dict:
@@ -213,7 +214,8 @@ def check_finite(summary: dict) -> list[str]:
 
 
 def main(argv=None) -> dict:
-    parser = seed_parser(__doc__, out="runs/tasks", trials=None, trials_help="planner trials (default: each task config's)",
+    parser = seed_parser(__doc__, out="runs/tasks", trials=None,
+                         trials_help="planner trials (default: each task config's)",
                          smoke_help="one tiny run per task and model; check all values are finite",
                          overrides_help="Hydra overrides for every run, e.g. eval.episodes=10")
     parser.add_argument("--tasks", default=None, help="comma-separated task names (default: every plannable one)")
