@@ -29,7 +29,7 @@ from torchrl.envs import GymEnv
 from tqdm.auto import tqdm
 
 import torchrl_cady.envs as envs
-from torchrl_cady.causal import CausalStructure, estimate_causal_structure
+from torchrl_cady.causal import ESTIMATORS, CausalStructure, estimate_causal_structure
 from torchrl_cady.world_models import CADY_PRESETS, CADYWorldModel, fit_world_model
 
 # model: keyword arguments of CADYWorldModel for f^C; weak: true edges too small to identify.
@@ -83,7 +83,7 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=64, help="f^C's maximum epochs (the paper's 64)")
     parser.add_argument("--batch-size", type=int, default=8, help="the paper's 8")
     parser.add_argument("--members", type=int, default=5, help="copies of f^C fitted side by side (1: the paper's)")
-    parser.add_argument("--estimator", default="paper", help="attributions -> p (default: the paper's, as measured)")
+    parser.add_argument("--estimator", choices=ESTIMATORS, default="paper", help="attributions -> p (default: the paper's)")
     parser.add_argument("--out", default=None, help="heatmap folder (default benchmarks/out)")
     parser.add_argument("--smoke", action="store_true", help="CI check: tiny sizes, seconds")
     args = parser.parse_args()

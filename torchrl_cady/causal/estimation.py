@@ -190,8 +190,7 @@ def _observations_and_actions(data) -> tuple[torch.Tensor, torch.Tensor]:
         raise TypeError(
             "estimate_causal_structure(model, obs, action): pass the actions too, or a TensorDict / replay buffer"
         )
-    obs, action = transition_fields(data, ("observation", "action"))
-    return obs, action
+    return transition_fields(data, ("observation", "action"))
 
 
 def _noise_level(model, x: torch.Tensor) -> torch.Tensor:

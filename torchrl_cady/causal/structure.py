@@ -23,26 +23,17 @@ __all__ = ["CausalStructure", "MASK_MODES", "auroc"]
 MASK_MODES = ("sample", "most_likely", "expected", "full")
 
 
-def _random_words(count: int, device: torch.device, generator: torch.Generator | None) -> torch.Tensor:
-    """``count`` uniformly random int64 words: 64 random bits each."""
-    if count == 0:  # (numpy's empty array comes with a stride torch cannot reinterpret)
-        return torch.empty(0, dtype=torch.int64, device=device)
-    if device.type == "cpu":
-        # torch's CPU generator (mt19937) took 4-7 ns per 64-bit word on the development machine,
-        # numpy's PCG64 about 2 ns (67,500 words: 280-495 us against 129 us). PCG64 is seeded from
-        # torch's generator, so torch.manual_seed (or ``generator``) still fixes every draw.
-        seed = int(torch.randint(0, 2**63 - 1, (), generator=generator))
-        return torch.from_numpy(np.random.PCG64(seed).random_raw(count).view(np.int64))
-    return torch.empty(count, dtype=torch.int64, device=device).random_(-(2**63), None, generator=generator)
-
-
 def _random_bytes(device: torch.device, generator: torch.Generator | None):
-    """A source ``draw(count) -> int8 [count]`` of uniformly random bytes, for a loop that draws
-    many times: on CPU one numpy PCG64 seeded once from torch's generator (reseeding per draw, as
-    :func:`_random_words` does, cost 15 us a draw: a torch ``randint`` and a new PCG64), else torch's
-    generator on the device."""
+    """A source ``draw(count) -> int8 [count]`` of uniformly random bytes, seeded once from torch's
+    generator (so torch.manual_seed, or ``generator``, fixes every draw). On CPU one numpy PCG64:
+    torch's CPU generator (mt19937) took 4-7 ns per 64-bit word on the development machine, PCG64
+    about 2 ns (67,500 words: 280-495 us against 129 us). Elsewhere torch's generator on the device."""
     if device.type != "cpu":
-        return lambda count: _random_words((count + 7) // 8, device, generator).view(torch.int8)[:count]
+        def draw_on_device(count: int) -> torch.Tensor:
+            words = torch.empty((count + 7) // 8, dtype=torch.int64, device=device)
+            return words.random_(-(2**63), None, generator=generator).view(torch.int8)[:count]
+
+        return draw_on_device
     words = np.random.PCG64(int(torch.randint(0, 2**63 - 1, (), generator=generator))).random_raw
 
     def draw(count: int) -> torch.Tensor:
@@ -51,6 +42,13 @@ def _random_bytes(device: torch.device, generator: torch.Generator | None):
         return torch.from_numpy(words((count + 7) // 8).view(np.int8))[:count]
 
     return draw
+
+
+def _random_words(count: int, device: torch.device, generator: torch.Generator | None) -> torch.Tensor:
+    """``count`` uniformly random int64 words (64 random bits each) from a fresh :func:`_random_bytes`
+    source: one draw per call, as :meth:`CausalStructure.sample` makes (a loop that draws many
+    times keeps one source instead: reseeding costs about 15 us a draw)."""
+    return _random_bytes(device, generator)(8 * count).view(torch.int64)
 
 
 def _as_names(names: Sequence[str] | int, prefix: str) -> tuple[str, ...]:
