@@ -559,11 +559,11 @@ class _FusedStep:
         8 bits an edge (see ``byte_threshold``), written into the gate buffer of the batched
         workspace ``ws``, one step at a time. (One step's 0/1 gates straight from a compare of
         random bytes: 25 Pusher steps on 500 rows took half the time of 16-bit edges.)"""
-        gate = ws[1]
-        random_bytes = _random_bytes(gate.device, None)
+        gate = ws[2]
+        random_bytes, count, shape = _random_bytes(gate.device, None), gate.numel(), gate.shape
 
         def draw():
-            torch.le(random_bytes(gate.numel()).view(gate.shape), self.byte_threshold, out=gate)
+            torch.le(random_bytes(count).view(shape), self.byte_threshold, out=gate)
             return self.sampled_first, gate
 
         return draw
@@ -573,12 +573,16 @@ class _FusedStep:
         each layer's ``(matrix, input, output)``, the last layer's means and bounds, and the scale
         (block-diagonal layout; each input has its constant-1 row). Batched layout: the latent
         ``[d + 1, R]`` with its constant-1 row, the gated latent ``[n, d + 1, R]``, each layer's
-        output ``[n, fan_out + 1, R]`` (the last ``[n, 2, R]``) and the scale."""
+        output ``[n, fan_out + 1, R]`` (the last ``[n, 2, R]``), the views the step reads (the latent's
+        rows, the hidden outputs' rows, the last layer's means and bounds) and the scale."""
         if not self.blocked:
             latent = like.new_empty(self.d + 1, rows)
             latent[-1] = 1.0
             outputs = [like.new_empty(self.n, layer.shape[1], rows) for layer in self.layers]
-            return latent, like.new_empty(self.n, self.d + 1, rows), outputs, like.new_empty(self.n, rows)
+            hidden = [h[:, :-1] for h in outputs[:-1]]  # the activations' views, made once (each view costs ~2 us)
+            last = outputs[-1]
+            return (latent, latent[:-1], like.new_empty(self.n, self.d + 1, rows), outputs, hidden,
+                    last[:, 0], last[:, 1], like.new_empty(self.n, rows))
         inputs = [like.new_empty(size + 1, rows) for size in self.sizes[:-1]]
         for buffer in inputs:
             buffer[-1] = 1.0
@@ -601,17 +605,16 @@ class _FusedStep:
             layer, h, y = layers[-1]
             torch.mm(layer, h, out=y)
         else:
-            latent, gated, outputs, scale = ws
+            latent, latent_rows, gated, outputs, hidden, mean, bound, scale = ws
             first, gate = gate
-            torch.mm(self.encoder, x, out=latent[:-1])
+            torch.mm(self.encoder, x, out=latent_rows)
             if gate is None:  # one mask, folded into the first layer
                 torch.mm(first.view(-1, first.shape[-1]), latent, out=outputs[0].view(-1, latent.shape[1]))
             else:
                 torch.bmm(first, torch.mul(gate, latent, out=gated), out=outputs[0])
-            for layer, h, h_next in zip(self.layers[1:], outputs, outputs[1:]):
-                self.act(h[:, :-1])
+            for layer, h, rows, h_next in zip(self.layers[1:], outputs, hidden, outputs[1:]):
+                self.act(rows)
                 torch.bmm(layer, h, out=h_next)
-            mean, bound = outputs[-1][:, 0], outputs[-1][:, 1]
         if noise is None:
             return torch.add(state, mean, out=out)
         scale = torch.addcmul(self.one, bound.sigmoid_(), self.span_exp, out=scale).sqrt_()
