@@ -15,11 +15,22 @@ horizon 25, 5 iterations, 1 particle, mask mode ``sample``; our CEMPlanner besid
 the same model, and the arithmetic floor of one call: its matrix-product FLOPs (population x
 horizon x iterations model steps) at this CPU's single-thread sgemm rate, measured here.
 
+Batched envs: ``--envs 1,32,1000`` plans that many cartpole envs in one call (one plan each) and
+reports, per batch size, the wall ms of a call and the actions per second each env gets
+(``1000 / ms``) and all envs together.
+
+``--device cuda`` runs our planners and models on that device (moved with ``.to(device)``; the
+timings are wall time around calls that end in ``torch.cuda.synchronize()``): the Cartpole table,
+the batched-envs table and our Pusher row; torchrl's planner and the sgemm floor are CPU figures
+and run only with ``--device cpu`` (the default).
+
 Run:  python benchmarks/planning.py   (about a minute). The last line is one JSON object:
 ``ours_cem_ms``, ``torchrl_cem_ms``, ``speedup`` (wall), ``ours_mppi_ms``, ``batch32_ms_per_env``,
 ``ours_cem_cpu_ms``, ``pusher_ours_cpu_ms``, ``pusher_torchrl_cpu_ms``, ``pusher_speedup`` (CPU),
-``pusher_floor_ms``. ``--smoke`` (CI) runs the same code at population 50, horizon 4, 2
-iterations, in seconds.
+``pusher_floor_ms``, ``device`` and ``batched_envs`` (``{B: {"ms_per_call", "actions_per_s_per_env",
+"actions_per_s"}}``); with another device the torchrl and floor keys are absent and
+``pusher_ours_ms`` is wall time. ``--smoke`` (CI) runs the same code at population 50, horizon 4,
+2 iterations, batches 1 and 4, in seconds.
 """
 from __future__ import annotations
 
@@ -45,16 +56,20 @@ from torchrl_cady.planners import CEMPlanner, MPPIPlanner
 from torchrl_cady.world_models import CADYWorldModel
 
 
-def interleaved_ms(calls: dict, repeats: dict, rounds: int) -> tuple[dict, dict]:
+def interleaved_ms(calls: dict, repeats: dict, rounds: int, device: torch.device | None = None) -> tuple[dict, dict]:
     """Median wall and CPU (this thread) ms per call of each entry, timed in alternating rounds
     so that a change of machine load hits every planner alike. On a shared machine the CPU time
-    is the steadier number: it leaves out the time this process waited for a core."""
+    is the steadier number: it leaves out the time this process waited for a core. On a CUDA
+    ``device`` each call ends in a synchronisation, so the wall time holds the device's work."""
+    sync = torch.cuda.synchronize if device is not None and device.type == "cuda" else (lambda: None)
     wall, cpu = {name: [] for name in calls}, {name: [] for name in calls}
     for _ in range(rounds):
         for name, call in calls.items():
             for _ in range(repeats[name]):
+                sync()
                 start, start_cpu = time.perf_counter(), time.thread_time()
                 call()
+                sync()
                 wall[name].append(time.perf_counter() - start)
                 cpu[name].append(time.thread_time() - start_cpu)
     median = lambda d: {name: 1e3 * statistics.median(values) for name, values in d.items()}  # noqa: E731
@@ -71,15 +86,26 @@ def warm_started(planner, td: TensorDict):
     return call
 
 
+def _batch_sizes(text: str) -> list[int]:
+    sizes = [int(v) for v in text.split(",") if v.strip()]
+    if not sizes or min(sizes) < 1:
+        raise argparse.ArgumentTypeError(f"--envs takes positive batch sizes like 1,32,1000, got {text!r}")
+    return sizes
+
+
 def main() -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=20, help="timed calls of each of our planners")
     parser.add_argument("--torchrl-repeats", type=int, default=5, help="timed calls of torchrl's planner (= rounds)")
-    parser.add_argument("--batch", type=int, default=32)
+    parser.add_argument("--envs", type=_batch_sizes, default=[32],
+                        help="batch sizes of the batched-envs table: envs planned in one call, e.g. 1,32,1000")
+    parser.add_argument("--device", default="cpu", help="device of our planners and models (cpu, cuda, cuda:1, ...)")
     parser.add_argument("--smoke", action="store_true", help="CI check: tiny sizes, one round, seconds")
     args = parser.parse_args()
+    device = torch.device(args.device)
+    on_cpu = device.type == "cpu"
     if args.smoke:
-        args.repeats, args.torchrl_repeats = 1, 1
+        args.repeats, args.torchrl_repeats, args.envs = 1, 1, sorted({1, 4, *(b for b in args.envs if b <= 32)})
     settings = dict(population=50, horizon=4, iterations=2, particles=1) if args.smoke else \
         dict(population=500, horizon=15, iterations=5, particles=1)
 
@@ -96,78 +122,86 @@ def main() -> dict:
         data = real.rollout(200 if args.smoke else 1000, break_when_any_done=False)  # random actions, auto-reset
     model = CADYWorldModel.from_preset("cartpole", CARTPOLE_STATE_NAMES, CARTPOLE_ACTION_NAMES)
     model.fit_normalizers(data["observation"], data["action"], data["next", "observation"])
-    model.eval()
+    model.eval().to(device)
 
     fns = (cartpole_reward, cartpole_termination, real.action_spec)
-    cem = CEMPlanner(model, *fns, elite_ratio=0.1, **settings)
+    cem = CEMPlanner(model, *fns, elite_ratio=0.1, **settings)  # the planners follow the model's device
     mppi = MPPIPlanner(model, *fns, **settings)
-    start = real.reset().select("observation")
+    start = real.reset().select("observation").to(device)
+    calls = {"ours_cem": warm_started(cem, start.clone()), "ours_mppi": warm_started(mppi, start.clone())}
+    if on_cpu:  # torchrl's planner runs the model through ModelEnv, on the real env's (CPU) specs
+        imagined = ModelEnv(model, real, cartpole_reward, cartpole_termination)
+        theirs = TorchRLCEMPlanner(
+            imagined, planning_horizon=settings["horizon"], optim_steps=settings["iterations"],
+            num_candidates=settings["population"], top_k=cem.num_elites,
+        )
 
-    imagined = ModelEnv(model, real, cartpole_reward, cartpole_termination)
-    theirs = TorchRLCEMPlanner(
-        imagined, planning_horizon=settings["horizon"], optim_steps=settings["iterations"],
-        num_candidates=settings["population"], top_k=cem.num_elites,
-    )
+        def torchrl_call():
+            with torch.no_grad():  # as a collector runs its policy
+                theirs(start.clone())
 
-    def torchrl_call():
-        with torch.no_grad():  # as a collector runs its policy
-            theirs(start.clone())
-
-    batched = TensorDict(
-        observation=start["observation"].expand(args.batch, -1).clone().uniform_(-0.05, 0.05),
-        batch_size=[args.batch],
-    )
-    calls = {
-        "ours_cem": warm_started(cem, start.clone()),
-        "ours_mppi": warm_started(mppi, start.clone()),
-        "torchrl_cem": torchrl_call,
-        "batch": warm_started(cem, batched),
-    }
+        calls["torchrl_cem"] = torchrl_call
+    for envs in args.envs:  # one plan per env, all planned in one call
+        batched = TensorDict(observation=start["observation"].expand(envs, -1).clone().uniform_(-0.05, 0.05),
+                             batch_size=[envs])
+        calls[f"envs{envs}"] = warm_started(cem, batched)
     for call in calls.values():  # warm-up (also builds the model env's pool of initial states)
         call()
     rounds = args.torchrl_repeats
-    per_round = {"ours_cem": max(1, args.repeats // rounds), "ours_mppi": max(1, args.repeats // rounds),
-                 "torchrl_cem": 1, "batch": 1}
-    timed, cpu = interleaved_ms(calls, per_round, rounds)
-    ours_cem, ours_mppi, torchrl_cem = timed["ours_cem"], timed["ours_mppi"], timed["torchrl_cem"]
-    batch_ms = timed["batch"] / args.batch
-    cpu["batch"] /= args.batch
+    per_round = {name: 1 for name in calls}
+    per_round["ours_cem"] = per_round["ours_mppi"] = max(1, args.repeats // rounds)
+    timed, cpu = interleaved_ms(calls, per_round, rounds, device)
     with torch.inference_mode():
         states, reps = settings["population"], 2 if args.smoke else 200
-        obs, action = torch.zeros(states, 4), torch.zeros(states, 1)
-        mask, noise, out = model.structure.sample((states,)), torch.randn(states, 4), torch.empty(states, 4)
+        obs, action = torch.zeros(states, 4, device=device), torch.zeros(states, 1, device=device)
+        noise, out = torch.randn(states, 4, device=device), torch.empty(states, 4, device=device)
+        mask = model.structure.sample((states,)).to(device)
         step = model.rollout_step("sample")
-        step_cpu = interleaved_ms({"predict": lambda: model.predict(obs, action, mask),
-                                   "step": lambda: step(obs, action, mask, noise, out)},
-                                  {"predict": reps, "step": reps}, 3)[1]
-        predict_ms, step_ms = step_cpu["predict"], step_cpu["step"]
+        step_ms = interleaved_ms({"predict": lambda: model.predict(obs, action, mask),
+                                  "step": lambda: step(obs, action, mask, noise, out)},
+                                 {"predict": reps, "step": reps}, 3, device)[1 if on_cpu else 0]
 
-    calls = settings["horizon"] * settings["iterations"]
-    result = {
-        "ours_cem_ms": round(ours_cem, 3),
-        "torchrl_cem_ms": round(torchrl_cem, 3),
-        "speedup": round(torchrl_cem / ours_cem, 2),
-        "ours_mppi_ms": round(ours_mppi, 3),
-        f"batch{args.batch}_ms_per_env": round(batch_ms, 3),
-        "ours_cem_cpu_ms": round(cpu["ours_cem"], 3),
+    batched_envs = {
+        envs: {"ms_per_call": round(timed[f"envs{envs}"], 3),
+               "actions_per_s_per_env": round(1e3 / timed[f"envs{envs}"], 1),
+               "actions_per_s": round(envs * 1e3 / timed[f"envs{envs}"], 1)}
+        for envs in args.envs
     }
-    rows = [
-        ("ours CEMPlanner", "B=1", ours_cem, cpu["ours_cem"]),
-        ("torchrl CEMPlanner via ModelEnv", "B=1", torchrl_cem, cpu["torchrl_cem"]),
-        ("ours MPPIPlanner", "B=1", ours_mppi, cpu["ours_mppi"]),
-        ("ours CEMPlanner", f"B={args.batch}, per env", batch_ms, cpu["batch"]),
-    ]
+    result = {"ours_cem_ms": round(timed["ours_cem"], 3)}
+    rows = [("ours CEMPlanner", "B=1", timed["ours_cem"], cpu["ours_cem"])]
+    if on_cpu:
+        result.update(torchrl_cem_ms=round(timed["torchrl_cem"], 3),
+                      speedup=round(timed["torchrl_cem"] / timed["ours_cem"], 2))
+        rows.append(("torchrl CEMPlanner via ModelEnv", "B=1", timed["torchrl_cem"], cpu["torchrl_cem"]))
+    result["ours_mppi_ms"] = round(timed["ours_mppi"], 3)
+    rows.append(("ours MPPIPlanner", "B=1", timed["ours_mppi"], cpu["ours_mppi"]))
+    for envs in args.envs:
+        if envs > 1:
+            rows.append(("ours CEMPlanner", f"B={envs}, per env", timed[f"envs{envs}"] / envs, cpu[f"envs{envs}"] / envs))
+    if 32 in args.envs:
+        result["batch32_ms_per_env"] = round(timed["envs32"] / 32, 3)
+    if on_cpu:
+        result["ours_cem_cpu_ms"] = round(cpu["ours_cem"], 3)
     print(f"CADY cartpole preset ({model.num_parameters()} parameters), population {settings['population']}, "
           f"horizon {settings['horizon']}, {settings['iterations']} iterations, 1 particle, "
-          f"{torch.get_num_threads()} thread")
+          f"{torch.get_num_threads()} thread, device {device}")
     print(f"{'planner':34s} {'batch':16s} {'median ms / action':>20s} {'(CPU ms)':>10s}")
     for name, batch, value, value_cpu in rows:
-        print(f"{name:34s} {batch:16s} {value:20.2f} {value_cpu:10.2f}")
-    print(f"speedup of ours over torchrl's CEM: {result['speedup']:.1f}x wall, "
-          f"{cpu['torchrl_cem'] / cpu['ours_cem']:.1f}x CPU. One model step on {states} states: predict "
-          f"{1e3 * predict_ms:.0f} us of CPU, the fused rollout_step our planners use {1e3 * step_ms:.0f} us, "
-          f"so the {calls} sequential model calls take {calls * step_ms:.1f} ms of ours")
-    result.update(pusher(args.smoke, rounds=args.torchrl_repeats, repeats=max(1, args.repeats // 10)))
+        print(f"{name:34s} {batch:16s} {value:20.2f} {value_cpu if on_cpu else float('nan'):10.2f}")
+    model_calls = settings["horizon"] * settings["iterations"]
+    if on_cpu:
+        print(f"speedup of ours over torchrl's CEM: {result['speedup']:.1f}x wall, "
+              f"{cpu['torchrl_cem'] / cpu['ours_cem']:.1f}x CPU.", end=" ")
+    print(f"One model step on {states} states: predict {1e3 * step_ms['predict']:.0f} us, the fused "
+          f"rollout_step our planners use {1e3 * step_ms['step']:.0f} us, so the {model_calls} sequential "
+          f"model calls take {model_calls * step_ms['step']:.1f} ms of ours")
+    print("\nBatched envs: CEM on the cartpole model, all envs planned in one call (wall time)")
+    print(f"{'envs':>8s} {'ms / call':>12s} {'actions / s per env':>20s} {'actions / s, all envs':>22s}")
+    for envs, row in batched_envs.items():
+        print(f"{envs:8d} {row['ms_per_call']:12.2f} {row['actions_per_s_per_env']:20.1f} {row['actions_per_s']:22.1f}")
+    result["batched_envs"] = {str(envs): row for envs, row in batched_envs.items()}
+    result["device"] = str(device)
+    result.update(pusher(args.smoke, rounds=args.torchrl_repeats, repeats=max(1, args.repeats // 10), device=device))
     print(json.dumps(result))
     return result
 
@@ -185,42 +219,49 @@ def _cpu_seconds(call) -> float:
     return time.thread_time() - start
 
 
-def pusher(smoke: bool, rounds: int, repeats: int) -> dict:
-    """Our CEMPlanner and torchrl's on the Pusher model, CPU ms per action, and the floor."""
+def pusher(smoke: bool, rounds: int, repeats: int, device: torch.device = torch.device("cpu")) -> dict:
+    """Our CEMPlanner and torchrl's on the Pusher model, CPU ms per action, and the floor (on
+    another device: ours only, wall ms)."""
     from torchrl.modules import CEMPlanner as TorchRLCEMPlanner
 
+    on_cpu = device.type == "cpu"
     task = get_task("pusher")
     env = task.make_env(seed=0)
     with torch.no_grad():
         data = env.rollout(100 if smoke else 500, break_when_any_done=False)
     model = task.wrap_model(CADYWorldModel.from_preset("pusher", task.state_names, task.action_names))
     model.fit_normalizers(data["observation"], data["action"], data["next", "observation"])
-    model.eval()
+    model.eval().to(device)
     settings = dict(population=50, horizon=4, iterations=2) if smoke else dict(population=500, horizon=25, iterations=5)
     cem = CEMPlanner(model, task.reward_fn, task.termination_fn, env.action_spec, elite_ratio=0.1, particles=1,
                      **settings)
-    theirs = TorchRLCEMPlanner(
-        ModelEnv(model, env, task.reward_fn, task.termination_fn), planning_horizon=settings["horizon"],
-        optim_steps=settings["iterations"], num_candidates=settings["population"], top_k=cem.num_elites,
-    )
-    start = env.reset().select("observation")
+    start = env.reset().select("observation").to(device)
+    calls = {"ours": warm_started(cem, start.clone())}
+    if on_cpu:
+        theirs = TorchRLCEMPlanner(
+            ModelEnv(model, env, task.reward_fn, task.termination_fn), planning_horizon=settings["horizon"],
+            optim_steps=settings["iterations"], num_candidates=settings["population"], top_k=cem.num_elites,
+        )
 
-    def torchrl_call():
-        with torch.no_grad():
-            theirs(start.clone())
+        def torchrl_call():
+            with torch.no_grad():
+                theirs(start.clone())
 
-    calls = {"ours": warm_started(cem, start.clone()), "torchrl": torchrl_call}
+        calls["torchrl"] = torchrl_call
     for call in calls.values():
         call()
-    cpu = interleaved_ms(calls, {"ours": repeats, "torchrl": 1}, rounds)[1]
+    wall, cpu = interleaved_ms(calls, {"ours": repeats, "torchrl": 1}, rounds, device)
     inner = model.world_model
+    print(f"\nCADY pusher preset ({model.num_parameters()} parameters, 20 outputs), "
+          f"population {settings['population']}, horizon {settings['horizon']}, {settings['iterations']} iterations, "
+          f"1 particle, mask mode {inner.mask_mode}, device {device}")
+    if not on_cpu:
+        print(f"{'planner':34s} {'wall ms / action':>20s}\n{'ours CEMPlanner':34s} {wall['ours']:20.1f}")
+        return {"pusher_ours_ms": round(wall["ours"], 2)}
     macs = inner.encoder_index.numel() ** 2 + sum(w.shape[0] * w.shape[1] * w.shape[2] for w in inner.weights)
     steps = settings["population"] * settings["horizon"] * settings["iterations"]
     gflops = sgemm_gflops()
     floor = 2 * macs * steps / gflops / 1e6
-    print(f"\nCADY pusher preset ({model.num_parameters()} parameters, 20 outputs), "
-          f"population {settings['population']}, horizon {settings['horizon']}, {settings['iterations']} iterations, "
-          f"1 particle, mask mode {inner.mask_mode}")
     print(f"{'planner':34s} {'CPU ms / action':>20s}")
     print(f"{'ours CEMPlanner':34s} {cpu['ours']:20.1f}")
     print(f"{'torchrl CEMPlanner via ModelEnv':34s} {cpu['torchrl']:20.1f}")

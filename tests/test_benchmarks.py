@@ -50,7 +50,8 @@ SMOKES = {
     "compute.py": ([], [*COMPUTE_KEYS, "timing_ms_1thread.cady", "timing_batch"], compute_figures),
     "planning.py": ([], ["ours_cem_ms", "torchrl_cem_ms", "speedup", "ours_mppi_ms", "batch32_ms_per_env",
                          "ours_cem_cpu_ms", "pusher_ours_cpu_ms", "pusher_torchrl_cpu_ms", "pusher_speedup",
-                         "pusher_floor_ms"], None),
+                         "pusher_floor_ms", "device", "batched_envs.1.actions_per_s_per_env",
+                         "batched_envs.32.ms_per_call"], None),
     "causal_discovery.py": (["--out", "{out}"], ["env", "members", "auroc_median", "auroc_identifiable_min",
                                                  "weak_edges_p", "shd_median", "seconds"], heatmap_written),
     "recipe_cartpole.py": (["--out", "{out}"], ["returns_median_by_trial", "auroc_final", "auroc_identifiable_final", "min_after_first_200",
@@ -65,6 +66,20 @@ SMOKES = {
     "plot_runs.py": (["--out", "{out}/runs.png", "--target", "20"], ["returns_median_by_trial", "window_mean", "trial_s",
                                                    "plan_ms_median"], plot_written),
 }
+
+
+def off_cpu(result, out):
+    assert result["device"] == "meta" and "torchrl_cem_ms" not in result and "pusher_ours_cpu_ms" not in result
+
+
+#: further smoke runs of a script with other arguments: name -> (script, arguments, keys, check)
+VARIANTS = {
+    # the non-CPU path of planning.py (no torchrl planner, no CPU floor, wall times), on meta tensors
+    "planning.py --device meta": ("planning.py", ["--device", "meta"],
+                                  ["ours_cem_ms", "ours_mppi_ms", "batched_envs.4.ms_per_call", "device", "pusher_ours_ms"],
+                                  off_cpu),
+}
+CASES = {**{script: (script, *entry) for script, entry in SMOKES.items()}, **VARIANTS}
 
 
 def numbers(value, path=""):
@@ -94,9 +109,9 @@ def test_every_benchmark_has_a_smoke_test():
     assert all((ROOT / test).exists() for test in HELPERS.values())
 
 
-@pytest.mark.parametrize("script", list(SMOKES))
-def test_benchmark_smoke(script, tmp_path):
-    arguments, keys, check = SMOKES[script]
+@pytest.mark.parametrize("case", list(CASES))
+def test_benchmark_smoke(case, tmp_path):
+    script, arguments, keys, check = CASES[case]
     out = tmp_path / "out"
     env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
     before = snapshot(ROOT / "docs")
