@@ -111,6 +111,7 @@ PLANNER: dict[str, dict[str, Rule]] = {
 MODEL: dict[str, dict[str, Rule]] = {
     "cady": {"model.activation": choice(*ACTIVATIONS),
              "model.encoder": choice("dense", "per_feature"), "model.contribution_members": integer(1),
+             "model.contribution_encoder": choice("dense", "per_feature", None),
              "model.rho_min": real(0.0, 0.5, low_open=True, high_open=True), "model.ig_steps": integer(1),
              "model.ig_samples": integer(1, optional=True), "task.preset": choice(*CADY_PRESETS, None),
              "model.mask_mode": choice(*CADY_MASK_MODES), "model.estimator": choice(*ESTIMATORS)},
@@ -118,7 +119,7 @@ MODEL: dict[str, dict[str, Rule]] = {
 }
 OPTIONAL = {"stop_after_trial", "model.contribution_members", "planner.inverse_temperature", "planner.noise_std",
             "planner.noise_correlation", "model.mask_mode", "model.estimator", "eval.episodes", "eval.seed",
-            "eval.render"}  # configs written before these keys
+            "eval.render", "model.contribution_encoder"}  # configs written before these keys
 
 
 def _get(config: dict, key: str):

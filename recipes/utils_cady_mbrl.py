@@ -49,15 +49,17 @@ def make_world_models(cfg, task: TaskSpec):
         return None, task.wrap_model(ensemble).to(cfg.device)
     if cfg.model.name != "cady":
         raise ValueError(f"unknown model {cfg.model.name!r}; choose cady or pets")
-    kwargs = dict(activation=cfg.model.activation, encoder=cfg.model.encoder)
+    kwargs = dict(activation=cfg.model.activation)
     if cfg.model.get("hidden_sizes") is not None:
         kwargs["hidden_sizes"] = tuple(cfg.model.hidden_sizes)
     preset = cfg.task.get("preset")
     # preset null (the new tasks): the class defaults, exercised as a user would get them
     make = partial(CADYWorldModel.from_preset, preset) if preset is not None else CADYWorldModel
     members = cfg.model.get("contribution_members", 1)  # 1: configs written before the option
-    f_c = make(*names.values(), structure=CausalStructure.full(**names), members=members, **kwargs)
-    f_d = make(*names.values(), mask_mode=cfg.model.get("mask_mode", "sample"), **kwargs)
+    f_c_encoder = cfg.model.get("contribution_encoder") or cfg.model.encoder
+    f_c = make(*names.values(), structure=CausalStructure.full(**names), members=members, encoder=f_c_encoder,
+               **kwargs)
+    f_d = make(*names.values(), mask_mode=cfg.model.get("mask_mode", "sample"), encoder=cfg.model.encoder, **kwargs)
     return task.wrap_model(f_c).to(cfg.device), task.wrap_model(f_d).to(cfg.device)
 
 

@@ -2,6 +2,7 @@
 name: cady
 activation: silu     # the paper names none; PETS (mbrl-lib) uses SiLU
 encoder: dense       # the paper's Linear(n+p, n+p); per_feature makes a masked edge exactly inert
+contribution_encoder: null  # f^C's encoder; null: the same as f^D's (the paper's f^C is a copy of f^D)
 mask_mode: sample    # how f^D draws its masks (fitting and planning): sample (the paper) | most_likely | expected
                      # | full (all ones: f^D is then f^C's fully wired architecture, benchmarks/tasks.py's 'full')
 hidden_sizes: null   # f^D's and f^C's decoder widths; null: the task's preset
