@@ -31,8 +31,8 @@ def test_smoke_runs_every_task_and_model_with_finite_values(bench, capsys):
     assert set(result["tasks"]) == set(bench.plannable_tasks())
     for name, entry in result["tasks"].items():
         assert {"cady", "pets", "full", "random", "zero_action", "seconds"} <= set(entry), name
-        assert all(len(entry[m]) == 1 for m in bench.MODELS)  # one planner trial
-    assert set(result["tasks"]["fetch_reach"]["success"]) == set(bench.MODELS)
+        assert all(len(entry[m]) == 1 for m in bench.DEFAULT_MODELS)  # one planner trial
+    assert set(result["tasks"]["fetch_reach"]["success"]) == set(bench.DEFAULT_MODELS)
     assert bench.check_finite(result) == []
 
 
