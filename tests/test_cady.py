@@ -284,6 +284,35 @@ def test_dropout_mode_samples_while_fitting_and_plans_with_the_most_likely_graph
     assert not model.training and model.drawn_mode == "most_likely"  # the fit leaves it ready to plan
 
 
+def _batched_rollout_is_predict_with_its_masks(monkeypatch, model, probs):
+    """The batched layout's rollout against a loop over predict with the masks its bytes give."""
+    n, p = model.state_dim, model.action_dim
+    obs = torch.randn(256, n)
+    model.fit_normalizers(obs, torch.rand(256, p) * 4 - 2, obs + 0.05 * torch.randn(256, n))
+    start, actions = torch.randn(32, n) * 0.1, torch.rand(6, 32, p) * 4 - 2
+    drawn, bytes_of = [], cady_module._random_bytes
+
+    def recorded(device, generator):
+        source = bytes_of(device, generator)
+        return lambda count: drawn.append(source(count)) or drawn[-1]
+
+    monkeypatch.setattr(cady_module, "_random_bytes", recorded)
+    with torch.no_grad():
+        assert not model._fused_step(32).blocked
+        fused = model.rollout(start, actions, propagation="mean")
+        index = model.encoder_index
+        level = (probs[index].T.double() * 256).round()  # [n, d]
+        plain = [start]
+        for t in range(6):
+            u = drawn[t].view(n, index.numel() + 1, 32)[:, :-1].double()  # [n, d, R]; the last row is the constant
+            mask = torch.zeros(32, n + p, n)
+            mask[:, index] = ((u <= level[..., None] - 129) & (level[..., None] > 0)).permute(2, 1, 0).float()
+            plain.append(model.predict(plain[-1], actions[t], mask)[1])
+    assert len(drawn) == 6 and fused[1:].std(1).min() > 0
+    torch.testing.assert_close(fused, torch.stack(plain), rtol=1e-5, atol=1e-5)
+    assert torch.full((), 1e-39).mul(1.0) != 0  # denormals are not flushed after the rollout
+
+
 @pytest.mark.parametrize("encoder_inputs", [None, list(range(3, 27))])
 def test_fused_rollout_of_a_many_output_model_is_predict_with_its_masks(monkeypatch, encoder_inputs):
     """Beyond BLOCK_DIAGONAL_MAX_OUTPUTS the fused rollout runs batched decoders and draws one
@@ -297,29 +326,30 @@ def test_fused_rollout_of_a_many_output_model_is_predict_with_its_masks(monkeypa
     structure = CausalStructure(probs, state_names=PUSHER_LIKE[0], action_names=PUSHER_LIKE[1])
     model = CADYWorldModel.from_preset("pusher", *PUSHER_LIKE, structure=structure,
                                        encoder_inputs=encoder_inputs).eval()
-    obs = torch.randn(256, 20)
-    model.fit_normalizers(obs, torch.rand(256, 7) * 4 - 2, obs + 0.05 * torch.randn(256, 20))
-    start, actions = torch.randn(32, 20) * 0.1, torch.rand(6, 32, 7) * 4 - 2
-    drawn, bytes_of = [], cady_module._random_bytes
+    _batched_rollout_is_predict_with_its_masks(monkeypatch, model, probs)
 
-    def recorded(device, generator):
-        source = bytes_of(device, generator)
-        return lambda count: drawn.append(source(count)) or drawn[-1]
 
-    monkeypatch.setattr(cady_module, "_random_bytes", recorded)
+def test_few_outputs_on_many_rows_use_the_batched_layout(monkeypatch):
+    """Beyond BLOCK_DIAGONAL_MAX_ROWS rows a few-output model's rollout and predict leave the
+    block-diagonal layout (whose zero blocks cost more than launches there); the numbers stay
+    predict's with the same masks, and a fixed mask mode gives predict's states exactly so."""
+    monkeypatch.setattr(CADYWorldModel, "BLOCK_DIAGONAL_MAX_ROWS", 16)
+    torch.manual_seed(0)
+    probs = torch.rand(5, 4)
+    probs[0], probs[1, :2] = 0.0, 1.0
+    model = CADYWorldModel.from_preset("cartpole", 4, 1, structure=CausalStructure(probs, state_names=4,
+                                                                                    action_names=1)).eval()
     with torch.no_grad():
-        fused = model.rollout(start, actions, propagation="mean")
-        index = model.encoder_index
-        level = (probs[index].T.double() * 256).round()  # [20, d]
-        plain = [start]
-        for t in range(6):
-            u = drawn[t].view(20, index.numel() + 1, 32)[:, :-1].double()  # [n, d, R]; the last row is the constant
-            mask = torch.zeros(32, 27, 20)
-            mask[:, index] = ((u <= level[..., None] - 129) & (level[..., None] > 0)).permute(2, 1, 0).float()
-            plain.append(model.predict(plain[-1], actions[t], mask)[1])
-    assert len(drawn) == 6 and fused[1:].std(1).min() > 0
+        assert model._block_diagonal_decoders(16) is not None and model._block_diagonal_decoders(17) is None
+        assert model._fused_step(16).blocked and not model._fused_step(17).blocked
+    _batched_rollout_is_predict_with_its_masks(monkeypatch, model, probs)
+    model.mask_mode = "most_likely"
+    start, actions = torch.randn(32, 4) * 0.1, torch.rand(5, 32, 1) * 2 - 1
+    with torch.no_grad():
+        fused, plain = model.rollout(start, actions, propagation="mean"), [start]
+        for t in range(5):
+            plain.append(model.predict(plain[-1], actions[t])[1])
     torch.testing.assert_close(fused, torch.stack(plain), rtol=1e-5, atol=1e-5)
-    assert torch.full((), 1e-39).mul(1.0) != 0  # denormals are not flushed after the rollout
 
 
 def test_many_output_masks_are_drawn_at_8_bits():

@@ -280,7 +280,7 @@ class CADYWorldModel(GaussianWorldModel):
         else:
             h = (z.unflatten(-1, (self.members, -1)).unsqueeze(-2) * gate.unsqueeze(-3)).flatten(-3, -2)
         last = len(self.weights) - 1
-        blocks = self._block_diagonal_decoders()
+        blocks = self._block_diagonal_decoders(math.prod(batch))
         if blocks is None:
             for k, (w, b) in enumerate(zip(self.weights, self.biases)):
                 h = torch.einsum("...jd,jdo->...jo", h, w) + b
@@ -317,7 +317,8 @@ class CADYWorldModel(GaussianWorldModel):
 
         The fused steps run feature-major: states, actions, noise and masks are held with the
         rows (rollouts) as the contiguous axis (masks drawn in ``layout="rows"``, or beyond
-        :attr:`BLOCK_DIAGONAL_MAX_OUTPUTS` outputs in mask mode ``"sample"`` one step at a time at
+        :attr:`BLOCK_DIAGONAL_MAX_OUTPUTS` outputs, off the CPU or beyond :attr:`BLOCK_DIAGONAL_MAX_ROWS`
+        rows, in mask mode ``"sample"`` one step at a time at
         8 bits an edge: ``p`` acts as ``round(256 p) / 256``, see :meth:`rollout_step`), so that every
         bias, gate and activation is a long contiguous vector; the states come back as a
         ``[H + 1, R, n]`` (transposed) view of that buffer.
@@ -333,8 +334,8 @@ class CADYWorldModel(GaussianWorldModel):
         check_rollout_shapes(obs, actions)
         self._warn_if_unfitted()
         horizon, rows = actions.shape[:2]
-        fused = None if torch.is_grad_enabled() else self._fused_step()  # the fused step has no autograd
-        # Many outputs: one step's masks at a time, at 8 bits an edge, into the step's own gate
+        fused = None if torch.is_grad_enabled() else self._fused_step(rows)  # the fused step has no autograd
+        # Batched layout: one step's masks at a time, at 8 bits an edge, into the step's own gate
         # buffer, which stays in cache (see _FusedStep.sampled_gates); few: the horizon's in one call.
         per_step = fused is not None and not fused.blocked and self.drawn_mode == "sample"
         layout = "mask" if fused is None else "rows"
@@ -387,7 +388,8 @@ class CADYWorldModel(GaussianWorldModel):
         bound ``min + softplus(max - softplus(max - raw) - min)`` and ``std * exp(logvar / 2)``
         into ``scale = c * sqrt(1 + exp(max - min) * sigmoid(raw - max))`` (the same function),
         with the constant ``c`` folded into the horizon's noise and ``raw - max`` into the last
-        layer. Up to :attr:`BLOCK_DIAGONAL_MAX_OUTPUTS` outputs the latent is computed tiled
+        layer. Up to :attr:`BLOCK_DIAGONAL_MAX_OUTPUTS` outputs on CPU (and in :meth:`rollout`, up to
+        :attr:`BLOCK_DIAGONAL_MAX_ROWS` rows) the latent is computed tiled
         once per decoder (so the mask gates a plain product) and the decoders run as one
         block-diagonal product per layer; beyond it the decoders run as one batched product
         (``bmm``) per layer, decoder-major ``[n, fan, R]``, each layer's bias folded into its
@@ -397,7 +399,7 @@ class CADYWorldModel(GaussianWorldModel):
         for every row (the fixed mask modes), the mask is folded into the first layer's columns
         and nothing is gated. In mask mode ``"sample"`` the rollout draws each step's masks into
         that gate buffer at 8 bits an edge, ``p`` acting as ``round(256 p) / 256`` (0 and 1
-        exact; :meth:`~torchrl_cady.causal.CausalStructure.sample` and the few-output path keep
+        exact; :meth:`~torchrl_cady.causal.CausalStructure.sample` and the block-diagonal path keep
         16 bits).
         """
         index = check_propagation(propagation)
@@ -413,29 +415,47 @@ class CADYWorldModel(GaussianWorldModel):
 
         return step
 
-    def _fused_step(self) -> "_FusedStep | None":
+    def _fused_step(self, rows: int | None = None) -> "_FusedStep | None":
+        """The fused step in the decoder layout for ``rows`` rows on this device (see
+        :meth:`_block_diagonal`), cached per layout until a parameter or buffer changes."""
         if self.members > 1:
             return None
         tensors = (*self.parameters(), *self.buffers())
         key = tuple((t._version, t.data_ptr(), t.device, t.dtype) for t in tensors)
         cached = self.__dict__.get("_fused")
         if cached is None or cached[0] != key:
+            self.__dict__["_fused"] = cached = (key, {})
+        blocked = self._block_diagonal(rows)
+        if blocked not in cached[1]:
             with torch.no_grad():
-                self.__dict__["_fused"] = cached = (key, _FusedStep(self))
-        return cached[1]
+                cached[1][blocked] = _FusedStep(self, blocked)
+        return cached[1][blocked]
 
-    #: Up to this many outputs, inference runs the decoders as one block-diagonal matrix product
-    #: per layer (the same numbers; fewer, larger kernels beat n tiny ones, measured 230 -> 140 us
-    #: for the cartpole preset on 500 states). Beyond it the zero blocks cost more than they save.
+    #: Up to this many outputs, inference on CPU runs the decoders as one block-diagonal matrix
+    #: product per layer (the same numbers; fewer, larger kernels beat n tiny ones, measured
+    #: 230 -> 140 us for the cartpole preset on 500 states). Beyond it the zero blocks cost more
+    #: than they save, and the decoders run as one batched product per layer.
     BLOCK_DIAGONAL_MAX_OUTPUTS = 8
+    #: ... and up to this many rows: the block-diagonal products multiply ``n - 1`` zero blocks
+    #: for every block they need, which pays while kernel launches dominate, not beyond (cartpole
+    #: preset, 15-step rollout, one CPU thread: 1.36 against 1.39 ms on 500 rows, 6.0 against 5.9
+    #: on 4,000, 152 against 100 on 64,000). Off the CPU (large batches, launches expensive)
+    #: the batched layout is used at any size.
+    BLOCK_DIAGONAL_MAX_ROWS = 4096
 
-    def _block_diagonal_decoders(self):
-        """``[(W, b)]`` per layer with ``W`` block-diagonal ``[n * fan_in, n * fan_out]``, or None.
+    def _block_diagonal(self, rows: int | None) -> bool:
+        """Whether inference on ``rows`` rows (``None``: any) uses the block-diagonal decoder layout."""
+        return (self.state_dim <= self.BLOCK_DIAGONAL_MAX_OUTPUTS and self.weights[0].device.type == "cpu"
+                and (rows is None or rows <= self.BLOCK_DIAGONAL_MAX_ROWS))
+
+    def _block_diagonal_decoders(self, rows: int | None = None):
+        """``[(W, b)]`` per layer with ``W`` block-diagonal ``[n * fan_in, n * fan_out]``, or None
+        where the layout is not used (:meth:`_block_diagonal`).
 
         Only without autograd (planning, evaluation): cached, and rebuilt when a weight changes
         (an optimiser step or ``load_state_dict`` bumps the parameters' version counters).
         """
-        if torch.is_grad_enabled() or self.members > 1 or self.state_dim > self.BLOCK_DIAGONAL_MAX_OUTPUTS:
+        if torch.is_grad_enabled() or self.members > 1 or not self._block_diagonal(rows):
             return None
         key = tuple((p._version, p.data_ptr(), p.device) for p in (*self.weights, *self.biases))
         cached = self.__dict__.get("_blocks")
@@ -476,7 +496,7 @@ class _FusedStep:
     the next layer's buffer and one in-place activation: no bias broadcast, no allocation per step
     (the buffers are made once per rollout by :meth:`workspace`)."""
 
-    def __init__(self, model: CADYWorldModel) -> None:
+    def __init__(self, model: CADYWorldModel, blocked: bool) -> None:
         n, p, inp, out = model.state_dim, model.action_dim, model.input_normalizer, model.output_normalizer
         index, d = model.encoder_index, model.encoder_index.numel()
         if model.encoder_kind == "dense":
@@ -487,7 +507,7 @@ class _FusedStep:
         w = encoder_w.new_zeros(n + p + 1, d)
         w[index] = encoder_w / inp.std[index, None]
         w[-1] = encoder_b - inp.mean @ w[:-1]
-        self.blocked, self.n, self.d = n <= model.BLOCK_DIAGONAL_MAX_OUTPUTS, n, d
+        self.blocked, self.n, self.d = blocked, n, d
         # Last layer, per decoder: [mean (denormalised), raw - max_logvar].
         last_w, last_b = model.weights[-1].clone(), model.biases[-1].clone()  # [n, h, 2], [n, 2]
         last_w[:, :, 0] *= out.std[:, None]
