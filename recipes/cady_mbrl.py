@@ -101,8 +101,10 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
             if f_c is not None:  # CADY: fit f^C, estimate p from its attributions, then fit f^D
                 estimate = dict(steps=cfg.model.ig_steps, rho_min=cfg.model.rho_min, max_samples=cfg.model.ig_samples,
                                 estimator=cfg.model.estimator)
-                result = fit_cady(f_c, f_d, buffer, fit=fit_kw, estimate=estimate, optimizers=(fits["c"], fits["d"]),
-                                  generator=generator)
+                dynamics_decay = cfg.fit.get("dynamics_weight_decay")  # null: f^C's (configs before the key too)
+                dynamics_fit = None if dynamics_decay is None else dict(weight_decay=dynamics_decay)
+                result = fit_cady(f_c, f_d, buffer, fit=fit_kw, dynamics_fit=dynamics_fit, estimate=estimate,
+                                  optimizers=(fits["c"], fits["d"]), generator=generator)
                 fit_d = result.dynamics
                 fits["c"], fits["d"] = result.contribution.optimizer, fit_d.optimizer
                 row["model/fit_epochs_c"] = result.contribution.epochs

@@ -48,14 +48,17 @@ def integer(low: int | None = None, high: int | None = None, *, optional: bool =
     return rule
 
 
-def real(low: float | None = None, high: float | None = None, *, low_open: bool = False, high_open: bool = False) -> Rule:
+def real(low: float | None = None, high: float | None = None, *, low_open: bool = False, high_open: bool = False,
+         optional: bool = False) -> Rule:
     span = f" in {'(' if low_open else '['}{low}, {high}{')' if high_open else ']'}" if high is not None else (
         f" {'>' if low_open else '>='} {low}" if low is not None else "")
 
     def rule(v):
+        if v is None and optional:
+            return None
         ok = type(v) in (int, float) and math.isfinite(v)
         ok = ok and (low is None or (v > low if low_open else v >= low)) and (high is None or (v < high if high_open else v <= high))
-        return None if ok else f"must be a finite number{span}, {_got(v)}"
+        return None if ok else f"must be a finite number{span}{' or null' if optional else ''}, {_got(v)}"
 
     return rule
 
@@ -97,7 +100,7 @@ COMMON: dict[str, Rule] = {
     "planner.name": choice("cem", "mppi"), "planner.population": integer(2), "planner.horizon": integer(1),
     "planner.iterations": integer(1), "planner.particles": integer(1),
     "fit.epochs": integer(1), "fit.batch_size": integer(1), "fit.lr": real(0.0, low_open=True),
-    "fit.tol": real(0.0), "fit.weight_decay": real(0.0),
+    "fit.tol": real(0.0), "fit.weight_decay": real(0.0), "fit.dynamics_weight_decay": real(0.0, optional=True),
     "model.name": choice("cady", "pets"),
     "logger.backend": choice("wandb", "csv", "tensorboard", "none", "", None),
     "eval.episodes": integer(0), "eval.seed": integer(0), "eval.render": boolean,
@@ -119,7 +122,7 @@ MODEL: dict[str, dict[str, Rule]] = {
 }
 OPTIONAL = {"stop_after_trial", "model.contribution_members", "planner.inverse_temperature", "planner.noise_std",
             "planner.noise_correlation", "model.mask_mode", "model.estimator", "eval.episodes", "eval.seed",
-            "eval.render", "model.contribution_encoder"}  # configs written before these keys
+            "eval.render", "model.contribution_encoder", "fit.dynamics_weight_decay"}  # configs written before these keys
 
 
 def _get(config: dict, key: str):

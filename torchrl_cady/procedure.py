@@ -33,6 +33,7 @@ def fit_cady(
     data: TensorDictBase | ReplayBuffer,
     *,
     fit: Mapping[str, Any] | None = None,
+    dynamics_fit: Mapping[str, Any] | None = None,
     estimate: Mapping[str, Any] | None = None,
     optimizers: tuple[torch.optim.Optimizer | None, torch.optim.Optimizer | None] = (None, None),
     generator: torch.Generator | None = None,
@@ -57,6 +58,11 @@ def fit_cady(
 
     Keyword Args:
         fit: keyword arguments of both fits (``epochs``, ``batch_size``, ``lr``, ...).
+        dynamics_fit: keyword arguments of f^D's fit that differ from ``fit`` (e.g.
+            ``dict(weight_decay=0.0)``: Adam's coupled L2, there to quiet f^C's attributions to
+            non-edges, moves every weight whose data gradient is smaller than it by about ``lr`` a
+            step, and f^D's decoders, each reading a few gated latents, can collapse to exactly 0
+            under it; docs/recipes.md, Pusher).
         estimate: keyword arguments of the estimate (``steps``, ``rho_min``, ``max_samples``,
             ``estimator="paper"`` or ``"noise_floor"``, ...).
         optimizers: ``(f^C's, f^D's)`` optimisers to continue with, or ``None`` each.
@@ -78,6 +84,7 @@ def fit_cady(
         (True, 2)
     """
     fit, estimate = dict(fit or {}), dict(estimate or {})
+    fit_d = {**fit, **dict(dynamics_fit or {})}
     if isinstance(data, ReplayBuffer):
         if len(data) == 0:
             raise ValueError("the replay buffer is empty")
@@ -89,5 +96,5 @@ def fit_cady(
     if dynamics_model is not None:
         dynamics_model.structure.set_probs(structure)  # names compared too
         dynamics = fit_world_model(dynamics_model, data, optimizer=optimizers[1], generator=generator,
-                                   progress=progress, **fit)
+                                   progress=progress, **fit_d)
     return CADYFit(structure, contribution, dynamics)

@@ -1,0 +1,50 @@
+"""``fit_cady``: the two-phase procedure, and f^D's own fit settings."""
+import torch
+from tensordict import TensorDict
+
+from torchrl_cady import fit_cady
+from torchrl_cady.causal import CausalStructure
+from torchrl_cady.world_models import CADYWorldModel, fit_world_model
+
+NAMES = dict(state_names=["x", "v"], action_names=["u"])
+
+
+def _data(rows: int = 256) -> TensorDict:
+    g = torch.Generator().manual_seed(0)
+    obs, act = torch.rand(rows, 2, generator=g) * 2 - 1, torch.rand(rows, 1, generator=g) * 2 - 1
+    delta = torch.stack([0.1 * obs[:, 1], 0.2 * act[:, 0]], -1)  # x <- v, v <- u
+    return TensorDict({"observation": obs, "action": act, ("next", "observation"): obs + delta}, [rows])
+
+
+def test_dynamics_fit_overrides_the_shared_settings_for_f_d_only():
+    torch.manual_seed(0)
+    f_c = CADYWorldModel(**NAMES, structure=CausalStructure.full(**NAMES), hidden_sizes=(8,))
+    f_d = CADYWorldModel(**NAMES, hidden_sizes=(8,))
+    result = fit_cady(f_c, f_d, _data(), fit=dict(epochs=3, weight_decay=1e-3, tol=0.0),
+                      dynamics_fit=dict(epochs=2, weight_decay=0.0), estimate=dict(max_samples=64, steps=4),
+                      generator=torch.Generator().manual_seed(0))
+    assert (result.contribution.epochs, result.dynamics.epochs) == (3, 2)
+    assert result.contribution.optimizer.param_groups[0]["weight_decay"] == 1e-3
+    assert result.dynamics.optimizer.param_groups[0]["weight_decay"] == 0.0
+    assert torch.equal(f_d.structure.probs, result.structure.probs)
+
+
+def test_coupled_weight_decay_collapses_a_decoder_that_reads_nothing():
+    """Why f^D gets its own weight decay: Adam's L2 is part of the gradient that Adam normalises,
+    so a weight with no data gradient moves by about ``lr`` a step towards 0. Output ``x``'s
+    decoder here reads no latent (every edge into it absent), as f^D's decoders nearly do for
+    the edges an estimate drops: with weight decay its first layer collapses, without it stays."""
+    probs = torch.tensor([[0.0, 1.0], [0.0, 0.0], [0.0, 1.0]])  # nothing reaches x; x, u reach v
+    weights = {}
+    for decay in (1e-3, 0.0):
+        torch.manual_seed(0)
+        f_d = CADYWorldModel(**NAMES, structure=CausalStructure(probs, **NAMES), hidden_sizes=(8,),
+                             mask_mode="most_likely")
+        before = f_d.weights[0][0].detach().clone()  # x's decoder, first layer
+        fit_world_model(f_d, _data(), epochs=8, batch_size=8, lr=3e-3, weight_decay=decay, tol=0.0, progress=False,
+                        generator=torch.Generator().manual_seed(0))
+        weights[decay] = (before, f_d.weights[0][0].detach())
+    before, after = weights[1e-3]
+    assert after.abs().max() < 0.15 * before.abs().max()  # collapsing: 256 steps of about lr each (0.55 -> 0.06)
+    before, after = weights[0.0]
+    assert torch.equal(after, before)  # no data gradient and no decay: untouched
