@@ -159,6 +159,8 @@ def test_noise_floor_is_the_default_and_the_paper_estimator_is_unchanged():
     expected = edge_probabilities(integrated_gradients(fc.attributed_mean, fc.inputs(obs, act)).abs().mean(0))
     assert torch.equal(paper.probs, expected) and torch.equal(default.probs, noise.probs)
     assert not torch.equal(default.probs, paper.probs)
+    combined = estimate_causal_structure(fc, obs, act, max_samples=None, estimator="combined")
+    assert torch.equal(combined.probs, torch.maximum(paper.probs, noise.probs))  # either map's evidence keeps an edge
     with pytest.raises(ValueError, match="estimator"):
         estimate_causal_structure(fc, obs, act, estimator="bogus")
 

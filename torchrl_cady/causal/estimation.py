@@ -13,7 +13,7 @@ __all__ = ["integrated_gradients", "quadrature", "edge_probabilities", "detectio
            "estimate_causal_structure", "ESTIMATORS"]
 
 #: The maps from attributions to edge probabilities that :func:`estimate_causal_structure` offers.
-ESTIMATORS = ("paper", "noise_floor")
+ESTIMATORS = ("paper", "noise_floor", "combined")
 
 QUADRATURE_METHODS = ("gausslegendre", "riemann_trapezoid", "riemann_middle", "riemann_left", "riemann_right")
 
@@ -246,6 +246,11 @@ def estimate_causal_structure(
       seeds) it keeps gravity's edge ``theta -> d theta_dot``, which the paper's map puts at
       about 0.55, and the runs fall less after first reaching 200 (docs/cartpole_ablation.md).
       ``estimator="paper"`` reproduces the paper.
+    - ``"combined"``: the larger of the two, ``max(p_paper, p_noise_floor)``: an edge that clears
+      the fit's noise gets ``1 - rho_min``, and every other edge keeps the paper's relative p, so
+      no parent is dropped more often than either map drops it. Meant for planning where a real
+      parent that is weak against a noisy fit (Pusher's joints, docs/recipes.md) must not vanish
+      from f^D: its non-edges get the paper's p, so it is not calibrated as ``"noise_floor"`` is.
 
     Args:
         contribution_model: the fitted, fully wired ``f^C``.
@@ -311,9 +316,10 @@ def estimate_causal_structure(
     contribution_model.eval()
     ig = integrated_gradients(contribution_model.attributed_mean, x, steps=steps, method=method)
     attributions = ig.abs().mean(0)
-    if estimator == "paper":
+    if estimator in ("paper", "combined"):
         probs = edge_probabilities(attributions, rho_min=rho_min, smoothing=smoothing)
-    else:
-        probs = detection_probabilities(attributions, _noise_level(contribution_model, x), rho_min=rho_min)
+    if estimator in ("noise_floor", "combined"):
+        detected = detection_probabilities(attributions, _noise_level(contribution_model, x), rho_min=rho_min)
+        probs = detected if estimator == "noise_floor" else torch.maximum(probs, detected)
     contribution_model.train(was_training)
     return CausalStructure(probs.detach(), state_names=structure.state_names, action_names=structure.action_names)
