@@ -146,9 +146,9 @@ def test_noise_floor_finds_a_weak_but_real_edge_that_the_paper_map_halves(seed=0
     assert noise.shd(truth) == 0 and noise.auroc(truth) == 1.0
 
 
-def test_noise_floor_is_the_default_and_the_paper_estimator_is_unchanged():
-    """``estimator="paper"`` is exactly IG -> mean |IG| -> edge_probabilities, bit for bit; the
-    default is ``"noise_floor"``."""
+def test_the_paper_estimator_is_the_default_and_unchanged():
+    """``estimator="paper"`` (the default) is exactly IG -> mean |IG| -> edge_probabilities, bit for
+    bit; ``"noise_floor"`` differs."""
     torch.manual_seed(0)
     names = dict(state_names=["a", "b"], action_names=["u"])
     fc = CADYWorldModel(*names.values(), hidden_sizes=(4,), structure=CausalStructure.full(**names))
@@ -157,10 +157,8 @@ def test_noise_floor_is_the_default_and_the_paper_estimator_is_unchanged():
     noise = estimate_causal_structure(fc, obs, act, max_samples=None, estimator="noise_floor")
     paper = estimate_causal_structure(fc, obs, act, max_samples=None, estimator="paper")
     expected = edge_probabilities(integrated_gradients(fc.attributed_mean, fc.inputs(obs, act)).abs().mean(0))
-    assert torch.equal(paper.probs, expected) and torch.equal(default.probs, noise.probs)
-    assert not torch.equal(default.probs, paper.probs)
-    combined = estimate_causal_structure(fc, obs, act, max_samples=None, estimator="combined")
-    assert torch.equal(combined.probs, torch.maximum(paper.probs, noise.probs))  # either map's evidence keeps an edge
+    assert torch.equal(paper.probs, expected) and torch.equal(default.probs, paper.probs)
+    assert not torch.equal(default.probs, noise.probs)
     with pytest.raises(ValueError, match="estimator"):
         estimate_causal_structure(fc, obs, act, estimator="bogus")
 

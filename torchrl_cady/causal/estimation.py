@@ -13,7 +13,7 @@ __all__ = ["integrated_gradients", "quadrature", "edge_probabilities", "detectio
            "estimate_causal_structure", "ESTIMATORS"]
 
 #: The maps from attributions to edge probabilities that :func:`estimate_causal_structure` offers.
-ESTIMATORS = ("paper", "noise_floor", "combined")
+ESTIMATORS = ("paper", "noise_floor")
 
 QUADRATURE_METHODS = ("gausslegendre", "riemann_trapezoid", "riemann_middle", "riemann_left", "riemann_right")
 
@@ -213,7 +213,7 @@ def estimate_causal_structure(
     smoothing: str = "cbrt",
     max_samples: int | None = 2000,
     generator: torch.Generator | None = None,
-    estimator: str = "noise_floor",
+    estimator: str = "paper",
 ) -> CausalStructure:
     """Edge probabilities ``p^D`` from Integrated Gradients of a fitted contribution model ``f^C``.
 
@@ -230,27 +230,27 @@ def estimate_causal_structure(
 
     What ``p`` means depends on ``estimator``, the map from the mean ``|IG|`` ``A`` to ``p``:
 
-    - ``"paper"`` (the paper's Eq. 5, :func:`edge_probabilities`): how strong an
+    - ``"paper"`` (the paper's Eq. 5, :func:`edge_probabilities`; the default): how strong an
       edge is *relative to the output's strongest parent*, ``cbrt(A_ij) / max_i cbrt(A_ij)``
       clipped to ``[rho_min, 1 - rho_min]``. The strongest parent of every output gets
       ``1 - rho_min``; a real parent 10x weaker than it gets about 0.46, so a mask drawn from
-      ``p`` drops it about half the time.
+      ``p`` drops it about half the time, and one 1000x weaker still about 0.1. The default
+      because it keeps weak parents in f^D: on Pusher, whose joints move the fingertip with
+      strengths that change with the arm's pose, CADY with it plans as well as the fully wired
+      model (3 seeds, docs/recipes.md), where ``"noise_floor"`` plans no better than zero torques.
     - ``"noise_floor"`` (:func:`detection_probabilities`): whether the edge *exists*, judged
       against the fit's noise: ``r_ij = A_ij / sigma_j``, with ``sigma_j`` the contribution
       model's own predictive standard deviation of output ``j`` averaged over the attributed
       samples (a fit's dependence on a non-parent is part of its error, so stays below that
       scale), and ``p = clip(r^2 / (1 + r^2), rho_min, 1 - rho_min)``: ``p = 0.5`` where the
       attribution equals the noise, ``1 - rho_min`` from 7x the noise up, ``rho_min`` below a
-      seventh of it, whatever the other parents' strength. The default: on the systems with a
-      known graph its p is calibrated where the paper's is not, and in the Cartpole recipe (5
-      seeds) it keeps gravity's edge ``theta -> d theta_dot``, which the paper's map puts at
-      about 0.55, and the runs fall less after first reaching 200 (docs/cartpole_ablation.md).
-      ``estimator="paper"`` reproduces the paper.
-    - ``"combined"``: the larger of the two, ``max(p_paper, p_noise_floor)``: an edge that clears
-      the fit's noise gets ``1 - rho_min``, and every other edge keeps the paper's relative p, so
-      no parent is dropped more often than either map drops it. Meant for planning where a real
-      parent that is weak against a noisy fit (Pusher's joints, docs/recipes.md) must not vanish
-      from f^D: its non-edges get the paper's p, so it is not calibrated as ``"noise_floor"`` is.
+      seventh of it, whatever the other parents' strength. Use it to *read* the structure: on the
+      systems with a known graph its p is calibrated where the paper's is not
+      (docs/structure_quality.md), and in the Cartpole recipe (5 seeds) it keeps gravity's edge
+      ``theta -> d theta_dot``, which the paper's map puts at about 0.55, so runs fall less after
+      first reaching 200 (docs/cartpole_ablation.md). But an edge weaker than a noisy fit's error
+      gets ``rho_min``: on Pusher most joint and fingertip outputs keep 2-3 parents, f^D cannot
+      model the arm, and CADY plans no better than zero torques (docs/recipes.md).
 
     Args:
         contribution_model: the fitted, fully wired ``f^C``.
@@ -280,11 +280,11 @@ def estimate_causal_structure(
         >>> f_c = CADYWorldModel(**names, structure=CausalStructure.full(**names), hidden_sizes=(16, 16))
         >>> _ = fit_world_model(f_c, data, epochs=16, batch_size=32, progress=False, generator=g)
         >>> ig = dict(max_samples=200, steps=8)  # a small, quick estimate
-        >>> estimate_causal_structure(f_c, data, **ig).probs.round(decimals=2)  # noise_floor: does the edge exist?
+        >>> estimate_causal_structure(f_c, data, estimator="noise_floor", **ig).probs.round(decimals=2)  # does it exist?
         tensor([[0.0200, 0.0200],
                 [0.9800, 0.0400],
                 [0.9100, 0.9800]])
-        >>> estimate_causal_structure(f_c, data, estimator="paper", **ig).probs[2, 0] < 0.9  # weaker than v, so lower
+        >>> estimate_causal_structure(f_c, data, **ig).probs[2, 0] < 0.9  # the paper's map: weaker than v, so lower
         tensor(True)
 
     Returns:
@@ -316,10 +316,9 @@ def estimate_causal_structure(
     contribution_model.eval()
     ig = integrated_gradients(contribution_model.attributed_mean, x, steps=steps, method=method)
     attributions = ig.abs().mean(0)
-    if estimator in ("paper", "combined"):
+    if estimator == "paper":
         probs = edge_probabilities(attributions, rho_min=rho_min, smoothing=smoothing)
-    if estimator in ("noise_floor", "combined"):
-        detected = detection_probabilities(attributions, _noise_level(contribution_model, x), rho_min=rho_min)
-        probs = detected if estimator == "noise_floor" else torch.maximum(probs, detected)
+    else:
+        probs = detection_probabilities(attributions, _noise_level(contribution_model, x), rho_min=rho_min)
     contribution_model.train(was_training)
     return CausalStructure(probs.detach(), state_names=structure.state_names, action_names=structure.action_names)

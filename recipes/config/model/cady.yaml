@@ -9,7 +9,8 @@ hidden_sizes: null   # f^D's and f^C's decoder widths; null: the task's preset
 contribution_members: 1  # the paper's single f^C; K > 1 fits K copies side by side, p from their mean
                          # (5 helps the 64-epoch estimate on random data, not this recipe: docs/recipes.md)
 rho_min: 0.02        # the paper's clip bound of the edge probabilities
-estimator: noise_floor  # attributions -> p: noise_floor (does the edge exist? measured best) | paper (the paper's:
-                       # relative to the output's strongest parent); docs/cartpole_ablation.md
+estimator: paper     # attributions -> p: paper (the paper's: relative to the output's strongest parent; keeps weak
+                     # parents, Pusher plans with it) | noise_floor (does the edge exist? calibrated; on Pusher it
+                     # drops the arm's weaker parents and CADY plans no better than zero torques): docs/recipes.md
 ig_steps: 32         # Integrated-Gradients quadrature nodes (Gauss-Legendre)
 ig_samples: 2000     # transitions attributed per estimate
