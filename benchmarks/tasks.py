@@ -1,4 +1,4 @@
-"""Every registered plannable task through the MBRL recipe: CADY, PETS, the fully wired model, the paper's CADY.
+"""Every registered plannable task through the MBRL recipe: CADY, PETS and the fully wired model.
 
     python benchmarks/tasks.py [--seeds 3] [--tasks inverted_pendulum,reacher] [--models cady,full]
                                [--trials N] [--jobs 1] [--out runs/tasks] [--figures DIR] [--smoke] [override ...]
@@ -10,16 +10,16 @@ rerunning the script continues unfinished runs and reloads finished ones (pass a
 after changing a setting). The models (:data:`MODELS`, one entry each, so a new variant such as
 another mask mode or estimator is one more line):
 
-- ``cady``: the recipe's CADY (f^C -> IG -> p -> f^D, masks sampled), CEM population 500, 1 particle;
+- ``cady``: the recipe's CADY, the paper's setting (f^C -> IG -> p by the paper's map -> f^D, masks
+  sampled), CEM population 500, 1 particle;
 - ``pets``: the recipe's PETS (5 x 3 x 200 ensemble, TSinf), planner **reduced** as in
   docs/learning_curves.md: CEM population 200 and 5 particles (mbrl-lib: 500 and 20);
 - ``full``: the fully wired model: CADY's f^D with ``mask_mode=full`` (all-ones masks; the
-  architecture and training of f^C), fitted and planned exactly like ``cady``;
-- ``paper``: CADY in the paper's setting, its estimator (``model.estimator=paper``), masks sampled.
+  architecture and training of f^C), fitted and planned exactly like ``cady``.
 
-These four are the default (:data:`DEFAULT_MODELS`); on request (``--models cady,dropout``):
-``dropout`` (masks sampled while fitting, the most likely graph when planning) and
-``per_feature`` (f^D with the per-input encoder, f^C dense).
+These three are the default (:data:`DEFAULT_MODELS`); on request (``--models cady,noise_floor``):
+``noise_floor`` (the calibrated estimator), ``dropout`` (masks sampled while fitting, the most
+likely graph when planning) and ``per_feature`` (f^D with the per-input encoder, f^C dense).
 
 The score of a trial is its evaluation return (``eval/return``: the mean of the recipe's
 fixed-seed evaluation episodes after that trial). Beside them: the mean return of random and of
@@ -54,12 +54,12 @@ MODELS: dict[str, tuple[str, ...]] = {
     "cady": (),
     "pets": ("model=pets", "planner.population=200", "planner.particles=5"),  # REDUCED (mbrl-lib: 500, 20)
     "full": ("model.mask_mode=full",),
-    "paper": ("model.estimator=paper",),  # the paper's setting: its estimator, masks sampled
+    "noise_floor": ("model.estimator=noise_floor",),
     "dropout": ("model.mask_mode=dropout",),
     "per_feature": ("model.encoder=per_feature", "model.contribution_encoder=dense"),  # f^D per_feature, f^C dense
 }
 #: What a run without --models compares (and --smoke checks); the other entries on request.
-DEFAULT_MODELS = ("cady", "pets", "full", "paper")
+DEFAULT_MODELS = ("cady", "pets", "full")
 SMOKE = ("trials=1", "task.random_steps=20", "task.max_steps=10", "planner.population=40", "planner.horizon=5",
          "planner.iterations=2", "fit.epochs=1", "eval.episodes=1", "eval.render=false")
 SMOKE_CADY = ("model.ig_samples=100", "model.ig_steps=4")
