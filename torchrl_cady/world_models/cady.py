@@ -436,8 +436,8 @@ class CADYWorldModel(GaussianWorldModel):
     #: 230 -> 140 us for the cartpole preset on 500 states). Beyond it the zero blocks cost more
     #: than they save, and the decoders run as one batched product per layer.
     BLOCK_DIAGONAL_MAX_OUTPUTS = 8
-    #: ... and up to this many rows: the block-diagonal products multiply ``n - 1`` zero blocks
-    #: for every block they need, which pays while kernel launches dominate, not beyond (cartpole
+    #: The block-diagonal layout is used up to this many rows, too: its products multiply ``n - 1``
+    #: zero blocks for every block they need, which pays while kernel launches dominate, not beyond (cartpole
     #: preset, 15-step rollout, one CPU thread: 1.36 against 1.39 ms on 500 rows, 6.0 against 5.9
     #: on 4,000, 152 against 100 on 64,000). Off the CPU (large batches, launches expensive)
     #: the batched layout is used at any size.
