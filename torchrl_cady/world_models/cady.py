@@ -436,11 +436,11 @@ class CADYWorldModel(GaussianWorldModel):
     #: 230 -> 140 us for the cartpole preset on 500 states). Beyond it the zero blocks cost more
     #: than they save, and the decoders run as one batched product per layer.
     BLOCK_DIAGONAL_MAX_OUTPUTS = 8
-    #: The block-diagonal layout is used up to this many rows, too: its products multiply ``n - 1``
-    #: zero blocks for every block they need, which pays while kernel launches dominate, not beyond (cartpole
-    #: preset, 15-step rollout, one CPU thread: 1.36 against 1.39 ms on 500 rows, 6.0 against 5.9
-    #: on 4,000, 152 against 100 on 64,000). Off the CPU (large batches, launches expensive)
-    #: the batched layout is used at any size.
+    #: The block-diagonal layout is used up to this many rows too. Its products multiply ``n - 1``
+    #: zero blocks for every block they need, which pays while kernel launches dominate, not beyond
+    #: (cartpole preset, 15-step rollout, one CPU thread, block-diagonal against batched: 1.36 and
+    #: 1.39 ms on 500 rows, 6.0 and 5.9 on 4,000, 152 and 100 on 64,000). Off the CPU (large
+    #: batches, launches expensive) the batched layout is used at any size.
     BLOCK_DIAGONAL_MAX_ROWS = 4096
 
     def _block_diagonal(self, rows: int | None) -> bool:
