@@ -249,7 +249,7 @@ def estimate_causal_structure(
       (docs/structure_quality.md), and in the Cartpole recipe (5 seeds) it keeps gravity's edge
       ``theta -> d theta_dot``, which the paper's map puts at about 0.55, so runs fall less after
       first reaching 200 (docs/cartpole_ablation.md). But an edge weaker than a noisy fit's error
-      gets ``rho_min``: on Pusher most joint and fingertip outputs keep 2-3 parents, f^D cannot
+      gets ``rho_min``: on Pusher most joint outputs keep 2-3 parents (the fingertip 3-6), f^D cannot
       model the arm, and CADY plans no better than zero torques (docs/recipes.md).
 
     Args:
