@@ -177,7 +177,8 @@ def main() -> dict:
     rows.append(("ours MPPIPlanner", "B=1", timed["ours_mppi"], cpu["ours_mppi"]))
     for envs in args.envs:
         if envs > 1:
-            rows.append(("ours CEMPlanner", f"B={envs}, per env", timed[f"envs{envs}"] / envs, cpu[f"envs{envs}"] / envs))
+            per_env = (timed[f"envs{envs}"] / envs, cpu[f"envs{envs}"] / envs)
+            rows.append(("ours CEMPlanner", f"B={envs}, per env", *per_env))
     if 32 in args.envs:
         result["batch32_ms_per_env"] = round(timed["envs32"] / 32, 3)
     if on_cpu:

@@ -122,7 +122,8 @@ MODEL: dict[str, dict[str, Rule]] = {
 }
 OPTIONAL = {"stop_after_trial", "model.contribution_members", "planner.inverse_temperature", "planner.noise_std",
             "planner.noise_correlation", "model.mask_mode", "model.estimator", "eval.episodes", "eval.seed",
-            "eval.render", "model.contribution_encoder", "fit.dynamics_weight_decay"}  # configs written before these keys
+            "eval.render", "model.contribution_encoder",
+            "fit.dynamics_weight_decay"}  # configs written before these keys
 
 
 def _get(config: dict, key: str):

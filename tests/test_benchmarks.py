@@ -76,7 +76,8 @@ def off_cpu(result, out):
 VARIANTS = {
     # the non-CPU path of planning.py (no torchrl planner, no CPU floor, wall times), on meta tensors
     "planning.py --device meta": ("planning.py", ["--device", "meta"],
-                                  ["ours_cem_ms", "ours_mppi_ms", "batched_envs.4.ms_per_call", "device", "pusher_ours_ms"],
+                                  ["ours_cem_ms", "ours_mppi_ms", "batched_envs.4.ms_per_call", "device",
+                                   "pusher_ours_ms"],
                                   off_cpu),
 }
 CASES = {**{script: (script, *entry) for script, entry in SMOKES.items()}, **VARIANTS}

@@ -280,7 +280,7 @@ def estimate_causal_structure(
         >>> f_c = CADYWorldModel(**names, structure=CausalStructure.full(**names), hidden_sizes=(16, 16))
         >>> _ = fit_world_model(f_c, data, epochs=16, batch_size=32, progress=False, generator=g)
         >>> ig = dict(max_samples=200, steps=8)  # a small, quick estimate
-        >>> estimate_causal_structure(f_c, data, estimator="noise_floor", **ig).probs.round(decimals=2)  # does it exist?
+        >>> estimate_causal_structure(f_c, data, estimator="noise_floor", **ig).probs.round(decimals=2)  # exists?
         tensor([[0.0200, 0.0200],
                 [0.9800, 0.0400],
                 [0.9100, 0.9800]])
