@@ -6,7 +6,8 @@
 
 Trial 0 collects random actions; each planner trial 1..T refits both models on the replay
 buffer (warm-started), re-estimates the structure, collects one episode with the planner as
-the policy of a torchrl Collector, then runs ``eval.episodes`` fixed-seed evaluation episodes
+the policy of a torchrl Collector (with ``fit.every_steps``, refitting again after every that
+many steps of it, as mbrl-lib's PETS does every 50), then runs ``eval.episodes`` fixed-seed evaluation episodes
 (``eval/return``, ``eval/success``; not added to the buffer). After the last trial, MuJoCo and
 robotics configs render one evaluation episode (``final_episode.gif``). Everything lands in
 ``run_dir``, which one run holds at a time and which a resume continues only with the same
@@ -82,6 +83,27 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
     if logger is not None and start_trial == 0:
         U.log_hparams(logger, OmegaConf.to_container(cfg, resolve=True))
 
+    fit_c_epochs = [None]  # epochs of the last f^C fit, for the trial's row
+
+    def refit(generator):
+        """Refit the models on the whole buffer (warm-started); CADY: f^C, its structure, then f^D."""
+        fit_kw = dict(epochs=cfg.fit.epochs, batch_size=cfg.fit.batch_size, lr=cfg.fit.lr, tol=cfg.fit.tol,
+                      patience=cfg.fit.patience, weight_decay=cfg.fit.weight_decay)
+        if f_c is None:
+            fit_d = fit_world_model(f_d, buffer, optimizer=fits["d"], generator=generator, progress=False, **fit_kw)
+            fits["d"] = fit_d.optimizer
+            return fit_d
+        # CADY: fit f^C, estimate p from its attributions, then fit f^D
+        estimate = dict(steps=cfg.model.ig_steps, rho_min=cfg.model.rho_min, max_samples=cfg.model.ig_samples,
+                        estimator=cfg.model.estimator)
+        dynamics_decay = cfg.fit.get("dynamics_weight_decay")  # null: f^C's (configs before the key too)
+        dynamics_fit = None if dynamics_decay is None else dict(weight_decay=dynamics_decay)
+        result = fit_cady(f_c, f_d, buffer, fit=fit_kw, dynamics_fit=dynamics_fit, estimate=estimate,
+                          optimizers=(fits["c"], fits["d"]), generator=generator)
+        fits["c"], fits["d"] = result.contribution.optimizer, result.dynamics.optimizer
+        fit_c_epochs[0] = result.contribution.epochs
+        return result.dynamics
+
     started = time.perf_counter()
     trials = tqdm(range(start_trial, cfg.trials + 1), desc=f"{cfg.task.name} trials", disable=not cfg.progress,
                   initial=start_trial, total=cfg.trials + 1)
@@ -92,27 +114,16 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
         env = task.make_env(device=cfg.device, seed=cfg.seed * 1_000_003 + trial)
         t0 = time.perf_counter()
         row = {"trial": trial}
+        added = []  # steps the refits within the episode already put in the buffer (fit.every_steps)
         if trial == 0:
             episode = U.collect_random(env, cfg.task.random_steps)
             plan_ms = float("nan")
         else:
-            fit_kw = dict(epochs=cfg.fit.epochs, batch_size=cfg.fit.batch_size, lr=cfg.fit.lr, tol=cfg.fit.tol,
-                          patience=cfg.fit.patience, weight_decay=cfg.fit.weight_decay)
-            if f_c is not None:  # CADY: fit f^C, estimate p from its attributions, then fit f^D
-                estimate = dict(steps=cfg.model.ig_steps, rho_min=cfg.model.rho_min, max_samples=cfg.model.ig_samples,
-                                estimator=cfg.model.estimator)
-                dynamics_decay = cfg.fit.get("dynamics_weight_decay")  # null: f^C's (configs before the key too)
-                dynamics_fit = None if dynamics_decay is None else dict(weight_decay=dynamics_decay)
-                result = fit_cady(f_c, f_d, buffer, fit=fit_kw, dynamics_fit=dynamics_fit, estimate=estimate,
-                                  optimizers=(fits["c"], fits["d"]), generator=generator)
-                fit_d = result.dynamics
-                fits["c"], fits["d"] = result.contribution.optimizer, fit_d.optimizer
-                row["model/fit_epochs_c"] = result.contribution.epochs
-            else:
-                fit_d = fit_world_model(f_d, buffer, optimizer=fits["d"], generator=generator, progress=False, **fit_kw)
-                fits["d"] = fit_d.optimizer
+            fit_d = refit(generator)
             row.update({"model/fit_epochs_d": fit_d.epochs, "model/train_nll_d": fit_d.train_losses[-1],
                         "time/fit_s": time.perf_counter() - t0})
+            if fit_c_epochs[0] is not None:
+                row["model/fit_epochs_c"] = fit_c_epochs[0]
             if f_c is not None and truth is not None:
                 scored = U.structure_to_score(task, f_c, f_d, buffer, cfg, seed=cfg.seed * 1_000_003 + trial)
                 row["causal/auroc"] = scored.auroc(truth)
@@ -121,7 +132,17 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
                 row["causal/shd"] = scored.shd(truth)
             planner = U.make_planner(cfg, f_d, task, env.action_spec)
             with tqdm(total=cfg.task.max_steps, desc=f"trial {trial} steps", leave=False, disable=not cfg.progress) as bar:
-                episode = U.collect_episode(env, planner, cfg.task.max_steps, cfg.collect_chunk, bar)
+                every = cfg.fit.get("every_steps")  # null: refit once per trial (configs before the key too)
+
+                def between(steps):
+                    buffer.extend(steps)
+                    added.append(steps.numel())
+                    refit(generator)
+
+                episode = U.collect_episode(env, planner, cfg.task.max_steps, cfg.collect_chunk, bar,
+                                            every=every, between=between)
+                if added:
+                    row["model/refits_within_trial"] = len(added)
             plan_ms = planner.timings.mean_ms  # the planner's own time per action, not the collector's
             row.update(evaluate(f_d, episode))
             # fixed-seed evaluation episodes (own seeds, RNG state restored: training is unchanged)
@@ -132,7 +153,7 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
                 f_d.structure.plot(png, truth=truth, title=f"{cfg.task.name}, trial {trial}")
                 U.log_image(logger, "causal/structure", png, trial)
         env.close()
-        buffer.extend(episode)
+        buffer.extend(episode[sum(added):])  # what the refits within the episode did not add
         row.update({
             # trial 0 may hold several random episodes: its return is their mean
             "train/return": sum(returns := U.episode_returns(episode)) / len(returns),

@@ -101,6 +101,7 @@ COMMON: dict[str, Rule] = {
     "planner.iterations": integer(1), "planner.particles": integer(1),
     "fit.epochs": integer(1), "fit.batch_size": integer(1), "fit.lr": real(0.0, low_open=True),
     "fit.tol": real(0.0), "fit.weight_decay": real(0.0), "fit.dynamics_weight_decay": real(0.0, optional=True),
+    "fit.every_steps": integer(1, optional=True),
     "model.name": choice("cady", "pets"),
     "logger.backend": choice("wandb", "csv", "tensorboard", "none", "", None),
     "eval.episodes": integer(0), "eval.seed": integer(0), "eval.render": boolean,
@@ -123,7 +124,7 @@ MODEL: dict[str, dict[str, Rule]] = {
 OPTIONAL = {"stop_after_trial", "model.contribution_members", "planner.inverse_temperature", "planner.noise_std",
             "planner.noise_correlation", "model.mask_mode", "model.estimator", "eval.episodes", "eval.seed",
             "eval.render", "model.contribution_encoder",
-            "fit.dynamics_weight_decay"}  # configs written before these keys
+            "fit.dynamics_weight_decay", "fit.every_steps"}  # configs written before these keys
 
 
 def _get(config: dict, key: str):

@@ -92,11 +92,16 @@ def collect_random(env, steps: int):
     return data.reshape(-1)
 
 
-def collect_episode(env, policy, max_steps: int, chunk: int, bar=None):
-    """One episode (until done or ``max_steps``) with ``policy`` through a Collector."""
+def collect_episode(env, policy, max_steps: int, chunk: int, bar=None, every: int | None = None, between=None):
+    """One episode (until done or ``max_steps``) with ``policy`` through a Collector.
+
+    With ``every``, ``between(steps)`` is called after each ``every`` steps of an episode that goes
+    on, with the steps collected since its last call (the recipe adds them to the replay buffer and
+    refits the model the policy plans with: mbrl-lib's retraining every 50 env steps)."""
     # The collector appends the planner's TensorDictPrimer (its warm-start plan) to the env.
-    collector = Collector(env, policy, frames_per_batch=chunk, total_frames=-1, auto_register_policy_transforms=True)
-    pieces, steps = [], 0
+    frames = chunk if every is None else math.gcd(chunk, every)  # so that the steps meet every multiple of every
+    collector = Collector(env, policy, frames_per_batch=frames, total_frames=-1, auto_register_policy_transforms=True)
+    pieces, steps, handed = [], 0, 0
     for batch in collector:
         batch = batch.reshape(-1)
         done = batch["next", "done"].reshape(-1).nonzero()
@@ -109,6 +114,9 @@ def collect_episode(env, policy, max_steps: int, chunk: int, bar=None):
             bar.update(batch.numel())
         if done.numel() or steps >= max_steps:
             break
+        if every is not None and steps % every == 0:
+            between(torch.cat(pieces)[handed:])
+            handed = steps
     collector.shutdown()
     return torch.cat(pieces)
 

@@ -26,7 +26,9 @@ def test_cartpole_preset_has_the_papers_parameter_count():
     # the same ensemble on Pusher (27 inputs, 20 outputs) is the paper's 470,240
     assert PETSWorldModel.from_preset("cartpole", 20, 7).num_parameters() == 470_240
     assert PETSWorldModel.from_preset("pets_s", 4, 1).num_parameters() == 216
-    assert set(PETS_PRESETS) == {"cartpole", "pets_s"}
+    # mbrl-lib's default config, 7 x 4 x 200: REFERENCE section 4 measured 863,864 parameters
+    assert PETSWorldModel.from_preset("mbrl_lib", 4, 1).num_parameters() == 863_864
+    assert set(PETS_PRESETS) == {"cartpole", "pets_s", "mbrl_lib"}
 
 
 def test_log_variance_bounds_are_learnable_parameters_shared_by_the_members():

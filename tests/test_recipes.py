@@ -10,6 +10,7 @@ from hydra import compose, initialize_config_dir
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 sys.path.insert(0, str(RECIPES))
 import cady_mbrl  # noqa: E402
+import run_folder as RF  # noqa: E402
 from evaluation import gl_backend  # noqa: E402
 
 TINY = [
@@ -64,6 +65,28 @@ def test_cartpole_smoke_with_pets(tmp_path):
     assert len(results["returns"]) == 2 and results["structure"] is None
     rows = json.loads((tmp_path / "metrics.json").read_text())
     assert "causal/auroc" not in rows[-1] and math.isfinite(rows[-1]["model/nll_heldout"])
+
+
+def test_refits_within_a_trial_add_every_step_to_the_buffer_once(tmp_path):
+    """fit.every_steps: a refit after each 10 steps of an episode that goes on (mbrl-lib's every 50);
+    the steps it trained on are in the buffer once, and the optimiser took the extra steps."""
+    every = config(tmp_path / "every", "model=pets", "model.preset=pets_s", "logger.backend=none", "fit.every_steps=10")
+    once = config(tmp_path / "once", "model=pets", "model.preset=pets_s", "logger.backend=none")
+    rows_every, rows_once = cady_mbrl.train(every)["rows"], cady_mbrl.train(once)["rows"]
+    steps = 60  # task.random_steps
+    for row in rows_every[1:]:
+        length = int(row["train/episode_length"])
+        steps += length
+        assert row["train/env_steps"] == steps  # nothing added twice, nothing lost
+        assert row.get("model/refits_within_trial", 0) == (length - 1) // 10
+    assert all("model/refits_within_trial" not in row for row in rows_once)
+
+    def adam_steps(run_dir):
+        state = RF.load_checkpoint(run_dir / "checkpoint.pt")["optim"]["d"]["state"]
+        return int(next(iter(state.values()))["step"])
+
+    if any(row.get("model/refits_within_trial", 0) for row in rows_every):
+        assert adam_steps(tmp_path / "every") > adam_steps(tmp_path / "once")
 
 
 @pytest.mark.parametrize("members", [1, 2])

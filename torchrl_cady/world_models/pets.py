@@ -23,6 +23,9 @@ PETS_PRESETS: dict[str, dict] = {
     # PETS (S), the paper's small PETS: 2 x (24 + 2 x 20 + 40) + 8 bounds = 216 parameters on
     # cartpole, about CADY's 230 there.
     "pets_s": {"ensemble_size": 2, "hidden_sizes": (4, 4, 4)},
+    # mbrl-lib's default PETS config: 7 x (1,200 + 3 x 40,200 + 1,608) + 8 bounds = 863,864
+    # parameters on cartpole (REFERENCE section 4).
+    "mbrl_lib": {"ensemble_size": 7, "hidden_sizes": (200, 200, 200, 200)},
 }
 
 
@@ -148,8 +151,9 @@ class PETSWorldModel(GaussianWorldModel):
 
         Args:
             preset: ``"cartpole"`` (the paper's PETS, 5 members x 3 hidden layers of 200: 416,048
-                parameters on cartpole) or ``"pets_s"`` (PETS (S), 2 members x 3 hidden layers of 4:
-                216 parameters on cartpole, about CADY's 230).
+                parameters on cartpole), ``"pets_s"`` (PETS (S), 2 members x 3 hidden layers of 4:
+                216 parameters on cartpole, about CADY's 230) or ``"mbrl_lib"`` (mbrl-lib's default
+                config, 7 members x 4 hidden layers of 200: 863,864 parameters on cartpole).
             state_dim, action_dim: as for the constructor.
             **overrides: any constructor keyword.
 

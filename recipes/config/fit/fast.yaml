@@ -7,3 +7,4 @@ tol: 1.0e-3            # the paper's early-stopping threshold on the epoch-loss 
 patience: 1            # the paper's rule: the first epoch below tol stops (library default: 5)
 weight_decay: 1.0e-3   # not in the paper: shrinks f^C's spurious attributions (AUROC)
 dynamics_weight_decay: null  # f^D's; null: weight_decay (docs/recipes.md, Pusher: f^D's decoders can collapse under it)
+every_steps: null       # also refit every this many env steps within a planner trial (mbrl-lib's PETS: 50); null: once per trial
