@@ -55,7 +55,7 @@ SMOKES = {
     "causal_discovery.py": (["--out", "{out}"], ["env", "members", "auroc_median", "auroc_identifiable_min",
                                                  "weak_edges_p", "shd_median", "seconds"], heatmap_written),
     "recipe_cartpole.py": (["--out", "{out}"], ["returns_median_by_trial", "auroc_final", "auroc_identifiable_final", "min_after_first_200",
-                                                "wall_s_median"], run_folder_written),
+                                                "wall_s_median", "falls_after_first_200"], run_folder_written),
     "learning_curves.py": (["--out", "{out}"], [
         "cady_returns_mean_by_trial", "pets_returns_mean_by_trial", "cady_returns_min_by_trial",
         "pets_returns_min_by_trial", "first_mean_200", "cady_plan_ms", "pets_plan_ms", "plan_cpu_ms_isolated.cady",

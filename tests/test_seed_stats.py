@@ -43,3 +43,18 @@ def test_docstring_examples():
     import doctest
 
     assert doctest.testmod(S).failed == 0
+
+
+def test_cartpole_falls_are_told_apart_by_where_the_cart_ended():
+    """recipe_cartpole.classify_falls: after a seed's first 200, a short episode whose cart ended
+    within 0.5 m of the track's end (|x| >= 1.9) is an edge fall, any other a pole fall."""
+    import doctest
+
+    import recipe_cartpole as RC
+
+    rows = [{"trial": 0, "train/env_steps": 3}]
+    rows += [{"trial": t, "train/return": float(n), "train/episode_length": float(n)} for t, n in
+             [(1, 2), (2, 200), (3, 4), (4, 200), (5, 3)]]
+    x = [0.0] * 3 + [0.0, 2.39] + [0.0] * 200 + [0.0, 0.0, 0.0, -1.9] + [0.0] * 200 + [0.3, 0.0, 1.89]
+    assert RC.classify_falls(x, rows) == [[3, 4, "edge"], [5, 3, "pole"]]  # trial 1 is before the first 200
+    assert doctest.testmod(RC).failed == 0
