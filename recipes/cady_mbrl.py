@@ -83,16 +83,15 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
     if logger is not None and start_trial == 0:
         U.log_hparams(logger, OmegaConf.to_container(cfg, resolve=True))
 
-    fit_c_epochs = [None]  # epochs of the last f^C fit, for the trial's row
-
     def refit(generator):
-        """Refit the models on the whole buffer (warm-started); CADY: f^C, its structure, then f^D."""
+        """Refit the models on the whole buffer (warm-started); CADY: f^C, its structure, then f^D.
+        Returns f^D's fit and f^C's epochs (None for PETS)."""
         fit_kw = dict(epochs=cfg.fit.epochs, batch_size=cfg.fit.batch_size, lr=cfg.fit.lr, tol=cfg.fit.tol,
                       patience=cfg.fit.patience, weight_decay=cfg.fit.weight_decay)
         if f_c is None:
             fit_d = fit_world_model(f_d, buffer, optimizer=fits["d"], generator=generator, progress=False, **fit_kw)
             fits["d"] = fit_d.optimizer
-            return fit_d
+            return fit_d, None
         # CADY: fit f^C, estimate p from its attributions, then fit f^D
         estimate = dict(steps=cfg.model.ig_steps, rho_min=cfg.model.rho_min, max_samples=cfg.model.ig_samples,
                         estimator=cfg.model.estimator)
@@ -101,8 +100,7 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
         result = fit_cady(f_c, f_d, buffer, fit=fit_kw, dynamics_fit=dynamics_fit, estimate=estimate,
                           optimizers=(fits["c"], fits["d"]), generator=generator)
         fits["c"], fits["d"] = result.contribution.optimizer, result.dynamics.optimizer
-        fit_c_epochs[0] = result.contribution.epochs
-        return result.dynamics
+        return result.dynamics, result.contribution.epochs
 
     started = time.perf_counter()
     trials = tqdm(range(start_trial, cfg.trials + 1), desc=f"{cfg.task.name} trials", disable=not cfg.progress,
@@ -119,11 +117,11 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
             episode = U.collect_random(env, cfg.task.random_steps)
             plan_ms = float("nan")
         else:
-            fit_d = refit(generator)
+            fit_d, epochs_c = refit(generator)
             row.update({"model/fit_epochs_d": fit_d.epochs, "model/train_nll_d": fit_d.train_losses[-1],
                         "time/fit_s": time.perf_counter() - t0})
-            if fit_c_epochs[0] is not None:
-                row["model/fit_epochs_c"] = fit_c_epochs[0]
+            if epochs_c is not None:
+                row["model/fit_epochs_c"] = epochs_c
             if f_c is not None and truth is not None:
                 scored = U.structure_to_score(task, f_c, f_d, buffer, cfg, seed=cfg.seed * 1_000_003 + trial)
                 row["causal/auroc"] = scored.auroc(truth)
