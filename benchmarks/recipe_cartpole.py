@@ -78,7 +78,8 @@ def main() -> None:
     args = seed_parser(__doc__, out="runs/bench_cartpole").parse_args()
     if args.smoke:
         args.seeds, args.trials = 1, 1
-        args.overrides = [*SMOKE_OVERRIDES, *SMOKE_CADY_OVERRIDES, *args.overrides]
+        cady = "model=pets" not in args.overrides  # CADY's own keys do not exist in the PETS config
+        args.overrides = [*SMOKE_OVERRIDES, *(SMOKE_CADY_OVERRIDES if cady else []), *args.overrides]
     args.out = args.out or (tempfile.mkdtemp(prefix="recipe_cartpole_smoke_") if args.smoke else "runs/bench_cartpole")
     with ProcessPoolExecutor(args.jobs) as pool:
         runs = list(pool.map(run, range(args.seeds), [args.trials] * args.seeds,
@@ -103,8 +104,9 @@ def main() -> None:
     at_edge = sum(f[2] == "edge" for seed_falls in falls for f in seed_falls)
     print(f"falls after a seed's first 200 (trial, steps, where): {falls}; {at_edge} of "
           f"{sum(map(len, falls))} with the cart within {EDGE_MARGIN} m of the track's end")
-    print(f"final AUROC per seed: {[round(a, 3) for a in auroc]} "
-          f"(6 identifiable edges: {[round(a, 3) for a in auroc_ident]}); median wall time {wall:.0f} s per run")
+    rounded = lambda values: [None if a is None else round(a, 3) for a in values]  # None: PETS has no structure
+    print(f"final AUROC per seed: {rounded(auroc)} (6 identifiable edges: {rounded(auroc_ident)}); "
+          f"median wall time {wall:.0f} s per run")
     print(json.dumps({"returns_median_by_trial": by_trial, "auroc_final": auroc,
                       "auroc_identifiable_final": auroc_ident, "wall_s_median": wall,
                       "min_after_first_200": fallback, "falls_after_first_200": falls}))

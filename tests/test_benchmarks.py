@@ -40,6 +40,11 @@ def run_folder_written(result, out):
     assert len(json.loads((out / "seed0" / "metrics.json").read_text())) == 2  # trial 0 + 1 planner trial
 
 
+def pets_run_written(result, out):
+    run_folder_written(result, out)
+    assert result["auroc_final"] == [None] and result["auroc_identifiable_final"] == [None]  # PETS: no structure
+
+
 def plot_written(result, out):
     assert (out / "runs.png").stat().st_size > 0
     assert len(result["returns_median_by_trial"]) == 3
@@ -79,6 +84,10 @@ VARIANTS = {
                                   ["ours_cem_ms", "ours_mppi_ms", "batched_envs.4.ms_per_call", "device",
                                    "pusher_ours_ms"],
                                   off_cpu),
+    # PETS through the same benchmark: no structure, so its AUROC figures are null
+    "recipe_cartpole.py model=pets": ("recipe_cartpole.py", ["--out", "{out}", "model=pets", "model.preset=pets_s"],
+                                      ["returns_median_by_trial", "auroc_final", "min_after_first_200",
+                                       "falls_after_first_200"], pets_run_written),
 }
 CASES = {**{script: (script, *entry) for script, entry in SMOKES.items()}, **VARIANTS}
 
