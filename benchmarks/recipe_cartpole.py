@@ -9,8 +9,10 @@ per seed and their medians; the last line is one JSON object with ``returns_medi
 ``wall_s_median``, ``min_after_first_200`` (per seed, the lowest return once that seed first
 reached 200; null for a seed that never did) and ``falls_after_first_200`` (per seed, each shorter
 episode after that as ``[trial, steps, where]``: ``"edge"`` when the cart ended within
-:data:`EDGE_MARGIN` of the track's end, else ``"pole"``, read from the run's checkpoint buffer). ``--smoke`` (CI): 1 seed, 1 trial, the recipe shrunk by :data:`SMOKE_OVERRIDES`
-and :data:`SMOKE_CADY_OVERRIDES`, run folders in a fresh temporary folder unless ``--out`` is given.
+:data:`EDGE_MARGIN` of the track's end, else ``"pole"``, read from the run's checkpoint buffer).
+``--smoke`` (CI): 1 seed, 1 trial, the recipe shrunk by :data:`SMOKE_OVERRIDES` and
+:data:`SMOKE_CADY_OVERRIDES` (not with ``model=pets``), run folders in a fresh temporary folder
+unless ``--out`` is given.
 """
 from __future__ import annotations
 
@@ -74,6 +76,11 @@ def classify_falls(next_x: list[float], rows: list[dict], target: float = 200.0)
         reached = reached or row["train/return"] >= target
     return falls
 
+
+def _rounded(values: list) -> list:
+    return [None if v is None else round(v, 3) for v in values]  # None: PETS has no structure
+
+
 def main() -> None:
     args = seed_parser(__doc__, out="runs/bench_cartpole").parse_args()
     if args.smoke:
@@ -104,8 +111,7 @@ def main() -> None:
     at_edge = sum(f[2] == "edge" for seed_falls in falls for f in seed_falls)
     print(f"falls after a seed's first 200 (trial, steps, where): {falls}; {at_edge} of "
           f"{sum(map(len, falls))} with the cart within {EDGE_MARGIN} m of the track's end")
-    rounded = lambda values: [None if a is None else round(a, 3) for a in values]  # None: PETS has no structure
-    print(f"final AUROC per seed: {rounded(auroc)} (6 identifiable edges: {rounded(auroc_ident)}); "
+    print(f"final AUROC per seed: {_rounded(auroc)} (6 identifiable edges: {_rounded(auroc_ident)}); "
           f"median wall time {wall:.0f} s per run")
     print(json.dumps({"returns_median_by_trial": by_trial, "auroc_final": auroc,
                       "auroc_identifiable_final": auroc_ident, "wall_s_median": wall,

@@ -85,8 +85,8 @@ def test_refits_within_a_trial_add_every_step_to_the_buffer_once(tmp_path):
         state = RF.load_checkpoint(run_dir / "checkpoint.pt")["optim"]["d"]["state"]
         return int(next(iter(state.values()))["step"])
 
-    if any(row.get("model/refits_within_trial", 0) for row in rows_every):
-        assert adam_steps(tmp_path / "every") > adam_steps(tmp_path / "once")
+    assert any(row.get("model/refits_within_trial", 0) for row in rows_every)  # these episodes run past 10 steps
+    assert adam_steps(tmp_path / "every") > adam_steps(tmp_path / "once")
 
 
 @pytest.mark.parametrize("members", [1, 2])
