@@ -7,11 +7,11 @@
 Trial 0 collects random actions; each planner trial 1..T refits both models on the replay
 buffer (warm-started), re-estimates the structure, collects one episode with the planner as
 the policy of a torchrl Collector (with ``fit.every_steps``, refitting again after every that
-many steps of it, as mbrl-lib's PETS does every 50), then runs ``eval.episodes`` fixed-seed evaluation episodes
-(``eval/return``, ``eval/success``; not added to the buffer). After the last trial, MuJoCo and
-robotics configs render one evaluation episode (``final_episode.gif``). Everything lands in
-``run_dir``, which one run holds at a time and which a resume continues only with the same
-settings (``run_folder.py``).
+many steps of it, as mbrl-lib's PETS does every 50), then runs ``eval.episodes`` fixed-seed
+evaluation episodes (``eval/return``, ``eval/success``; not added to the buffer). After the last
+trial, MuJoCo and robotics configs render one evaluation episode (``final_episode.gif``).
+Everything lands in ``run_dir``, which one run holds at a time and which a resume continues only
+with the same settings (``run_folder.py``).
 """
 from __future__ import annotations
 
@@ -102,6 +102,7 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
         fits["c"], fits["d"] = result.contribution.optimizer, result.dynamics.optimizer
         return result.dynamics, result.contribution.epochs
 
+    every = cfg.fit.get("every_steps")  # null: refit once per trial (configs before the key too)
     started = time.perf_counter()
     trials = tqdm(range(start_trial, cfg.trials + 1), desc=f"{cfg.task.name} trials", disable=not cfg.progress,
                   initial=start_trial, total=cfg.trials + 1)
@@ -130,8 +131,6 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
                 row["causal/shd"] = scored.shd(truth)
             planner = U.make_planner(cfg, f_d, task, env.action_spec)
             with tqdm(total=cfg.task.max_steps, desc=f"trial {trial} steps", leave=False, disable=not cfg.progress) as bar:
-                every = cfg.fit.get("every_steps")  # null: refit once per trial (configs before the key too)
-
                 def between(steps):
                     buffer.extend(steps)
                     added.append(steps.numel())

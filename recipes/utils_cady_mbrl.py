@@ -101,7 +101,7 @@ def collect_episode(env, policy, max_steps: int, chunk: int, bar=None, every: in
     # The collector appends the planner's TensorDictPrimer (its warm-start plan) to the env.
     frames = chunk if every is None else math.gcd(chunk, every)  # so that the steps meet every multiple of every
     collector = Collector(env, policy, frames_per_batch=frames, total_frames=-1, auto_register_policy_transforms=True)
-    pieces, steps, handed = [], 0, 0
+    pieces, steps, handed = [], 0, 0  # handed: pieces already passed to between
     for batch in collector:
         batch = batch.reshape(-1)
         done = batch["next", "done"].reshape(-1).nonzero()
@@ -115,8 +115,8 @@ def collect_episode(env, policy, max_steps: int, chunk: int, bar=None, every: in
         if done.numel() or steps >= max_steps:
             break
         if every is not None and steps % every == 0:
-            between(torch.cat(pieces)[handed:])
-            handed = steps
+            between(torch.cat(pieces[handed:]))
+            handed = len(pieces)
     collector.shutdown()
     return torch.cat(pieces)
 
