@@ -58,6 +58,7 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
     if not cfg.progress:
         logging.getLogger("torchrl").setLevel(logging.WARNING)  # quiet storage-initialisation INFO lines
     task = U.resolve_task(cfg)
+    task.objective(cfg.planner.get("objective", "reward"))  # an unknown objective fails here, before any writing
     truth = task.truth()
     U.seed_everything(cfg.seed)  # model initialisation; each trial reseeds below
     f_c, f_d = U.make_world_models(cfg, task)

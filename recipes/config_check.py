@@ -98,7 +98,7 @@ COMMON: dict[str, Rule] = {
     "stop_after_trial": integer(0, optional=True),
     "task.name": text, "task.random_steps": integer(1), "task.max_steps": integer(1),
     "planner.name": choice("cem", "mppi"), "planner.population": integer(2), "planner.horizon": integer(1),
-    "planner.iterations": integer(1), "planner.particles": integer(1),
+    "planner.iterations": integer(1), "planner.particles": integer(1), "planner.objective": text,
     "fit.epochs": integer(1), "fit.batch_size": integer(1), "fit.lr": real(0.0, low_open=True),
     "fit.tol": real(0.0), "fit.weight_decay": real(0.0), "fit.dynamics_weight_decay": real(0.0, optional=True),
     "fit.every_steps": integer(1, optional=True),
@@ -124,7 +124,7 @@ MODEL: dict[str, dict[str, Rule]] = {
 OPTIONAL = {"stop_after_trial", "model.contribution_members", "planner.inverse_temperature", "planner.noise_std",
             "planner.noise_correlation", "model.mask_mode", "model.estimator", "eval.episodes", "eval.seed",
             "eval.render", "model.contribution_encoder",
-            "fit.dynamics_weight_decay", "fit.every_steps"}  # configs written before these keys
+            "fit.dynamics_weight_decay", "fit.every_steps", "planner.objective"}  # configs written before these keys
 
 
 def _get(config: dict, key: str):

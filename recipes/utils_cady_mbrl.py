@@ -68,12 +68,13 @@ MPPI_KEYS = ("inverse_temperature", "noise_std", "noise_correlation")  # the pla
 
 def make_planner(cfg, model, task: TaskSpec, action_spec):
     p = cfg.planner
+    reward_fn = task.objective(p.get("objective", "reward"))  # "reward": the env's own (configs before the key too)
     common = dict(horizon=p.horizon, population=p.population, iterations=p.iterations, particles=p.particles)
     if p.name == "cem":
-        return CEMPlanner(model, task.reward_fn, task.termination_fn, action_spec,
+        return CEMPlanner(model, reward_fn, task.termination_fn, action_spec,
                           elite_ratio=p.elite_ratio, alpha=p.alpha, min_std=p.min_std, **common)
     if p.name == "mppi":
-        return MPPIPlanner(model, task.reward_fn, task.termination_fn, action_spec,
+        return MPPIPlanner(model, reward_fn, task.termination_fn, action_spec,
                            **{k: p[k] for k in MPPI_KEYS if k in p}, **common)
     raise ValueError(f"unknown planner {p.name!r}; choose cem or mppi")
 

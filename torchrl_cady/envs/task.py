@@ -56,6 +56,10 @@ class TaskSpec:
         truth_holds: ``truth_holds(obs, action, next_obs) -> bool [...]``: the transitions on which
             ``true_graph`` holds (PointMaze: away from the walls), or None for all. An AUROC is then
             scored on a structure estimated from those transitions only.
+        objectives: further planning objectives by name, each with ``reward_fn``'s signature:
+            a planner may score candidates with one of them instead of the env's reward (which
+            every evaluation still reports). Cartpole's ``"upright"`` is one; see
+            :meth:`objective`.
         success_key: the env's ``info`` entry that says an episode succeeded (``"is_success"``,
             ``"success"``): :meth:`make_env` reads it into the TensorDict as a float ``[1]``
             (1.0 for success) beside ``reward``, and evaluation logs its value at the last step.
@@ -84,6 +88,7 @@ class TaskSpec:
     true_graph: Callable[[], torch.Tensor] | None = None
     weak_edges: tuple[tuple[int, int], ...] = ()
     truth_holds: TransitionFn | None = None
+    objectives: Mapping[str, TransitionFn] = field(default_factory=dict)
     success_key: str | None = None
     preset: str | None = None
     transforms: tuple[Callable[[], Transform], ...] = ()
@@ -107,6 +112,10 @@ class TaskSpec:
             value = getattr(self, name)
             if value is not None and not callable(value):
                 raise TypeError(f"task {self.name!r}: {name} must be callable or None, got {type(value).__name__}")
+        for key, value in self.objectives.items():
+            if key == "reward" or not callable(value):
+                raise ValueError(f"task {self.name!r}: objective {key!r} must be callable and not named 'reward' "
+                                 "(the name of the env's own reward)")
         n, p = len(self.state_names), len(self.action_names)
         for i, j in self.weak_edges:
             if not (0 <= i < n + p and 0 <= j < n):
@@ -138,6 +147,25 @@ class TaskSpec:
         if tuple(graph.shape) != shape:
             raise ValueError(f"task {self.name!r}: true_graph() has shape {list(graph.shape)}, expected {list(shape)}")
         return graph
+
+    def objective(self, name: str | None = "reward") -> TransitionFn:
+        """The planning objective ``name``: ``"reward"`` (or ``None``) is :attr:`reward_fn`, the env's
+        own reward; any other name is one of :attr:`objectives`.
+
+        Example:
+            >>> from torchrl_cady.envs import get_task
+            >>> task = get_task("cartpole")
+            >>> task.objective() is task.reward_fn, sorted(task.objectives)
+            (True, ['upright'])
+        """
+        if name in (None, "reward"):
+            if self.reward_fn is None:
+                raise ValueError(f"task {self.name!r} has no reward_fn (system identification only): nothing to plan for")
+            return self.reward_fn
+        if name not in self.objectives:
+            raise ValueError(f"task {self.name!r} has no planning objective {name!r}; choose 'reward' (the env's) "
+                             f"or one of {sorted(self.objectives)}")
+        return self.objectives[name]
 
     def identifiable_edges(self) -> torch.Tensor:
         """Bool ``[n + p, n]``: every entry but the weak edges (the ones an AUROC can fairly score)."""
