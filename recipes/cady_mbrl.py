@@ -47,7 +47,8 @@ def train(cfg: DictConfig) -> dict:
     """Run (or resume) the recipe in ``cfg.run_dir``: the config checked before anything is
     written, the folder locked for the run's life (a second run there refuses)."""
     check_config(cfg)
-    U.resolve_task(cfg)  # an unknown task fails here too, before the folder exists
+    # an unknown task or planning objective fails here too, before the folder exists
+    U.resolve_task(cfg).objective(cfg.planner.get("objective", "reward"))
     with RF.RunFolder(cfg.run_dir) as folder:
         return _train(cfg, folder)
 
@@ -58,7 +59,6 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
     if not cfg.progress:
         logging.getLogger("torchrl").setLevel(logging.WARNING)  # quiet storage-initialisation INFO lines
     task = U.resolve_task(cfg)
-    task.objective(cfg.planner.get("objective", "reward"))  # an unknown objective fails here, before any writing
     truth = task.truth()
     U.seed_everything(cfg.seed)  # model initialisation; each trial reseeds below
     f_c, f_d = U.make_world_models(cfg, task)
@@ -142,6 +142,7 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
                 if added:
                     row["model/refits_within_trial"] = len(added)
             plan_ms = planner.timings.mean_ms  # the planner's own time per action, not the collector's
+            row["planner/tied_fraction"] = planner.ties.fraction  # near 1: the objective cannot rank the candidates
             row.update(evaluate(f_d, episode))
             # fixed-seed evaluation episodes (own seeds, RNG state restored: training is unchanged)
             row.update(evaluate_planner(task, planner, cfg, logger, trial,

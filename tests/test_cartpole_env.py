@@ -15,6 +15,7 @@ from torchrl_cady.envs import (
     THETA_THRESHOLD_RADIANS,
     X_THRESHOLD,
     ContinuousCartPoleEnv,
+    TaskSpec,
     cartpole_dynamics,
     cartpole_reward,
     cartpole_termination,
@@ -197,6 +198,20 @@ def test_task_spec_names_the_env_functions():
     assert CARTPOLE_TASK.termination_fn is cartpole_termination
     assert CARTPOLE_TASK.state_names == ("x", "x_dot", "theta", "theta_dot")
     assert CARTPOLE_TASK.action_names == ("force",)
+
+
+def test_named_objectives_and_a_clear_error_for_an_unknown_one():
+    assert CARTPOLE_TASK.objective("reward") is cartpole_reward and CARTPOLE_TASK.objective(None) is cartpole_reward
+    upright = CARTPOLE_TASK.objective("upright")
+    states = torch.tensor([[0.0, 0.0, 0.0, 0.0], [1.0, 0.5, -0.2, 0.3], [0.0, 0.0, 0.25, 0.0], [2.5, 0.0, 0.0, 0.0]])
+    ratio = states[:, 2] / THETA_THRESHOLD_RADIANS
+    expected = cartpole_reward(None, None, states) * (1 - 0.1 * ratio**2)
+    assert torch.equal(upright(None, None, states), expected)
+    assert upright(None, None, states)[2:].eq(0).all()  # terminal steps are worth nothing either way
+    with pytest.raises(ValueError, match=r"no planning objective 'tall'; choose 'reward' .* \['upright'\]"):
+        CARTPOLE_TASK.objective("tall")
+    with pytest.raises(ValueError, match="not named 'reward'"):
+        TaskSpec("toy", CARTPOLE_ENV_ID, ("x",), ("u",), objectives={"reward": cartpole_reward})
 
 
 def test_render_rgb_array():

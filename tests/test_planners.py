@@ -12,7 +12,7 @@ from torchrl.envs import GymEnv, SerialEnv, StepCounter, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 import torchrl_cady.envs  # noqa: F401  (registers the gymnasium id)
-from torchrl_cady.envs import CARTPOLE_ENV_ID, cartpole_dynamics, cartpole_reward, cartpole_termination
+from torchrl_cady.envs import CARTPOLE_ENV_ID, cartpole_dynamics, cartpole_reward, cartpole_termination, get_task
 from torchrl_cady.planners import CEMPlanner, MPCPlanner, MPPIPlanner
 from torchrl_cady.world_models import TensorDictPredictor
 from torchrl_cady.world_models import CADYWorldModel
@@ -264,6 +264,28 @@ def test_keeps_the_cartpole_up_with_the_true_dynamics(kind, settings):
     collector.shutdown()
     first_episode = data["collector", "traj_ids"] == data["collector", "traj_ids"][0]
     assert data["next", "reward"][first_episode].sum() >= 190
+
+
+def test_upright_objective_ranks_the_survivors_the_flat_reward_ties():
+    # The env's reward is 1 per step alive: with a perfect model nearly every candidate scores the
+    # full horizon, and the plan is the mean of arbitrary survivors. The upright objective ranks them.
+    task = get_task("cartpole")
+    spec = Bounded(-1.0, 1.0, shape=(1,))
+    lean, tied = {}, {}
+    for name in ("reward", "upright"):
+        torch.manual_seed(0)
+        planner = CEMPlanner(TrueCartpole(), task.objective(name), task.termination_fn, spec,
+                             population=100, horizon=15, iterations=3)
+        obs, plan, thetas = torch.tensor([0.0, 0.0, 0.05, 0.0]), None, []
+        for _ in range(100):
+            action, plan = planner.plan(obs, plan)
+            obs = cartpole_dynamics(obs, action)
+            thetas.append(obs[2].abs().item())
+        assert not cartpole_termination(None, None, obs)
+        lean[name], tied[name] = sum(thetas[50:]) / 50, planner.ties.fraction
+        assert planner.ties.count == 100 * 3  # one per refit
+    assert lean["upright"] < lean["reward"] / 3, lean
+    assert tied["reward"] > 0.9 and tied["upright"] < 0.05, tied
 
 
 def test_plans_with_the_cady_model_and_batches():

@@ -40,6 +40,12 @@ def test_cartpole_smoke_without_logger(tmp_path):
     assert math.isfinite(rows[-1]["model/nll_heldout"]) and rows[-1]["time/plan_ms_per_action"] > 0
 
 
+def test_an_unknown_planning_objective_is_refused_before_anything_is_written(tmp_path):
+    with pytest.raises(ValueError, match=r"no planning objective 'tall'; choose 'reward' .*'upright'"):
+        cady_mbrl.train(config(tmp_path / "run", "planner.objective=tall"))
+    assert not (tmp_path / "run").exists()
+
+
 def test_cartpole_smoke_with_wandb_offline(tmp_path, monkeypatch):
     pytest.importorskip("wandb")
     monkeypatch.setenv("WANDB_MODE", "offline")

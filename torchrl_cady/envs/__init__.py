@@ -29,6 +29,7 @@ from torchrl_cady.envs.cartpole import (
     cartpole_reward,
     cartpole_termination,
     cartpole_true_graph,
+    cartpole_upright_reward,
 )
 from torchrl_cady.envs.diff_drive import (
     DIFF_DRIVE_ACTION_NAMES,
@@ -133,6 +134,7 @@ __all__ = [
     "cartpole_reward",
     "cartpole_termination",
     "cartpole_true_graph",
+    "cartpole_upright_reward",
     "PUSHER_ACTION_NAMES",
     "PUSHER_DYNAMIC_INDEX",
     "PUSHER_DYNAMIC_STATE_NAMES",

@@ -46,7 +46,7 @@ from torch import nn
 from ..checks import as_dtype, check_finite, check_number
 from ..world_models.rollout import as_world_model, check_propagation
 
-__all__ = ["MPCPlanner", "PlannerTimings", "action_bounds"]
+__all__ = ["MPCPlanner", "PlannerTimings", "TieCounter", "action_bounds"]
 
 RewardFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -129,6 +129,40 @@ class PlannerTimings:
         self.calls, self.total_ms, self.last_ms = 0, 0.0, math.nan
 
 
+class TieCounter:
+    """How flat a planner's objective is: the fraction of candidates that score the same as the
+    best one, averaged over every refit since the last ``reset()`` (see ``MPCPlanner.ties``).
+
+    Near 1 the objective cannot rank what the planner draws (a survival reward once survival is
+    easy: cartpole's 1 per step alive), and the refit keeps arbitrary candidates; on a graded
+    objective it is about ``1 / population``. The running sum stays on the device: only reading
+    :attr:`fraction` synchronises.
+
+    Example:
+        >>> ties = TieCounter()
+        >>> ties.add(torch.tensor([[15.0, 15.0, 15.0, 12.0]])); ties.add(torch.tensor([[1.0, 2.0, 3.0, 4.0]]))
+        >>> ties.fraction, ties.count
+        (0.5, 2)
+    """
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def add(self, returns: torch.Tensor) -> None:
+        """Count one refit's candidate scores ``[N, K]``."""
+        fraction = (returns == returns.amax(-1, keepdim=True)).float().mean()
+        self._sum = fraction if self._sum is None else self._sum + fraction
+        self.count += 1
+
+    @property
+    def fraction(self) -> float:
+        """The mean fraction of candidates tied with the best (NaN before the first refit)."""
+        return math.nan if self._sum is None else self._sum.item() / self.count
+
+    def reset(self) -> None:
+        self._sum, self.count = None, 0
+
+
 def _positive_int(name: str, value, minimum: int = 1) -> int:
     return check_number(name, value, low=minimum, integer=True)
 
@@ -157,7 +191,8 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
     Subclasses implement :meth:`_refit` and add their own hyperparameters; the shared ones
     (below) are documented and validated here, once. ``timings`` (a :class:`PlannerTimings`)
     holds the number of :meth:`plan` calls and their wall milliseconds; ``planner.timings.reset()``
-    starts a new count.
+    starts a new count. ``ties`` (a :class:`TieCounter`) says how flat the objective was: the
+    fraction of candidates scoring the same as the best, per refit.
 
     Args:
         world_model: a module with ``rollout`` (our world models) or only
@@ -280,6 +315,7 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         self.in_keys = [obs_key, plan_key] + ([init_key] if init_key is not None else [])
         self.out_keys = [action_key, ("next", *plan)]
         self.timings = PlannerTimings()
+        self.ties = TieCounter()
 
     # --- the part that differs between planners ---------------------------------------------
     @abc.abstractmethod
@@ -430,6 +466,7 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         for _ in range(self.iterations):
             actions = self._sample(mean, std)
             returns = self._evaluate(actions, start)
+            self.ties.add(returns)
             mean, std = self._refit(mean, std, actions, returns)
         return mean
 
