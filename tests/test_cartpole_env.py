@@ -16,6 +16,7 @@ from torchrl_cady.envs import (
     X_THRESHOLD,
     ContinuousCartPoleEnv,
     TaskSpec,
+    UprightObjective,
     cartpole_dynamics,
     cartpole_reward,
     cartpole_termination,
@@ -212,6 +213,8 @@ def test_named_objectives_and_a_clear_error_for_an_unknown_one():
         CARTPOLE_TASK.objective("tall")
     with pytest.raises(ValueError, match="not named 'reward'"):
         TaskSpec("toy", CARTPOLE_ENV_ID, ("x",), ("u",), objectives={"reward": cartpole_reward})
+    with pytest.raises(ValueError, match=r"weight in \[0, 1\)"):
+        UprightObjective(cartpole_reward, angle_index=2, max_angle=0.2, weight=1.0)
 
 
 def test_render_rgb_array():

@@ -14,7 +14,7 @@ functions and their variable layouts.
 """
 import gymnasium
 
-from torchrl_cady.envs.task import TaskSpec
+from torchrl_cady.envs.task import TaskSpec, UprightObjective
 from torchrl_cady.envs.cartpole import (
     CARTPOLE_ACTION_NAMES,
     CARTPOLE_ENV_ID,
@@ -29,7 +29,6 @@ from torchrl_cady.envs.cartpole import (
     cartpole_reward,
     cartpole_termination,
     cartpole_true_graph,
-    cartpole_upright_reward,
 )
 from torchrl_cady.envs.diff_drive import (
     DIFF_DRIVE_ACTION_NAMES,
@@ -81,6 +80,7 @@ from torchrl_cady.envs.registry import TASKS, get_task, register_task
 
 __all__ = [
     "TaskSpec",
+    "UprightObjective",
     "TASKS",
     "get_task",
     "register_task",
@@ -134,7 +134,6 @@ __all__ = [
     "cartpole_reward",
     "cartpole_termination",
     "cartpole_true_graph",
-    "cartpole_upright_reward",
     "PUSHER_ACTION_NAMES",
     "PUSHER_DYNAMIC_INDEX",
     "PUSHER_DYNAMIC_STATE_NAMES",

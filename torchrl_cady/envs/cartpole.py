@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
-from .task import TaskSpec
+from .task import TaskSpec, UprightObjective
 
 __all__ = [
     "CARTPOLE_ACTION_NAMES",
@@ -50,7 +50,6 @@ __all__ = [
     "cartpole_termination",
     "cartpole_true_graph",
     "CARTPOLE_TASK",
-    "cartpole_upright_reward",
 ]
 
 CARTPOLE_ENV_ID = "torchrl_cady/ContinuousCartPole-v0"
@@ -164,28 +163,6 @@ def cartpole_reward(
     """
     dtype = next_obs.dtype if next_obs.is_floating_point() else torch.get_default_dtype()
     return (~cartpole_termination(obs, action, next_obs)).to(dtype)
-
-
-def cartpole_upright_reward(
-    obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor, *, weight: float = 0.1
-) -> torch.Tensor:
-    """A planning objective, not the env's reward: :func:`cartpole_reward` times
-    ``1 - weight (theta / theta_max)^2``, ``theta_max`` the 12-degree termination angle.
-
-    The env's reward is 1 for every step alive, so over a 15-step horizon almost every candidate
-    a planner draws scores the same 15 once the pole is balanced (93-100% of CEM's 500 on a
-    learned model, docs/cartpole_ablation.md), and the plan is the mean of arbitrary survivors.
-    This objective ranks the survivors by how upright they keep the pole; an alive step is worth
-    at least ``1 - weight``, so surviving longer still dominates for ``weight < 1``. Select it in
-    the recipe with ``planner.objective=upright``; returns and evaluations stay the env's.
-
-    Example:
-        >>> next_obs = torch.tensor([[0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.1, 0.0], [0.0, 0.0, 0.3, 0.0]])
-        >>> cartpole_upright_reward(None, None, next_obs)
-        tensor([1.0000, 0.9772, 0.0000])
-    """
-    theta = next_obs[..., 2] / THETA_THRESHOLD_RADIANS
-    return cartpole_reward(obs, action, next_obs) * (1.0 - weight * theta * theta)
 
 
 def cartpole_true_graph() -> torch.Tensor:
@@ -303,5 +280,6 @@ class ContinuousCartPoleEnv(gymnasium.Env):
 CARTPOLE_TASK = TaskSpec(
     name="cartpole", env_id=CARTPOLE_ENV_ID, state_names=CARTPOLE_STATE_NAMES, action_names=CARTPOLE_ACTION_NAMES,
     reward_fn=cartpole_reward, termination_fn=cartpole_termination, true_graph=cartpole_true_graph,
-    weak_edges=CARTPOLE_WEAK_EDGES, preset="cartpole", objectives={"upright": cartpole_upright_reward},
+    weak_edges=CARTPOLE_WEAK_EDGES, preset="cartpole",
+    objectives={"upright": UprightObjective(cartpole_reward, angle_index=2, max_angle=THETA_THRESHOLD_RADIANS)},
 )

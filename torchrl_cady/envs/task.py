@@ -23,9 +23,54 @@ from torchrl.envs.gym_like import BaseInfoDictReader
 
 from ..world_models.partial import PartialStateModel
 
-__all__ = ["TaskSpec"]
+__all__ = ["TaskSpec", "UprightObjective"]
 
 TransitionFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+@dataclass(frozen=True)
+class UprightObjective:
+    """A planning objective for a balancing task: its survival reward times
+    ``1 - weight (angle / max_angle)^2``, the angle read from ``next_obs[..., angle_index]``.
+
+    A survival reward (1 per step alive: Cartpole, InvertedPendulum) is the same for almost every
+    candidate a planner draws once balancing is easy: on Cartpole 93-100% of CEM's 500 tie at the
+    full horizon on a learned model (``planner.ties``), and the plan is the mean of arbitrary
+    survivors, under which the pole leans and the cart drifts to the end of the track
+    (docs/cartpole_ablation.md). This ranks the survivors by how upright they keep the pole. An
+    alive step is still worth at least ``1 - weight``, so for ``weight < 1`` surviving one step
+    longer beats any lean. It is a variant of the task's objective, not the env's reward: returns
+    and evaluations stay the env's.
+
+    Args:
+        reward_fn: the task's survival reward ``(obs, action, next_obs) -> [...]``.
+        angle_index: the pole angle's entry in the flat observation.
+        max_angle: the angle at which the env terminates (radians).
+
+    Keyword Args:
+        weight: in ``[0, 1)``. Default 0.1.
+
+    Example:
+        >>> from torchrl_cady.envs import cartpole_reward
+        >>> upright = UprightObjective(cartpole_reward, angle_index=2, max_angle=0.2)
+        >>> upright(None, None, torch.tensor([[0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.1, 0.0], [0.0, 0.0, 0.3, 0.0]]))
+        tensor([1.0000, 0.9750, 0.0000])
+    """
+
+    reward_fn: TransitionFn
+    angle_index: int
+    max_angle: float
+    weight: float = 0.1
+
+    def __post_init__(self) -> None:
+        if not callable(self.reward_fn):
+            raise TypeError(f"reward_fn must be callable, got {type(self.reward_fn).__name__}")
+        if not (self.max_angle > 0 and 0 <= self.weight < 1):
+            raise ValueError(f"need max_angle > 0 and weight in [0, 1), got {self.max_angle} and {self.weight}")
+
+    def __call__(self, obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
+        ratio = next_obs[..., self.angle_index] / self.max_angle
+        return self.reward_fn(obs, action, next_obs) * (1.0 - self.weight * ratio * ratio)
 
 
 @dataclass(frozen=True)
@@ -58,8 +103,8 @@ class TaskSpec:
             scored on a structure estimated from those transitions only.
         objectives: further planning objectives by name, each with ``reward_fn``'s signature:
             a planner may score candidates with one of them instead of the env's reward (which
-            every evaluation still reports). Cartpole's ``"upright"`` is one; see
-            :meth:`objective`.
+            every evaluation still reports). Cartpole's and InvertedPendulum's ``"upright"``
+            (an :class:`UprightObjective`); see :meth:`objective`.
         success_key: the env's ``info`` entry that says an episode succeeded (``"is_success"``,
             ``"success"``): :meth:`make_env` reads it into the TensorDict as a float ``[1]``
             (1.0 for success) beside ``reward``, and evaluation logs its value at the last step.
