@@ -98,8 +98,10 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
                         estimator=cfg.model.estimator)
         dynamics_decay = cfg.fit.get("dynamics_weight_decay")  # null: f^C's (configs before the key too)
         dynamics_fit = None if dynamics_decay is None else dict(weight_decay=dynamics_decay)
+        # model.ig_data=random: attribute trial 0's random-action transitions only (configs before the key: all)
+        attribute = buffer[: cfg.task.random_steps] if cfg.model.get("ig_data", "all") == "random" else None
         result = fit_cady(f_c, f_d, buffer, fit=fit_kw, dynamics_fit=dynamics_fit, estimate=estimate,
-                          optimizers=(fits["c"], fits["d"]), generator=generator)
+                          attribute=attribute, optimizers=(fits["c"], fits["d"]), generator=generator)
         fits["c"], fits["d"] = result.contribution.optimizer, result.dynamics.optimizer
         return result.dynamics, result.contribution.epochs
 

@@ -118,13 +118,14 @@ MODEL: dict[str, dict[str, Rule]] = {
              "model.contribution_encoder": choice("dense", "per_feature", None),
              "model.rho_min": real(0.0, 0.5, low_open=True, high_open=True), "model.ig_steps": integer(1),
              "model.ig_samples": integer(1, optional=True), "task.preset": choice(*CADY_PRESETS, None),
-             "model.mask_mode": choice(*CADY_MASK_MODES), "model.estimator": choice(*ESTIMATORS)},
+             "model.mask_mode": choice(*CADY_MASK_MODES), "model.estimator": choice(*ESTIMATORS),
+             "model.ig_data": choice("all", "random")},
     "pets": {"model.preset": choice(*PETS_PRESETS), "model.propagation": choice(*PROPAGATIONS)},
 }
 OPTIONAL = {"stop_after_trial", "model.contribution_members", "planner.inverse_temperature", "planner.noise_std",
             "planner.noise_correlation", "model.mask_mode", "model.estimator", "eval.episodes", "eval.seed",
             "eval.render", "model.contribution_encoder",
-            "fit.dynamics_weight_decay", "fit.every_steps", "planner.objective"}  # configs written before these keys
+            "fit.dynamics_weight_decay", "fit.every_steps", "planner.objective", "model.ig_data"}  # configs written before these keys
 
 
 def _get(config: dict, key: str):

@@ -35,6 +35,7 @@ def fit_cady(
     fit: Mapping[str, Any] | None = None,
     dynamics_fit: Mapping[str, Any] | None = None,
     estimate: Mapping[str, Any] | None = None,
+    attribute: TensorDictBase | ReplayBuffer | None = None,
     optimizers: tuple[torch.optim.Optimizer | None, torch.optim.Optimizer | None] = (None, None),
     generator: torch.Generator | None = None,
     progress: bool = False,
@@ -65,6 +66,10 @@ def fit_cady(
             under it; docs/recipes.md, Pusher).
         estimate: keyword arguments of the estimate (``steps``, ``rho_min``, ``max_samples``,
             ``estimator="paper"`` or ``"noise_floor"``, ...).
+        attribute: the transitions whose attributions give ``p`` (default ``data``). A planner
+            that controls the system well collects calm data, whose small deviations Integrated
+            Gradients barely credits: the MBRL recipe can pass its random-action transitions here
+            (``model.ig_data=random``, docs/cartpole_ablation.md).
         optimizers: ``(f^C's, f^D's)`` optimisers to continue with, or ``None`` each.
         generator: the RNG of the splits, the shuffling and the attributed subset.
         progress: tqdm bars over the epochs of each fit.
@@ -91,7 +96,8 @@ def fit_cady(
         data = data[:]  # read once, for both fits and the attributions
     contribution = fit_world_model(contribution_model, data, optimizer=optimizers[0], generator=generator,
                                    progress=progress, **fit)
-    structure = estimate_causal_structure(contribution_model, data, generator=generator, **estimate)
+    structure = estimate_causal_structure(contribution_model, data if attribute is None else attribute,
+                                          generator=generator, **estimate)
     dynamics = None
     if dynamics_model is not None:
         dynamics_model.structure.set_probs(structure)  # names compared too

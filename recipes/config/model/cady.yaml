@@ -14,3 +14,4 @@ estimator: paper     # attributions -> p: paper (the paper's: relative to the ou
                      # drops the arm's weaker parents and CADY plans no better than zero torques): docs/recipes.md
 ig_steps: 32         # Integrated-Gradients quadrature nodes (Gauss-Legendre)
 ig_samples: 2000     # transitions attributed per estimate
+ig_data: all         # which transitions are attributed: all (the buffer) | random (trial 0's random-action ones)
