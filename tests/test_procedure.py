@@ -3,7 +3,7 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_cady import fit_cady
-from torchrl_cady.causal import CausalStructure
+from torchrl_cady.causal import CausalStructure, estimate_causal_structure
 from torchrl_cady.world_models import CADYWorldModel, fit_world_model
 
 NAMES = dict(state_names=["x", "v"], action_names=["u"])
@@ -48,3 +48,19 @@ def test_coupled_weight_decay_collapses_a_decoder_that_reads_nothing():
     assert after.abs().max() < 0.15 * before.abs().max()  # collapsing: 256 steps of about lr each (0.55 -> 0.06)
     before, after = weights[0.0]
     assert torch.equal(after, before)  # no data gradient and no decay: untouched
+
+
+def test_the_estimate_attributes_the_given_transitions_and_the_fits_use_all():
+    data = _data()
+    calm = data[128:].clone()
+    calm["observation"][:, 1] *= 0.01  # v barely moves in these: its edge gets little credit there
+    calm["next", "observation"] = calm["observation"] + torch.stack(
+        [0.1 * calm["observation"][:, 1], 0.2 * calm["action"][:, 0]], -1)
+    torch.manual_seed(0)
+    f_c = CADYWorldModel(**NAMES, structure=CausalStructure.full(**NAMES), hidden_sizes=(8,))
+    estimate = dict(max_samples=None, steps=4)
+    result = fit_cady(f_c, None, data, fit=dict(epochs=2, tol=0.0), estimate=estimate, attribute=calm,
+                      generator=torch.Generator().manual_seed(0))
+    assert torch.equal(result.structure.probs, estimate_causal_structure(f_c, calm, **estimate).probs)
+    assert not torch.equal(result.structure.probs, estimate_causal_structure(f_c, data, **estimate).probs)
+    assert result.contribution.epochs == 2 and len(result.contribution.train_losses) == 2

@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
@@ -44,6 +45,16 @@ def test_an_unknown_planning_objective_is_refused_before_anything_is_written(tmp
     with pytest.raises(ValueError, match=r"no planning objective 'tall'; choose 'reward' .*'upright'"):
         cady_mbrl.train(config(tmp_path / "run", "planner.objective=tall"))
     assert not (tmp_path / "run").exists()
+
+
+def test_structure_from_the_random_transitions_only(tmp_path):
+    probs = {}
+    for which in ("all", "random"):
+        cady_mbrl.train(config(tmp_path / which, "logger.backend=none", f"model.ig_data={which}"))
+        probs[which] = RF.load_checkpoint(tmp_path / which / "checkpoint.pt")["f_d"]["structure.probs"]
+    assert not torch.equal(probs["all"], probs["random"])  # trial 2 attributes 60 of its 85 transitions
+    with pytest.raises(Exception, match=r"model.ig_data: must be one of"):
+        cady_mbrl.train(config(tmp_path / "bad", "model.ig_data=some"))
 
 
 def test_cartpole_smoke_with_wandb_offline(tmp_path, monkeypatch):
