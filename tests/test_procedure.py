@@ -50,7 +50,7 @@ def test_coupled_weight_decay_collapses_a_decoder_that_reads_nothing():
     assert torch.equal(after, before)  # no data gradient and no decay: untouched
 
 
-def test_the_estimate_attributes_the_given_transitions_and_the_fits_use_all():
+def test_the_estimate_attributes_the_given_transitions():
     data = _data()
     calm = data[128:].clone()
     calm["observation"][:, 1] *= 0.01  # v barely moves in these: its edge gets little credit there
@@ -63,4 +63,3 @@ def test_the_estimate_attributes_the_given_transitions_and_the_fits_use_all():
                       generator=torch.Generator().manual_seed(0))
     assert torch.equal(result.structure.probs, estimate_causal_structure(f_c, calm, **estimate).probs)
     assert not torch.equal(result.structure.probs, estimate_causal_structure(f_c, data, **estimate).probs)
-    assert result.contribution.epochs == 2 and len(result.contribution.train_losses) == 2

@@ -11,6 +11,7 @@ from hydra import compose, initialize_config_dir
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 sys.path.insert(0, str(RECIPES))
 import cady_mbrl  # noqa: E402
+import config_check  # noqa: E402
 import run_folder as RF  # noqa: E402
 from evaluation import gl_backend  # noqa: E402
 
@@ -53,7 +54,7 @@ def test_structure_from_the_random_transitions_only(tmp_path):
         cady_mbrl.train(config(tmp_path / which, "logger.backend=none", f"model.ig_data={which}"))
         probs[which] = RF.load_checkpoint(tmp_path / which / "checkpoint.pt")["f_d"]["structure.probs"]
     assert not torch.equal(probs["all"], probs["random"])  # trial 2 attributes 60 of its 85 transitions
-    with pytest.raises(Exception, match=r"model.ig_data: must be one of"):
+    with pytest.raises(config_check.ConfigError, match=r"model.ig_data: must be one of"):
         cady_mbrl.train(config(tmp_path / "bad", "model.ig_data=some"))
 
 
