@@ -213,8 +213,10 @@ def test_named_objectives_and_a_clear_error_for_an_unknown_one():
         CARTPOLE_TASK.objective("tall")
     with pytest.raises(ValueError, match="not named 'reward'"):
         TaskSpec("toy", CARTPOLE_ENV_ID, ("x",), ("u",), objectives={"reward": cartpole_reward})
-    with pytest.raises(ValueError, match=r"weight in \[0, 1\)"):
+    with pytest.raises(ValueError, match=r"weight must be a finite number in \[0.0, 1.0\), got 1.0"):
         UprightObjective(cartpole_reward, angle_index=2, max_angle=0.2, weight=1.0)
+    with pytest.raises(TypeError, match=r"objective 'upright' must be callable, got str"):
+        TaskSpec("toy", CARTPOLE_ENV_ID, ("x",), ("u",), objectives={"upright": "upright"})
 
 
 def test_render_rgb_array():

@@ -21,6 +21,7 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs import CatTensors, Compose, DoubleToFloat, EnvBase, GymEnv, Transform, TransformedEnv
 from torchrl.envs.gym_like import BaseInfoDictReader
 
+from ..checks import check_number
 from ..world_models.partial import PartialStateModel
 
 __all__ = ["TaskSpec", "UprightObjective"]
@@ -65,8 +66,8 @@ class UprightObjective:
     def __post_init__(self) -> None:
         if not callable(self.reward_fn):
             raise TypeError(f"reward_fn must be callable, got {type(self.reward_fn).__name__}")
-        if not (self.max_angle > 0 and 0 <= self.weight < 1):
-            raise ValueError(f"need max_angle > 0 and weight in [0, 1), got {self.max_angle} and {self.weight}")
+        check_number("max_angle", self.max_angle, low=0.0, low_open=True)
+        check_number("weight", self.weight, low=0.0, high=1.0, high_open=True)
 
     def __call__(self, obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
         ratio = next_obs[..., self.angle_index] / self.max_angle
@@ -158,9 +159,10 @@ class TaskSpec:
             if value is not None and not callable(value):
                 raise TypeError(f"task {self.name!r}: {name} must be callable or None, got {type(value).__name__}")
         for key, value in self.objectives.items():
-            if key == "reward" or not callable(value):
-                raise ValueError(f"task {self.name!r}: objective {key!r} must be callable and not named 'reward' "
-                                 "(the name of the env's own reward)")
+            if not callable(value):
+                raise TypeError(f"task {self.name!r}: objective {key!r} must be callable, got {type(value).__name__}")
+        if "reward" in self.objectives:
+            raise ValueError(f"task {self.name!r}: objectives are not named 'reward' (the name of the env's own reward)")
         n, p = len(self.state_names), len(self.action_names)
         for i, j in self.weak_edges:
             if not (0 <= i < n + p and 0 <= j < n):
