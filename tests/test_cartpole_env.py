@@ -219,6 +219,24 @@ def test_named_objectives_and_a_clear_error_for_an_unknown_one():
         TaskSpec("toy", CARTPOLE_ENV_ID, ("x",), ("u",), objectives={"upright": "upright"})
 
 
+def test_steady_objective_penalises_each_term_up_to_its_scale_and_survival_always_wins():
+    from torchrl_cady.envs import INVERTED_PENDULUM_TASK, SteadyObjective
+
+    steady = INVERTED_PENDULUM_TASK.objective("steady")  # angle 0.2 rad x 0.1, cart speed 1 m/s x 0.5, x 1 m x 0.1
+    states = torch.tensor([[0.0, 0.0, 0.0, 0.0], [0.5, 0.1, 0.5, 0.0], [0.99, 0.0, 4.0, 0.0], [0.0, 0.25, 0.0, 0.0]])
+    expected = torch.tensor([1.0, 1 - 0.1 * 0.25 - 0.5 * 0.25 - 0.1 * 0.25, 1 - 0.5 - 0.1 * 0.99**2, 0.0])
+    torch.testing.assert_close(steady(None, None, states), expected)  # the speed saturates; a fall is worth 0
+    assert float(steady(None, None, states[2:3])) > 1 - 0.7  # the worst alive step still beats any fall
+    with pytest.raises(ValueError, match="weights must sum to less than 1 .* got 1"):
+        SteadyObjective(cartpole_reward, ((2, 0.2, 0.5), (1, 1.0, 0.5)))
+    with pytest.raises(ValueError, match=r"scale must be a finite number in \(0.0, inf., got 0.0"):
+        SteadyObjective(cartpole_reward, ((2, 0.0, 0.1),))
+    with pytest.raises(ValueError, match="one or more .index, scale, weight. triples"):
+        SteadyObjective(cartpole_reward, ())
+    with pytest.raises(TypeError, match="reward_fn must be callable"):
+        SteadyObjective(None, ((2, 0.2, 0.1),))
+
+
 def test_render_rgb_array():
     env = ContinuousCartPoleEnv(render_mode="rgb_array")
     env.reset(seed=0)

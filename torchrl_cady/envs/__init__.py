@@ -14,7 +14,7 @@ functions and their variable layouts.
 """
 import gymnasium
 
-from torchrl_cady.envs.task import TaskSpec, UprightObjective
+from torchrl_cady.envs.task import SteadyObjective, TaskSpec, UprightObjective
 from torchrl_cady.envs.cartpole import (
     CARTPOLE_ACTION_NAMES,
     CARTPOLE_ENV_ID,
@@ -80,6 +80,7 @@ from torchrl_cady.envs.registry import TASKS, get_task, register_task
 
 __all__ = [
     "TaskSpec",
+    "SteadyObjective",
     "UprightObjective",
     "TASKS",
     "get_task",

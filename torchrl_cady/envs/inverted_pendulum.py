@@ -11,7 +11,7 @@ from __future__ import annotations
 import gymnasium
 import torch
 
-from .task import TaskSpec, UprightObjective
+from .task import SteadyObjective, TaskSpec, UprightObjective
 
 __all__ = [
     "INVERTED_PENDULUM_ENV_ID",
@@ -74,6 +74,10 @@ INVERTED_PENDULUM_TASK = TaskSpec(
     name="inverted_pendulum", env_id=INVERTED_PENDULUM_ENV_ID, state_names=INVERTED_PENDULUM_STATE_NAMES,
     action_names=("force",), reward_fn=inverted_pendulum_reward, termination_fn=inverted_pendulum_termination,
     float64=True, true_graph=inverted_pendulum_true_graph, weak_edges=((2, 1), (3, 0)),
-    objectives={"upright": UprightObjective(inverted_pendulum_reward, angle_index=1,
-                                            max_angle=INVERTED_PENDULUM_MAX_ANGLE)},
+    objectives={
+        "upright": UprightObjective(inverted_pendulum_reward, angle_index=1, max_angle=INVERTED_PENDULUM_MAX_ANGLE),
+        # also the cart: still (x_dot, saturating at 1 m/s) and away from the slider's ends (|x| = 1)
+        "steady": SteadyObjective(inverted_pendulum_reward,
+                                  ((1, INVERTED_PENDULUM_MAX_ANGLE, 0.1), (2, 1.0, 0.5), (0, 1.0, 0.1))),
+    },
 )

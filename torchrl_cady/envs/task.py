@@ -24,24 +24,69 @@ from torchrl.envs.gym_like import BaseInfoDictReader
 from ..checks import check_number
 from ..world_models.partial import PartialStateModel
 
-__all__ = ["TaskSpec", "UprightObjective"]
+__all__ = ["SteadyObjective", "TaskSpec", "UprightObjective"]
 
 TransitionFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
 
 @dataclass(frozen=True)
-class UprightObjective:
+class SteadyObjective:
     """A planning objective for a balancing task: its survival reward times
-    ``1 - weight (angle / max_angle)^2``, the angle read from ``next_obs[..., angle_index]``.
+    ``1 - sum_k weight_k min(1, (next_obs[..., index_k] / scale_k)^2)``.
 
     A survival reward (1 per step alive: Cartpole, InvertedPendulum) is the same for almost every
     candidate a planner draws once balancing is easy: on Cartpole 93-100% of CEM's 500 tie at the
     full horizon on a learned model (``planner.ties``), and the plan is the mean of arbitrary
     survivors, under which the pole leans and the cart drifts to the end of the track
-    (docs/cartpole_ablation.md). This ranks the survivors by how upright they keep the pole. An
-    alive step is still worth at least ``1 - weight``, so for ``weight < 1`` surviving one step
-    longer beats any lean. It is a variant of the task's objective, not the env's reward: returns
-    and evaluations stay the env's.
+    (docs/cartpole_ablation.md). This ranks the survivors by how still they keep the chosen
+    entries (each term saturates at its ``scale``). The weights sum to less than 1, so an alive
+    step is still worth more than ``1 - sum(weights)`` and surviving one step longer beats any
+    penalty. It is a variant of the task's objective, not the env's reward: returns and
+    evaluations stay the env's.
+
+    Args:
+        reward_fn: the task's survival reward ``(obs, action, next_obs) -> [...]``.
+        terms: ``(index, scale, weight)`` per penalised entry of the flat observation: ``scale > 0``
+            in the entry's units, ``weight >= 0``, the weights summing to less than 1.
+
+    Example:
+        >>> from torchrl_cady.envs import cartpole_reward
+        >>> still = SteadyObjective(cartpole_reward, ((2, 0.2, 0.1), (1, 1.0, 0.5)))  # angle, cart speed
+        >>> still(None, None, torch.tensor([[0.0, 0.0, 0.0, 0.0], [0.0, 0.5, 0.1, 0.0], [0.0, 3.0, 0.0, 0.0]]))
+        tensor([1.0000, 0.8500, 0.5000])
+    """
+
+    reward_fn: TransitionFn
+    terms: tuple[tuple[int, float, float], ...]
+
+    def __post_init__(self) -> None:
+        if not callable(self.reward_fn):
+            raise TypeError(f"reward_fn must be callable, got {type(self.reward_fn).__name__}")
+        terms = tuple(tuple(term) for term in self.terms)
+        if not terms or any(len(term) != 3 for term in terms):
+            raise ValueError(f"terms must be one or more (index, scale, weight) triples, got {self.terms!r}")
+        for index, scale, weight in terms:
+            check_number("index", index, low=0, integer=True)
+            check_number("scale", scale, low=0.0, low_open=True)
+            check_number("weight", weight, low=0.0, high=1.0, high_open=True)
+        total = sum(weight for _, _, weight in terms)
+        if total >= 1.0:
+            raise ValueError(f"the terms' weights must sum to less than 1 (an alive step must stay worth more than "
+                             f"nothing), got {total:g}")
+        object.__setattr__(self, "terms", terms)
+
+    def __call__(self, obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
+        factor = None
+        for index, scale, weight in self.terms:
+            ratio = next_obs[..., index] / scale
+            penalty = (ratio * ratio).clamp_(max=1.0).mul_(weight)
+            factor = 1.0 - penalty if factor is None else factor.sub_(penalty)
+        return self.reward_fn(obs, action, next_obs) * factor
+
+
+class UprightObjective(SteadyObjective):
+    """The one-term :class:`SteadyObjective` on the pole's angle: the survival reward times
+    ``1 - weight min(1, (angle / max_angle)^2)``, so an alive step is worth at least ``1 - weight``.
 
     Args:
         reward_fn: the task's survival reward ``(obs, action, next_obs) -> [...]``.
@@ -58,20 +103,9 @@ class UprightObjective:
         tensor([1.0000, 0.9750, 0.0000])
     """
 
-    reward_fn: TransitionFn
-    angle_index: int
-    max_angle: float
-    weight: float = 0.1
-
-    def __post_init__(self) -> None:
-        if not callable(self.reward_fn):
-            raise TypeError(f"reward_fn must be callable, got {type(self.reward_fn).__name__}")
-        check_number("max_angle", self.max_angle, low=0.0, low_open=True)
-        check_number("weight", self.weight, low=0.0, high=1.0, high_open=True)
-
-    def __call__(self, obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
-        ratio = next_obs[..., self.angle_index] / self.max_angle
-        return self.reward_fn(obs, action, next_obs) * (1.0 - self.weight * ratio * ratio)
+    def __init__(self, reward_fn: TransitionFn, angle_index: int, max_angle: float, *, weight: float = 0.1) -> None:
+        check_number("max_angle", max_angle, low=0.0, low_open=True)
+        super().__init__(reward_fn, ((angle_index, max_angle, weight),))
 
 
 @dataclass(frozen=True)
