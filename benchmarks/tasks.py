@@ -19,7 +19,7 @@ another mask mode or estimator is one more line):
 
 These three are the default (:data:`DEFAULT_MODELS`); on request (``--models cady,noise_floor``):
 ``noise_floor`` (the calibrated estimator), ``dropout`` (masks sampled while fitting, the most
-likely graph when planning) and ``per_feature`` (f^D with the per-input encoder, f^C dense).
+likely graph when planning), ``expected`` (p as soft gates, fitting and planning) and ``per_feature`` (f^D with the per-input encoder, f^C dense).
 
 The score of a trial is its evaluation return (``eval/return``: the mean of the recipe's
 fixed-seed evaluation episodes after that trial). Beside them: the mean return of random and of
@@ -56,6 +56,7 @@ MODELS: dict[str, tuple[str, ...]] = {
     "full": ("model.mask_mode=full",),
     "noise_floor": ("model.estimator=noise_floor",),
     "dropout": ("model.mask_mode=dropout",),
+    "expected": ("model.mask_mode=expected",),
     "per_feature": ("model.encoder=per_feature", "model.contribution_encoder=dense"),  # f^D per_feature, f^C dense
 }
 #: What a run without --models compares (and --smoke checks); the other entries on request.
