@@ -19,7 +19,8 @@ another mask mode or estimator is one more line):
 
 These three are the default (:data:`DEFAULT_MODELS`); on request (``--models cady,noise_floor``):
 ``noise_floor`` (the calibrated estimator), ``dropout`` (masks sampled while fitting, the most
-likely graph when planning), ``expected`` (p as soft gates, fitting and planning) and ``per_feature`` (f^D with the per-input encoder, f^C dense).
+likely graph when planning), ``expected`` (p as soft gates, fitting and planning) and
+``per_feature`` (f^D with the per-input encoder, f^C dense).
 
 The score of a trial is its evaluation return (``eval/return``: the mean of the recipe's
 fixed-seed evaluation episodes after that trial). Beside them: the mean return of random and of

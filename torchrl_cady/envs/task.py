@@ -40,7 +40,7 @@ class SteadyObjective:
     survivors, under which the pole leans and the cart drifts to the end of the track
     (docs/cartpole_ablation.md). This ranks the survivors by how still they keep the chosen
     entries (each term saturates at its ``scale``). The weights sum to less than 1, so an alive
-    step is still worth more than ``1 - sum(weights)`` and surviving one step longer beats any
+    step is still worth at least ``1 - sum(weights) > 0`` and surviving one step longer beats any
     penalty. It is a variant of the task's objective, not the env's reward: returns and
     evaluations stay the env's.
 
