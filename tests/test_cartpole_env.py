@@ -233,6 +233,8 @@ def test_steady_objective_penalises_each_term_up_to_its_scale_and_survival_alway
         SteadyObjective(cartpole_reward, ((2, 0.0, 0.1),))
     with pytest.raises(ValueError, match="one or more .index, scale, weight. triples"):
         SteadyObjective(cartpole_reward, ())
+    with pytest.raises(ValueError, match=r"one or more .index, scale, weight. triples, got \(2, 0.2, 0.1\)"):
+        SteadyObjective(cartpole_reward, (2, 0.2, 0.1))  # one triple without its outer tuple
     with pytest.raises(TypeError, match="reward_fn must be callable"):
         SteadyObjective(None, ((2, 0.2, 0.1),))
 

@@ -62,7 +62,10 @@ class SteadyObjective:
     def __post_init__(self) -> None:
         if not callable(self.reward_fn):
             raise TypeError(f"reward_fn must be callable, got {type(self.reward_fn).__name__}")
-        terms = tuple(tuple(term) for term in self.terms)
+        try:  # (a lone triple (2, 0.2, 0.1), missing its outer tuple, is refused here)
+            terms = tuple(tuple(term) for term in self.terms)
+        except TypeError:
+            terms = ()
         if not terms or any(len(term) != 3 for term in terms):
             raise ValueError(f"terms must be one or more (index, scale, weight) triples, got {self.terms!r}")
         for index, scale, weight in terms:
