@@ -1,7 +1,9 @@
 """Planner speed on CADY models: our CEM / MPPI against torchrl's CEMPlanner, Cartpole and Pusher.
 
-Setting: ``CADYWorldModel.from_preset("cartpole", ...)`` with normalisers fitted on random
-cartpole transitions; population 500, horizon 15, 5 iterations, 1 particle; one CPU thread.
+Setting: ``CADYWorldModel.from_preset("cartpole", ..., mask_mode="sample")`` (the paper's mode,
+which draws a mask per imagined step: the costlier one; the default ``expected`` draws none) with
+normalisers fitted on random cartpole transitions; population 500, horizon 15, 5 iterations, 1
+particle; one CPU thread.
 Reported: the median wall and CPU time of one planner call (one action) after warm-up. Our
 planners call the model's ``rollout`` (CADY's fused feature-major step); torchrl's planner drives
 the same model, through its
@@ -120,7 +122,7 @@ def main() -> dict:
     real.set_seed(0)
     with torch.no_grad():
         data = real.rollout(200 if args.smoke else 1000, break_when_any_done=False)  # random actions, auto-reset
-    model = CADYWorldModel.from_preset("cartpole", CARTPOLE_STATE_NAMES, CARTPOLE_ACTION_NAMES)
+    model = CADYWorldModel.from_preset("cartpole", CARTPOLE_STATE_NAMES, CARTPOLE_ACTION_NAMES, mask_mode="sample")
     model.fit_normalizers(data["observation"], data["action"], data["next", "observation"])
     model.eval().to(device)
 
@@ -230,7 +232,7 @@ def pusher(smoke: bool, rounds: int, repeats: int, device: torch.device = torch.
     env = task.make_env(seed=0)
     with torch.no_grad():
         data = env.rollout(100 if smoke else 500, break_when_any_done=False)
-    model = task.wrap_model(CADYWorldModel.from_preset("pusher", task.state_names, task.action_names))
+    model = task.wrap_model(CADYWorldModel.from_preset("pusher", task.state_names, task.action_names, mask_mode="sample"))
     model.fit_normalizers(data["observation"], data["action"], data["next", "observation"])
     model.eval().to(device)
     settings = dict(population=50, horizon=4, iterations=2) if smoke else dict(population=500, horizon=25, iterations=5)

@@ -10,17 +10,19 @@ rerunning the script continues unfinished runs and reloads finished ones (pass a
 after changing a setting). The models (:data:`MODELS`, one entry each, so a new variant such as
 another mask mode or estimator is one more line):
 
-- ``cady``: the recipe's CADY, the paper's setting (f^C -> IG -> p by the paper's map -> f^D, masks
-  sampled), CEM population 500, 1 particle;
+- ``cady``: the recipe's CADY (f^C -> IG -> p by the paper's map -> f^D with p as soft gates, the
+  library's default mask mode ``expected``), CEM population 500, 1 particle;
 - ``pets``: the recipe's PETS (5 x 3 x 200 ensemble, TSinf), planner **reduced** as in
   docs/learning_curves.md: CEM population 200 and 5 particles (mbrl-lib: 500 and 20);
 - ``full``: the fully wired model: CADY's f^D with ``mask_mode=full`` (all-ones masks; the
   architecture and training of f^C), fitted and planned exactly like ``cady``.
 
-These three are the default (:data:`DEFAULT_MODELS`); on request (``--models cady,noise_floor``):
+These three are the default (:data:`DEFAULT_MODELS`); on request (``--models cady,sample``):
+``sample`` (the paper's setting: masks ``M ~ Bernoulli(p)`` drawn per imagined step),
 ``noise_floor`` (the calibrated estimator), ``dropout`` (masks sampled while fitting, the most
-likely graph when planning), ``expected`` (p as soft gates, fitting and planning) and
-``per_feature`` (f^D with the per-input encoder, f^C dense).
+likely graph when planning), ``expected`` (p as soft gates, named: what ``cady`` was compared
+against before it became the default) and ``per_feature`` (f^D with the per-input encoder, f^C
+dense).
 
 The score of a trial is its evaluation return (``eval/return``: the mean of the recipe's
 fixed-seed evaluation episodes after that trial). Beside them: the mean return of random and of
@@ -55,6 +57,7 @@ MODELS: dict[str, tuple[str, ...]] = {
     "cady": (),
     "pets": ("model=pets", "planner.population=200", "planner.particles=5"),  # REDUCED (mbrl-lib: 500, 20)
     "full": ("model.mask_mode=full",),
+    "sample": ("model.mask_mode=sample",),  # the paper's setting
     "noise_floor": ("model.estimator=noise_floor",),
     "dropout": ("model.mask_mode=dropout",),
     "expected": ("model.mask_mode=expected",),

@@ -126,10 +126,10 @@ def nominal_data(cfg: DictConfig, seeds: Sequence[int]) -> TensorDictBase:
 
 
 def make_diff_drive_model(kind: str) -> nn.Module:
-    """``cady``: the paper's Jackal CADY (theta, v, omega in, 1,638 parameters); ``pets``: 5 x 3 x 200;
-    ``pets_s``: PETS (S), 2 x 3 x 4."""
+    """``cady``: the paper's Jackal CADY (theta, v, omega in, 1,638 parameters; masks sampled, as the
+    paper's experiments (c) and (d) ran); ``pets``: 5 x 3 x 200; ``pets_s``: PETS (S), 2 x 3 x 4."""
     if kind == "cady":
-        return CADYWorldModel.from_preset("diff_drive", *DIFF_DRIVE_NAMES.values())
+        return CADYWorldModel.from_preset("diff_drive", *DIFF_DRIVE_NAMES.values(), mask_mode="sample")
     if kind in ("pets", "pets_s"):
         return PETSWorldModel.from_preset("cartpole" if kind == "pets" else "pets_s", 3, 2, propagation="ts1")
     raise ValueError(f"unknown diff-drive model {kind!r}; choose cady, pets or pets_s")

@@ -19,9 +19,21 @@ def test_parameter_counts_match_the_paper():
     assert {"min_logvar", "max_logvar"} <= names
 
 
+def test_default_mask_mode_is_soft_gates():
+    # the measured best (docs/concepts.md): p as soft gates, nothing drawn, so a call is deterministic
+    model = CADYWorldModel.from_preset("cartpole", *CARTPOLE)
+    assert model.mask_mode == "expected" and CADYWorldModel(3, 2).mask_mode == "expected"
+    obs, act = torch.randn(16, 4), torch.randn(16, 1)
+    torch.manual_seed(0)
+    loc = model.predict(obs, act)[1]
+    halves = torch.full((16, 5, 4), 0.5)  # the initial structure's p, given as the mask
+    assert torch.equal(model.predict(obs, act)[1], loc)
+    assert torch.allclose(model.predict(obs, act, halves)[1], loc, atol=1e-6)
+
+
 def test_masks_resampled_every_call_and_explicit_mask_honoured():
     torch.manual_seed(0)
-    model = CADYWorldModel.from_preset("cartpole", *CARTPOLE)  # p = 0.5 everywhere
+    model = CADYWorldModel.from_preset("cartpole", *CARTPOLE, mask_mode="sample")  # p = 0.5 everywhere
     obs, act = torch.randn(16, 4), torch.randn(16, 1)
     _, loc1, _ = model.predict(obs, act)
     _, loc2, _ = model.predict(obs, act)
@@ -255,7 +267,7 @@ def test_fixed_mask_modes_use_one_mask_everywhere(mode):
 
 
 def test_sample_mode_draws_a_fresh_mask_per_row_and_bad_modes_are_refused():
-    model = CADYWorldModel(4, 1, structure=CausalStructure.uniform(state_names=4, action_names=1))
+    model = CADYWorldModel(4, 1, structure=CausalStructure.uniform(state_names=4, action_names=1), mask_mode="sample")
     with torch.no_grad():
         loc = model.predict(torch.zeros(64, 4), torch.zeros(64, 1))[1]
     assert loc.std(0).min() > 0  # identical inputs, different masks
@@ -325,7 +337,7 @@ def test_fused_rollout_of_a_many_output_model_is_predict_with_its_masks(monkeypa
     probs[:, :4], probs[:, 4:8], probs[0, 8:] = 0.0, 1.0, 0.001  # 0.001 rounds to 0 at 8 bits
     structure = CausalStructure(probs, state_names=PUSHER_LIKE[0], action_names=PUSHER_LIKE[1])
     model = CADYWorldModel.from_preset("pusher", *PUSHER_LIKE, structure=structure,
-                                       encoder_inputs=encoder_inputs).eval()
+                                       encoder_inputs=encoder_inputs, mask_mode="sample").eval()
     _batched_rollout_is_predict_with_its_masks(monkeypatch, model, probs)
 
 
@@ -338,7 +350,8 @@ def test_few_outputs_on_many_rows_use_the_batched_layout(monkeypatch):
     probs = torch.rand(5, 4)
     probs[0], probs[1, :2] = 0.0, 1.0
     model = CADYWorldModel.from_preset("cartpole", 4, 1, structure=CausalStructure(probs, state_names=4,
-                                                                                    action_names=1)).eval()
+                                                                                    action_names=1),
+                                       mask_mode="sample").eval()
     with torch.no_grad():
         assert model._block_diagonal_decoders(16) is not None and model._block_diagonal_decoders(17) is None
         assert model._fused_step(16).blocked and not model._fused_step(17).blocked

@@ -392,7 +392,8 @@ def test_fused_rollout_scores_like_predict():
     """CADY's rollout steps through its fused rollout_step; a loop over predict with the same masks
     gives the same imagined states, so the planner scores the same returns."""
     torch.manual_seed(0)
-    model = CADYWorldModel.from_preset("cartpole", ["x", "x_dot", "theta", "theta_dot"], ["force"]).eval()
+    model = CADYWorldModel.from_preset("cartpole", ["x", "x_dot", "theta", "theta_dot"], ["force"],
+                                       mask_mode="sample").eval()
     obs = torch.randn(256, 4) * torch.tensor([0.5, 0.5, 0.1, 0.5])
     model.fit_normalizers(obs, torch.rand(256, 1) * 2 - 1, obs + 0.02 * torch.randn(256, 4))
     assert model.rollout_step("mean") is not None

@@ -66,7 +66,8 @@ print(f"torchrl CEMPlanner: {episode.numel()} steps, return {episode['next', 're
 # The same model with this library's CEMPlanner
 # ---------------------------------------------
 # :class:`~torchrl_cady.planners.CEMPlanner` calls the model's tensor-level ``rollout`` (the
-# whole horizon in one call: CADY draws its masks for it at once and steps a fused function)
+# whole horizon in one call: CADY gates it with p, or in mask mode ``"sample"`` draws the
+# horizon's masks, and steps a fused function)
 # instead of stepping an env, and keeps a warm-start plan in the TensorDict (``cem_plan``, added
 # by its primer). Same population, horizon and iterations:
 ours = CEMPlanner(model, task.reward_fn, task.termination_fn, real.action_spec,

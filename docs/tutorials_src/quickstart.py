@@ -7,8 +7,9 @@ The CADY loop once, end to end, at settings small enough to run in seconds:
 1. collect random transitions from ``torchrl_cady/ContinuousCartPole-v0``;
 2. fit the fully wired contribution model :math:`f^C`;
 3. estimate the causal structure :math:`p` from its Integrated Gradients;
-4. fit the dynamics model :math:`f^D`, which draws a fresh mask :math:`M \\sim \\text{Bernoulli}(p)`
-   at every call;
+4. fit the dynamics model :math:`f^D`, whose latent is gated by :math:`p` (the default mask mode
+   ``"expected"``; ``mask_mode="sample"``, the paper's, draws a fresh mask
+   :math:`M \\sim \\text{Bernoulli}(p)` at every call);
 5. plan with :class:`~torchrl_cady.planners.CEMPlanner` on :math:`f^D` and run it on the real env.
 
 The recipe (``recipes/cady_mbrl.py``) repeats steps 2 to 5 once per trial, with the paper's
@@ -69,8 +70,10 @@ p.plot(truth=truth, title="learned p after one short fit")
 # %%
 # The dynamics model :math:`f^D`
 # ------------------------------
-# :math:`f^D` is a fresh CADY model whose masks are drawn from :math:`p`: a new
-# :math:`M \sim \text{Bernoulli}(p)` at every forward call, in training and in planning.
+# :math:`f^D` is a fresh CADY model whose latent each decoder reads through :math:`p`: by default
+# as soft gates, ``encoder(x) * p`` (mask mode ``"expected"``, the measured best); with
+# ``mask_mode="sample"`` (the paper) a new :math:`M \sim \text{Bernoulli}(p)` at every forward
+# call, in training and in planning.
 f_d = CADYWorldModel.from_preset("cartpole", *names.values(), structure=p)
 fit_d = fit_world_model(f_d, data, epochs=12, batch_size=16, generator=generator, progress=False)
 obs, action = data["observation"][:5], data["action"][:5]

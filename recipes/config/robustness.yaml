@@ -18,9 +18,10 @@ progress: true
 
 perturbation:
   tasks: [cartpole]    # add pusher: experiment.perturbation.tasks=[cartpole,pusher]
-  # cady: masks resampled at every call (the distribution); cady_fixed: the same trained f^D with
-  # its most likely graph (p > 0.5) as a fixed mask; pets: the PETS baseline.
-  models: [cady, cady_fixed, pets]
+  # cady: the paper's f^D, masks resampled at every call (the distribution); cady_fixed: the same
+  # trained f^D with its most likely graph (p > 0.5) as a fixed mask; cady_expected: f^D trained
+  # and planned with p as soft gates (the library's default mask mode); pets: the PETS baseline.
+  models: [cady, cady_fixed, cady_expected, pets]
   nominal_reps: 10
   frozen_reps: 5       # the paper: 5 runs per frozen variable
   noise_reps: 20       # the paper: 20 trials
@@ -32,7 +33,8 @@ perturbation:
   # into ${out_dir}/train/<task>_<model> (resumed if cut). These are its overrides.
   train:
     cartpole:
-      cady: [trials=8]
+      cady: [trials=8, model.mask_mode=sample]   # the paper's setting
+      cady_expected: [trials=8, model.mask_mode=expected]
       # A cheaper PETS planner than the paper's, for training and evaluation: 5 particles (one
       # per member), 100 candidates, 3 iterations. The paper's 20 x 500 x 5 costs ~5 s per action
       # on one CPU thread (a 200-step episode: ~16 min).
@@ -40,7 +42,8 @@ perturbation:
     pusher:
       # Both planners cheaper than the recipe's for Pusher (100 candidates, 3 iterations; PETS 5
       # particles): at 500 x 5 the CADY planner alone takes ~1-3.6 s per action on this machine.
-      cady: [trials=6, planner.population=100, planner.iterations=3]
+      cady: [trials=6, planner.population=100, planner.iterations=3, model.mask_mode=sample]
+      cady_expected: [trials=6, planner.population=100, planner.iterations=3, model.mask_mode=expected]
       pets: [model=pets, trials=6, planner.population=100, planner.particles=5, planner.iterations=3]
   # Planner overrides at evaluation, per model name of `train` (default: the training planner).
   planner:
@@ -92,9 +95,10 @@ reduced:
     frozen_reps: 1
     noise_reps: 1
     frozen_variables: [0, 2]
+    models: [cady, cady_fixed, pets]   # the tests' run; cady_expected trains the same way
     train:
       cartpole:
-        cady: [trials=1, task.random_steps=60, task.max_steps=25, planner.population=40, planner.horizon=5,
+        cady: [model.mask_mode=sample, trials=1, task.random_steps=60, task.max_steps=25, planner.population=40, planner.horizon=5,
                planner.iterations=2, fit.epochs=2, model.ig_samples=200, model.ig_steps=8]
         pets: [model=pets, model.preset=pets_s, trials=1, task.random_steps=60, task.max_steps=25,
                planner.population=40, planner.horizon=5, planner.iterations=2, planner.particles=2, fit.epochs=2]

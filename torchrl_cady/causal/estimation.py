@@ -282,7 +282,7 @@ def estimate_causal_structure(
         >>> ig = dict(max_samples=200, steps=8)  # a small, quick estimate
         >>> estimate_causal_structure(f_c, data, estimator="noise_floor", **ig).probs.round(decimals=2)  # exists?
         tensor([[0.0200, 0.0200],
-                [0.9800, 0.0400],
+                [0.9800, 0.0500],
                 [0.9100, 0.9800]])
         >>> estimate_causal_structure(f_c, data, **ig).probs[2, 0] < 0.9  # the paper's map: weaker than v, so lower
         tensor(True)

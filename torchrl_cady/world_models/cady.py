@@ -93,15 +93,22 @@ class CADYWorldModel(GaussianWorldModel):
         min_logvar, max_logvar: fixed bounds of the normalised log-variance (PETS: -10, 0.5),
             stored as buffers, so they are not trainable parameters.
         mask_mode: how the model draws its own masks when none is given, one of
-            :data:`CADY_MASK_MODES`: ``"sample"`` (the paper: a fresh
+            :data:`CADY_MASK_MODES`: ``"expected"`` (the default: ``p`` itself as soft gates,
+            ``encoder(x) * p``, nothing drawn), ``"sample"`` (the paper: a fresh
             ``M ~ Bernoulli(p)`` per row and call, in fitting, :meth:`predict` and
             :meth:`rollout` alike), ``"most_likely"`` (the fixed graph ``p > 0.5``: the paper's
-            fixed-graph ablation), ``"expected"`` (``p`` itself as soft gates, nothing drawn),
+            fixed-graph ablation),
             ``"full"`` (every edge) or ``"dropout"`` (``"sample"`` in training mode, as
             :func:`~torchrl_cady.world_models.fit_world_model` sets it, ``"most_likely"`` in
             eval mode, which the fit leaves the model in: the decoders learn under sampled
             structures and planning uses the single most likely one). Read by fitting and by
-            every planner, since both call the model; settable later (``model.mask_mode = "most_likely"``).
+            every planner, since both call the model; settable later (``model.mask_mode = "sample"``).
+            Why ``"expected"`` is the default (docs/concepts.md, "Which mask mode"): measured
+            against ``"sample"`` with the same estimate, it learned Cartpole at least as fast,
+            planned Pusher as well, InvertedPendulum's ``steady`` objective far better (the
+            paper's map leaves most parents of a dense graph below 0.5, so sampled masks drop
+            them in most steps), was as robust to frozen sensors and observation noise, and
+            plans about 30% faster (nothing to draw).
         mask_key: the TensorDict key of an explicit mask ``[..., n + p, n]``; when present it is
             used instead of the mask mode's (how :class:`~torchrl_cady.causal.CausalMaskSampler` plugs in).
         members: independently initialised copies of the whole model (encoder and decoders)
@@ -139,7 +146,7 @@ class CADYWorldModel(GaussianWorldModel):
         encoder_inputs: Sequence[str | int] | None = None,
         min_logvar: float = -10.0,
         max_logvar: float = 0.5,
-        mask_mode: str = "sample",
+        mask_mode: str = "expected",
         mask_key="causal_mask",
         members: int = 1,
         **kwargs,

@@ -1,9 +1,10 @@
-# CADY: f^C (fully wired) -> Integrated Gradients -> p -> f^D with masks M ~ Bernoulli(p).
+# CADY: f^C (fully wired) -> Integrated Gradients -> p -> f^D = decoders(encoder(x) * mask), the mask per mask_mode.
 name: cady
 activation: silu     # the paper names none; PETS (mbrl-lib) uses SiLU
 encoder: dense       # the paper's Linear(n+p, n+p); per_feature makes a masked edge exactly inert
 contribution_encoder: null  # f^C's encoder; null: the same as f^D's (the paper's f^C is a copy of f^D)
-mask_mode: sample    # how f^D draws its masks (fitting and planning): sample (the paper) | most_likely | expected
+mask_mode: expected  # how f^D draws its masks (fitting and planning): expected (p as soft gates, the measured best)
+                     # | sample (the paper: M ~ Bernoulli(p) per call) | most_likely
                      # | full (all ones: f^D is then f^C's fully wired architecture, benchmarks/tasks.py's 'full')
 hidden_sizes: null   # f^D's and f^C's decoder widths; null: the task's preset
 contribution_members: 1  # the paper's single f^C; K > 1 fits K copies side by side, p from their mean
