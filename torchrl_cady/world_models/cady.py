@@ -104,7 +104,7 @@ class CADYWorldModel(GaussianWorldModel):
             structures and planning uses the single most likely one). Read by fitting and by
             every planner, since both call the model; settable later (``model.mask_mode = "sample"``).
             Why ``"expected"`` is the default (docs/concepts.md, "Which mask mode"): measured
-            against ``"sample"`` with the same estimate, it learned Cartpole at least as fast,
+            against ``"sample"`` with the same estimate, it learned Cartpole steadier and as fast,
             planned Pusher as well, InvertedPendulum's ``steady`` objective far better (the
             paper's map leaves most parents of a dense graph below 0.5, so sampled masks drop
             them in most steps), was as robust to frozen sensors and observation noise, and
