@@ -23,8 +23,8 @@ def test_default_mask_mode_is_soft_gates():
     # the measured best (docs/concepts.md): p as soft gates, nothing drawn, so a call is deterministic
     model = CADYWorldModel.from_preset("cartpole", *CARTPOLE)
     assert model.mask_mode == "expected" and CADYWorldModel(3, 2).mask_mode == "expected"
-    obs, act = torch.randn(16, 4), torch.randn(16, 1)
     torch.manual_seed(0)
+    obs, act = torch.randn(16, 4), torch.randn(16, 1)
     loc = model.predict(obs, act)[1]
     halves = torch.full((16, 5, 4), 0.5)  # the initial structure's p, given as the mask
     assert torch.equal(model.predict(obs, act)[1], loc)

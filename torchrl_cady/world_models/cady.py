@@ -50,7 +50,8 @@ def default_hidden_sizes(n_inputs: int, n_outputs: int) -> tuple[int, int]:
 
 
 class CADYWorldModel(GaussianWorldModel):
-    """``f^D(x) = decoders(encoder(x) * M)`` with a fresh mask ``M ~ Bernoulli(p)`` at every call.
+    """``f^D(x) = decoders(encoder(x) * M)``: ``M = p`` (soft gates) by default, or the paper's fresh
+    mask ``M ~ Bernoulli(p)`` at every call with ``mask_mode="sample"``.
 
     The encoder maps the ``d`` encoder inputs (all ``n + p`` by default) to a latent of the same
     size, latent ``i`` standing for input ``i``. Output ``j`` reads the latent through column
