@@ -59,7 +59,8 @@ def make_world_models(cfg, task: TaskSpec):
     f_c_encoder = cfg.model.get("contribution_encoder") or cfg.model.encoder
     f_c = make(*names.values(), structure=CausalStructure.full(**names), members=members, encoder=f_c_encoder,
                **kwargs)
-    f_d = make(*names.values(), mask_mode=cfg.model.get("mask_mode", "expected"), encoder=cfg.model.encoder, **kwargs)
+    mask_mode = cfg.model.get("mask_mode", "sample")  # sample: what configs written before the option ran with
+    f_d = make(*names.values(), mask_mode=mask_mode, encoder=cfg.model.encoder, **kwargs)
     return task.wrap_model(f_c).to(cfg.device), task.wrap_model(f_d).to(cfg.device)
 
 

@@ -169,3 +169,15 @@ def test_final_episode_is_rendered_or_skipped_with_a_message(tmp_path, capsys, m
         with Image.open(gif) as image:
             assert image.n_frames >= 2 and image.size == (240, 240)
         assert list((tmp_path / "wandb").glob("offline-run-*/files/media/videos/eval/*.gif"))
+
+
+def test_mask_mode_default_and_configs_written_before_the_option(tmp_path):
+    import utils_cady_mbrl as U
+    from omegaconf import open_dict
+
+    cfg = config(tmp_path)
+    task = U.resolve_task(cfg)
+    assert U.make_world_models(cfg, task)[1].mask_mode == "expected"  # the recipes' default, the class's
+    with open_dict(cfg):
+        del cfg.model["mask_mode"]  # a checkpoint's config from before the option: those runs sampled masks
+    assert U.make_world_models(cfg, task)[1].mask_mode == "sample"
