@@ -48,6 +48,24 @@ def test_an_unknown_planning_objective_is_refused_before_anything_is_written(tmp
     assert not (tmp_path / "run").exists()
 
 
+def test_cartpole_ranks_its_candidates_by_default_and_the_robustness_runs_keep_the_paper_setting():
+    # Cartpole's recipe plans on the ranked objective and attributes trial 0's random transitions
+    # (docs/cartpole_ablation.md, session 10); other tasks keep the env's reward and every
+    # transition; the robustness experiments train the paper's setting, PETS without CADY's key.
+    import utils_cady_mbrl as U
+
+    default = U.compose_recipe("cartpole", [])
+    assert (default.planner.objective, default.model.ig_data) == ("upright", "random")
+    pusher = U.compose_recipe("pusher", [])
+    assert (pusher.planner.objective, pusher.model.ig_data) == ("reward", "all")
+    with initialize_config_dir(config_dir=str(RECIPES / "config"), version_base=None):
+        train = compose(config_name="robustness").perturbation.train.cartpole
+    for name, overrides in train.items():
+        cfg = U.compose_recipe("cartpole", list(overrides))
+        assert cfg.planner.objective == "reward", name
+        assert cfg.model.get("ig_data", "absent") == ("absent" if cfg.model.name == "pets" else "all"), name
+
+
 def test_structure_from_the_random_transitions_only(tmp_path):
     probs = {}
     for which in ("all", "random"):

@@ -19,7 +19,7 @@ TINY = ["trials=1", "task.random_steps=40", "task.max_steps=20", "planner.popula
 
 def compose_with(tmp_path, *overrides):
     with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base=None):
-        return compose(config_name="cartpole", overrides=[*TINY, f"run_dir={tmp_path}", *overrides])
+        return compose(config_name="custom", overrides=[*TINY, f"run_dir={tmp_path}", *overrides])
 
 
 def test_recipe_takes_a_task_spec_from_a_user_package(tmp_path, monkeypatch):

@@ -24,8 +24,8 @@ planner:
   alpha: 0.1           # the paper (weight of the old mean/variance in the blend)
   particles: 1         # mask samples per candidate
   min_std: 0.0
-  objective: reward    # what the planner scores: reward (the env's own) | a task's named objective (cartpole:
-                       # upright, a labelled variant: docs/cartpole_ablation.md); returns logged are the env's
+  objective: reward    # what the planner scores: reward (the env's own) | a task's named objective (cartpole.yaml
+                       # plans on upright: docs/cartpole_ablation.md, session 10); returns logged are the env's
 
 logger:
   backend: wandb       # wandb (offline unless WANDB_MODE says otherwise) | csv | tensorboard | none

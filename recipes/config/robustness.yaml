@@ -32,13 +32,16 @@ perturbation:
   # Models come from the model-based RL recipe (cady_mbrl.train), trained once per task and model
   # into ${out_dir}/train/<task>_<model> (resumed if cut). These are its overrides.
   train:
+    # Cartpole trains on the paper's objective (the env's reward) and attributes every transition,
+    # not the recipe's ranked default (planner.objective=upright, model.ig_data=random)
     cartpole:
-      cady: [trials=8, model.mask_mode=sample]   # the paper's setting
-      cady_expected: [trials=8, model.mask_mode=expected]
+      cady: [trials=8, model.mask_mode=sample, planner.objective=reward, model.ig_data=all]   # the paper's setting
+      cady_expected: [trials=8, model.mask_mode=expected, planner.objective=reward, model.ig_data=all]
       # A cheaper PETS planner than the paper's, for training and evaluation: 5 particles (one
       # per member), 100 candidates, 3 iterations. The paper's 20 x 500 x 5 costs ~5 s per action
       # on one CPU thread (a 200-step episode: ~16 min).
-      pets: [model=pets, trials=8, planner.population=100, planner.particles=5, planner.iterations=3]
+      pets: [model=pets, trials=8, planner.population=100, planner.particles=5, planner.iterations=3,
+             planner.objective=reward, ~model.ig_data]
     pusher:
       # Both planners cheaper than the recipe's for Pusher (100 candidates, 3 iterations; PETS 5
       # particles): at 500 x 5 the CADY planner alone takes ~1-3.6 s per action on this machine.
@@ -98,10 +101,12 @@ reduced:
     models: [cady, cady_fixed, pets]   # the tests' run; cady_expected trains the same way
     train:
       cartpole:
-        cady: [model.mask_mode=sample, trials=1, task.random_steps=60, task.max_steps=25, planner.population=40, planner.horizon=5,
-               planner.iterations=2, fit.epochs=2, model.ig_samples=200, model.ig_steps=8]
-        pets: [model=pets, model.preset=pets_s, trials=1, task.random_steps=60, task.max_steps=25,
-               planner.population=40, planner.horizon=5, planner.iterations=2, planner.particles=2, fit.epochs=2]
+        cady: [model.mask_mode=sample, planner.objective=reward, model.ig_data=all, trials=1, task.random_steps=60,
+               task.max_steps=25, planner.population=40, planner.horizon=5, planner.iterations=2, fit.epochs=2,
+               model.ig_samples=200, model.ig_steps=8]
+        pets: [model=pets, model.preset=pets_s, planner.objective=reward, ~model.ig_data, trials=1, task.random_steps=60,
+               task.max_steps=25, planner.population=40, planner.horizon=5, planner.iterations=2, planner.particles=2,
+               fit.epochs=2]
   diff_drive:
     train_episodes: 2
     episode_steps: 120
