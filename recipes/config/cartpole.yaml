@@ -17,4 +17,4 @@ planner:
                        # (docs/cartpole_ablation.md, session 10). reward: the paper's (the env's own)
 model:
   ig_data: random      # the structure attributed on trial 0's random-action transitions (the fits use all):
-                       # the ranked planner's calm episodes hide theta's effect; all: the paper's
+                       # the ranked planner's calm episodes hide theta's effect; all: the paper's (PETS ignores it)
