@@ -36,7 +36,11 @@ def resolve_task(cfg) -> TaskSpec:
         if not isinstance(task, TaskSpec):
             raise TypeError(f"task.spec must build a TaskSpec, got {type(task).__name__}")
         return task
-    return get_task(cfg.task.name)
+    try:
+        return get_task(cfg.task.name)
+    except KeyError as error:  # the recipe's way to give one: a spec in the config
+        raise KeyError(f"{error.args[0]}; a task of your own package: +task.spec._target_=my_package.make_task "
+                       f"(docs/byo_env.md)") from None
 
 
 def make_world_models(cfg, task: TaskSpec):

@@ -41,3 +41,10 @@ def test_a_spec_target_that_builds_no_task_is_refused(tmp_path, monkeypatch):
     cfg = compose_with(tmp_path, "+task.spec._target_=user_package.tasks.not_a_task")
     with pytest.raises(TypeError, match="task.spec must build a TaskSpec"):
         cady_mbrl.train(cfg)
+
+
+def test_the_custom_config_without_a_spec_is_refused_naming_the_way_to_give_one(tmp_path):
+    cfg = compose_with(tmp_path / "run")  # task.name=custom, no task.spec
+    with pytest.raises(KeyError, match=r"unknown task 'custom'.*\+task\.spec\._target_=my_package\.make_task"):
+        cady_mbrl.train(cfg)
+    assert not (tmp_path / "run").exists()
