@@ -19,7 +19,7 @@ from typing import Any, Callable
 
 from torchrl_cady.causal import ESTIMATORS
 from torchrl_cady.world_models import CADY_MASK_MODES
-from torchrl_cady.world_models import CADY_PRESETS, PETS_PRESETS, PROPAGATIONS
+from torchrl_cady.world_models import CADY_PRESETS, PETS_PRESETS, PROPAGATION_MODES, PROPAGATIONS
 from torchrl_cady.world_models.common import ACTIVATIONS
 
 __all__ = ["ConfigError", "check_config"]
@@ -99,6 +99,7 @@ COMMON: dict[str, Rule] = {
     "task.name": text, "task.random_steps": integer(1), "task.max_steps": integer(1),
     "planner.name": choice("cem", "mppi"), "planner.population": integer(2), "planner.horizon": integer(1),
     "planner.iterations": integer(1), "planner.particles": integer(1), "planner.objective": text,
+    "planner.propagation": choice(*PROPAGATION_MODES),
     "fit.epochs": integer(1), "fit.batch_size": integer(1), "fit.lr": real(0.0, low_open=True),
     "fit.tol": real(0.0), "fit.weight_decay": real(0.0), "fit.dynamics_weight_decay": real(0.0, optional=True),
     "fit.every_steps": integer(1, optional=True),
@@ -125,7 +126,8 @@ MODEL: dict[str, dict[str, Rule]] = {
 OPTIONAL = {"stop_after_trial", "model.contribution_members", "planner.inverse_temperature", "planner.noise_std",
             "planner.noise_correlation", "model.mask_mode", "model.estimator", "eval.episodes", "eval.seed",
             "eval.render", "model.contribution_encoder",
-            "fit.dynamics_weight_decay", "fit.every_steps", "planner.objective", "model.ig_data"}  # configs written before these keys
+            "fit.dynamics_weight_decay", "fit.every_steps", "planner.objective", "model.ig_data",
+            "planner.propagation"}  # configs written before these keys
 
 
 def _get(config: dict, key: str):

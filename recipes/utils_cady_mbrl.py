@@ -61,8 +61,11 @@ def make_world_models(cfg, task: TaskSpec):
     make = partial(CADYWorldModel.from_preset, preset) if preset is not None else CADYWorldModel
     members = cfg.model.get("contribution_members", 1)  # 1: configs written before the option
     f_c_encoder = cfg.model.get("contribution_encoder") or cfg.model.encoder
+    f_c_kwargs = dict(kwargs)
+    if cfg.model.get("contribution_hidden_sizes") is not None:  # null: f^D's widths (the paper's f^C is a copy of f^D)
+        f_c_kwargs["hidden_sizes"] = tuple(cfg.model.contribution_hidden_sizes)
     f_c = make(*names.values(), structure=CausalStructure.full(**names), members=members, encoder=f_c_encoder,
-               **kwargs)
+               **f_c_kwargs)
     mask_mode = cfg.model.get("mask_mode", "sample")  # sample: what configs written before the option ran with
     f_d = make(*names.values(), mask_mode=mask_mode, encoder=cfg.model.encoder, **kwargs)
     return task.wrap_model(f_c).to(cfg.device), task.wrap_model(f_d).to(cfg.device)
@@ -74,7 +77,8 @@ MPPI_KEYS = ("inverse_temperature", "noise_std", "noise_correlation")  # the pla
 def make_planner(cfg, model, task: TaskSpec, action_spec):
     p = cfg.planner
     reward_fn = task.objective(p.get("objective", "reward"))  # "reward": the env's own (configs before the key too)
-    common = dict(horizon=p.horizon, population=p.population, iterations=p.iterations, particles=p.particles)
+    common = dict(horizon=p.horizon, population=p.population, iterations=p.iterations, particles=p.particles,
+                  propagation=p.get("propagation", "sample"))  # sample: configs written before the key
     if p.name == "cem":
         return CEMPlanner(model, reward_fn, task.termination_fn, action_spec,
                           elite_ratio=p.elite_ratio, alpha=p.alpha, min_std=p.min_std, **common)

@@ -199,3 +199,26 @@ def test_mask_mode_default_and_configs_written_before_the_option(tmp_path):
     with open_dict(cfg):
         del cfg.model["mask_mode"]  # a checkpoint's config from before the option: those runs sampled masks
     assert U.make_world_models(cfg, task)[1].mask_mode == "sample"
+
+
+def test_contribution_widths_are_f_d_s_unless_given(tmp_path):
+    import utils_cady_mbrl as U
+
+    cfg = config(tmp_path)
+    task = U.resolve_task(cfg)
+    widths = [tuple(m.hidden_sizes) for m in U.make_world_models(cfg, task)]
+    assert widths == [(3, 3, 3), (3, 3, 3)]  # the preset for both: the paper's f^C is a copy of f^D
+    cfg = config(tmp_path, "model.contribution_hidden_sizes=[24,24]")
+    widths = [tuple(m.hidden_sizes) for m in U.make_world_models(cfg, task)]
+    assert widths == [(24, 24), (3, 3, 3)]
+
+
+def test_the_planner_propagates_what_the_config_says(tmp_path):
+    import utils_cady_mbrl as U
+
+    for overrides, expected in [((), "sample"), (("planner.propagation=mean",), "mean")]:
+        cfg = config(tmp_path, *overrides)
+        task = U.resolve_task(cfg)
+        env = task.make_env(seed=0)
+        planner = U.make_planner(cfg, U.make_world_models(cfg, task)[1], task, env.action_spec)
+        assert planner.propagation == expected

@@ -22,7 +22,8 @@ planner:
   iterations: 5        # PETS
   elite_ratio: 0.1     # the paper
   alpha: 0.1           # the paper (weight of the old mean/variance in the blend)
-  particles: 1         # mask samples per candidate
+  particles: 1         # model rollouts per candidate, scored by their mean return
+  propagation: sample  # what an imagined step moves to: sample (the model's sampled next state) | mean (its mean)
   min_std: 0.0
   objective: reward    # what the planner scores: reward (the env's own) | a task's named objective (cartpole.yaml
                        # plans on upright: docs/cartpole_ablation.md, session 10); returns logged are the env's
