@@ -12,6 +12,10 @@ reaches ``R`` and the lowest return from then on, null for a run that never reac
 ``mean_return`` = median and IQM of the per-run mean return over trials 1.. with bootstrap
 intervals, from ``seed_stats``).
 
+Runs given as ``LABEL=FOLDER`` are grouped by label (e.g. ``CADY=runs/x/seed0 PETS=runs/y/seed0
+...``): one table, window and ``--target`` summary per group, one colour per group in the plot
+(median and min-max band each), and every JSON value above becomes ``{label: value}``.
+
 ``--smoke`` (CI), with no run folders: makes one tiny Cartpole recipe run of 2 trials
 (``recipe_cartpole.SMOKE_OVERRIDES``) beside ``--out`` (default: a fresh temporary folder) and
 summarises it over the window 1-2.
@@ -48,10 +52,35 @@ def main() -> None:
         args.runs, args.window = [args.out.parent / "smoke_runs" / "seed0"], args.window or [1, 2]
     if not args.runs or args.out is None:
         parser.error("give run folders and --out (or --smoke)")
-    rows = {run: json.loads((run / "metrics.json").read_text()) for run in args.runs}
+    groups: dict[str, list[Path]] = {}
+    for run in args.runs:
+        label, sep, folder = str(run).partition("=")
+        groups.setdefault(label if sep else "", []).append(Path(folder) if sep else run)
+    fig, ax = U.pyplot().subplots(figsize=(6, 3.6))
+    colours = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown"]
+    summaries = {label: summarize_group(label, runs, args, ax, colours[k % len(colours)])
+                 for k, (label, runs) in enumerate(groups.items())}
+    ax.set_xlabel("trial (0 = random actions)")
+    ax.set_ylabel("episode return")
+    ax.set_title(args.title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize="small")
+    U.save_figure(fig, args.out)
+    print(f"figure: {args.out}")
+    if list(summaries) == [""]:
+        print(json.dumps(summaries[""]))
+    else:
+        print(json.dumps({key: {label: s[key] for label, s in summaries.items()} for key in summaries[next(iter(summaries))]}))
+
+
+def summarize_group(label: str, runs: list[Path], args, ax, colour: str) -> dict:
+    """Print one group's tables, draw its curves on ``ax``; its JSON figures."""
+    rows = {run: json.loads((run / "metrics.json").read_text()) for run in runs}
     trials = min(len(r) for r in rows.values())
     returns = {run: [r[t]["train/return"] for t in range(trials)] for run, r in rows.items()}
     median = [statistics.median(v[t] for v in returns.values()) for t in range(trials)]
+    if label:
+        print(f"\n{label}")
     print("trial " + " ".join(f"{run.name:>9}" for run in rows) + "    median")
     for t in range(trials):
         print(f"{t:>5} " + " ".join(f"{returns[run][t]:>9.1f}" for run in rows) + f" {median[t]:>9.1f}")
@@ -76,24 +105,16 @@ def main() -> None:
     for run in rows:
         print(f"{run.name}: {sum(trial_s[run.name]):.0f} s over the trials, "
               f"median planning {plan_ms[run.name]:.0f} ms per action")
-
-    fig, ax = U.pyplot().subplots(figsize=(6, 3.6))
     xs = range(trials)
     for run in rows:
-        ax.plot(xs, returns[run], color="tab:blue", alpha=0.25, lw=1)
+        ax.plot(xs, returns[run], color=colour, alpha=0.25, lw=1)
     ax.fill_between(xs, [min(v[t] for v in returns.values()) for t in xs],
-                    [max(v[t] for v in returns.values()) for t in xs], color="tab:blue", alpha=0.15,
-                    label="min-max over runs")
-    ax.plot(xs, median, color="tab:blue", marker="o", label=f"median of {len(rows)} runs")
-    ax.set_xlabel("trial (0 = random actions)")
-    ax.set_ylabel("episode return")
-    ax.set_title(args.title)
-    ax.grid(alpha=0.3)
-    ax.legend()
-    U.save_figure(fig, args.out)
-    print(f"figure: {args.out}")
-    print(json.dumps({"returns_median_by_trial": median, "window_mean": window, "trial_s": trial_s,
-                      "plan_ms_median": plan_ms, **reach}))
+                    [max(v[t] for v in returns.values()) for t in xs], color=colour, alpha=0.15,
+                    label=f"{label}: min-max over runs" if label else "min-max over runs")
+    ax.plot(xs, median, color=colour, marker="o",
+            label=f"{label}: median of {len(rows)} runs" if label else f"median of {len(rows)} runs")
+    return {"returns_median_by_trial": median, "window_mean": window, "trial_s": trial_s,
+            "plan_ms_median": plan_ms, **reach}
 
 
 if __name__ == "__main__":

@@ -145,3 +145,23 @@ def test_benchmark_smoke(case, tmp_path):
     assert snapshot(ROOT / "docs") == before, f"{script} --smoke changed files under docs/"
     if check is not None:
         check(result, out)
+
+
+def test_plot_runs_summarises_labelled_runs_per_group(tmp_path):
+    """``LABEL=FOLDER`` runs are grouped: every JSON figure per label, exact medians and windows."""
+    returns = {("a", 0): [1.0, 2.0, 4.0], ("a", 1): [1.0, 4.0, 8.0], ("b", 0): [1.0, 0.0, 2.0]}
+    folders = []
+    for (label, seed), values in returns.items():
+        run = tmp_path / label / f"seed{seed}"
+        run.mkdir(parents=True)
+        rows = [{"train/return": v, "time/trial_s": 1.0, "time/plan_ms_per_action": 5.0 + seed} for v in values]
+        (run / "metrics.json").write_text(json.dumps(rows))
+        folders.append(f"{label}={run}")
+    proc = subprocess.run([sys.executable, "benchmarks/plot_runs.py", *folders, "--out", str(tmp_path / "p.png"),
+                           "--window", "1", "2"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["returns_median_by_trial"] == {"a": [1.0, 3.0, 6.0], "b": [1.0, 0.0, 2.0]}
+    assert result["window_mean"] == {"a": {"seed0": 3.0, "seed1": 6.0}, "b": {"seed0": 1.0}}
+    assert result["plan_ms_median"] == {"a": {"seed0": 5.0, "seed1": 6.0}, "b": {"seed0": 5.0}}
+    assert (tmp_path / "p.png").stat().st_size > 0
