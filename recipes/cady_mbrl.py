@@ -26,7 +26,7 @@ from tqdm.auto import tqdm
 
 import run_folder as RF
 import utils_cady_mbrl as U
-from config_check import check_config
+from config_check import KEYS_ADDED_LATER, check_config, setting
 from evaluation import evaluate_planner
 from torchrl_cady import fit_cady, fit_world_model
 from torchrl_cady.world_models import as_transitions
@@ -48,7 +48,7 @@ def train(cfg: DictConfig) -> dict:
     written, the folder locked for the run's life (a second run there refuses)."""
     check_config(cfg)
     # an unknown task or planning objective fails here too, before the folder exists
-    U.resolve_task(cfg).objective(cfg.planner.get("objective", "reward"))
+    U.resolve_task(cfg).objective(setting(cfg, "planner.objective"))
     with RF.RunFolder(cfg.run_dir) as folder:
         return _train(cfg, folder)
 
@@ -67,7 +67,7 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
     rows, start_trial, wall_before, logger_state = [], 0, 0.0, None
 
     # None for a new run; refuses a folder holding another run, or a resume with other settings
-    ckpt = folder.open(OmegaConf.to_container(cfg, resolve=True), resume=cfg.resume)
+    ckpt = folder.open(OmegaConf.to_container(cfg, resolve=True), resume=cfg.resume, absent_means=KEYS_ADDED_LATER)
     if ckpt is not None:
         if f_c is not None:
             f_c.load_state_dict(ckpt["f_c"])
@@ -99,7 +99,7 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
         dynamics_decay = cfg.fit.get("dynamics_weight_decay")  # null: f^C's (configs before the key too)
         dynamics_fit = None if dynamics_decay is None else dict(weight_decay=dynamics_decay)
         # model.ig_data=random: attribute trial 0's random-action transitions only (configs before the key: all)
-        attribute = buffer[: cfg.task.random_steps] if cfg.model.get("ig_data", "all") == "random" else None
+        attribute = buffer[: cfg.task.random_steps] if setting(cfg, "model.ig_data") == "random" else None
         result = fit_cady(f_c, f_d, buffer, fit=fit_kw, dynamics_fit=dynamics_fit, estimate=estimate,
                           attribute=attribute, optimizers=(fits["c"], fits["d"]), generator=generator)
         fits["c"], fits["d"] = result.contribution.optimizer, result.dynamics.optimizer

@@ -22,7 +22,7 @@ from torchrl_cady.world_models import CADY_MASK_MODES
 from torchrl_cady.world_models import CADY_PRESETS, PETS_PRESETS, PROPAGATION_MODES, PROPAGATIONS
 from torchrl_cady.world_models.common import ACTIVATIONS
 
-__all__ = ["ConfigError", "check_config"]
+__all__ = ["ConfigError", "KEYS_ADDED_LATER", "check_config", "setting"]
 
 Rule = Callable[[Any], "str | None"]  # None: fine; otherwise what is wrong
 
@@ -123,11 +123,28 @@ MODEL: dict[str, dict[str, Rule]] = {
              "model.ig_data": choice("all", "random")},
     "pets": {"model.preset": choice(*PETS_PRESETS), "model.propagation": choice(*PROPAGATIONS)},
 }
-OPTIONAL = {"stop_after_trial", "model.contribution_members", "planner.inverse_temperature", "planner.noise_std",
-            "planner.noise_correlation", "model.mask_mode", "model.estimator", "eval.episodes", "eval.seed",
-            "eval.render", "model.contribution_encoder",
-            "fit.dynamics_weight_decay", "fit.every_steps", "planner.objective", "model.ig_data",
-            "planner.propagation"}  # configs written before these keys
+#: Keys added to the recipe after runs were made without them, and what such a run did: the value
+#: an absent key stands for when the recipe reads an older config (a checkpoint's) and when a
+#: resume compares the checkpoint's settings with today's (``run_folder.changed_settings``).
+KEYS_ADDED_LATER: dict[str, Any] = {
+    "model.contribution_members": 1, "model.contribution_encoder": None, "model.contribution_hidden_sizes": None,
+    "model.mask_mode": "sample", "model.estimator": "paper", "model.ig_data": "all",
+    "planner.objective": "reward", "planner.propagation": "sample",
+}
+OPTIONAL = {"stop_after_trial", "planner.inverse_temperature", "planner.noise_std", "planner.noise_correlation",
+            "eval.episodes", "eval.seed", "eval.render", "fit.dynamics_weight_decay", "fit.every_steps",
+            *KEYS_ADDED_LATER}  # keys a config may lack: configs written before them
+
+
+def setting(cfg, key: str):
+    """``cfg``'s value of the dotted ``key``, or for a key of :data:`KEYS_ADDED_LATER` that an
+    older config lacks, what runs did before it."""
+    node = cfg
+    for part in key.split("."):
+        if part not in node:
+            return KEYS_ADDED_LATER[key]
+        node = node[part]
+    return node
 
 
 def _get(config: dict, key: str):

@@ -88,9 +88,12 @@ def _resumable(key: str) -> bool:
     return any(key == k or (k.endswith(".*") and key.startswith(k[:-1])) for k in RESUMABLE_KEYS)
 
 
-def changed_settings(saved: dict, now: dict) -> list[str]:
+def changed_settings(saved: dict, now: dict, absent_means: dict | None = None) -> list[str]:
     """Each setting that differs between a checkpoint's config and the new one and may not change
     on resume (:data:`RESUMABLE_KEYS`), as ``"key: before -> now"``; ``trials`` may only grow.
+    ``absent_means``: for keys added after the checkpoint was written, the value the run had
+    without them (``{"planner.propagation": "sample"}``), so that today's config with that value
+    resumes it.
 
     Example:
         >>> changed_settings({"seed": 0, "trials": 3, "logger": {"backend": "csv"}},
@@ -98,16 +101,19 @@ def changed_settings(saved: dict, now: dict) -> list[str]:
         ['seed: 0 in the checkpoint -> 7 now']
         >>> changed_settings({"trials": 3}, {"trials": 2})
         ['trials: 3 in the checkpoint -> 2 now (trials may only grow on resume)']
+        >>> changed_settings({"seed": 0}, {"seed": 0, "mode": "mean"}, absent_means={"mode": "sample"})
+        ["mode: 'sample' (absent) in the checkpoint -> 'mean' now"]
     """
     before, after, missing = _flat(saved), _flat(now), "(absent)"
+    assumed = {key: value for key, value in (absent_means or {}).items() if key not in before}
     out = []
     for key in sorted(before.keys() | after.keys()):
-        a, b = before.get(key, missing), after.get(key, missing)
+        a, b = before.get(key, assumed.get(key, missing)), after.get(key, missing)
         if key == "trials":
             if isinstance(a, int) and isinstance(b, int) and b < a:
                 out.append(f"trials: {a} in the checkpoint -> {b} now (trials may only grow on resume)")
         elif not _resumable(key) and not (a == b and isinstance(a, bool) == isinstance(b, bool)):  # True is not 1
-            out.append(f"{key}: {a!r} in the checkpoint -> {b!r} now")
+            out.append(f"{key}: {a!r}{' (absent)' if key in assumed else ''} in the checkpoint -> {b!r} now")
     return out
 
 
@@ -223,12 +229,13 @@ class RunFolder:
             return {}
 
     # --- resume and save ---------------------------------------------------------------------
-    def open(self, config: dict, *, resume: bool) -> dict | None:
+    def open(self, config: dict, *, resume: bool, absent_means: dict | None = None) -> dict | None:
         """The checkpoint to continue from, or ``None`` for a new run.
 
         Refuses (:class:`RunFolderError`) a new run in a folder that holds one, and a resume whose
         ``config`` (resolved, plain) changes a setting other than :data:`RESUMABLE_KEYS`, naming
-        each. A damaged ``checkpoint.pt`` falls back to ``checkpoint.prev.pt`` with a warning.
+        each (``absent_means``: see :func:`changed_settings`). A damaged ``checkpoint.pt`` falls
+        back to ``checkpoint.prev.pt`` with a warning.
         """
         self.config = config
         current, previous = self.path / CHECKPOINT, self.path / PREVIOUS
@@ -241,7 +248,7 @@ class RunFolder:
                 f"{self.path} already holds a run ({CHECKPOINT}): pass resume=true to continue it with its settings, "
                 "or choose another run_dir (or delete that folder) for a new run")
         state = self.load_latest()
-        changed = changed_settings(state.get("config", {}), config)
+        changed = changed_settings(state.get("config", {}), config, absent_means)
         if changed:
             raise RunFolderError(
                 f"resume=true refuses to continue the run in {self.path} with other settings: " + "; ".join(changed)

@@ -19,6 +19,7 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs.utils import RandomPolicy
 
+from config_check import setting
 from run_folder import atomic_write_text
 from torchrl_cady import CADYWorldModel, CausalStructure, PETSWorldModel, estimate_causal_structure
 from torchrl_cady.envs import TaskSpec, get_task
@@ -59,14 +60,14 @@ def make_world_models(cfg, task: TaskSpec):
     preset = cfg.task.get("preset")
     # preset null (the new tasks): the class defaults, exercised as a user would get them
     make = partial(CADYWorldModel.from_preset, preset) if preset is not None else CADYWorldModel
-    members = cfg.model.get("contribution_members", 1)  # 1: configs written before the option
-    f_c_encoder = cfg.model.get("contribution_encoder") or cfg.model.encoder
+    members = setting(cfg, "model.contribution_members")
+    f_c_encoder = setting(cfg, "model.contribution_encoder") or cfg.model.encoder
     f_c_kwargs = dict(kwargs)
-    if cfg.model.get("contribution_hidden_sizes") is not None:  # null: f^D's widths (the paper's f^C is a copy of f^D)
+    if setting(cfg, "model.contribution_hidden_sizes") is not None:  # null: f^D's widths (the paper's f^C is a copy of f^D)
         f_c_kwargs["hidden_sizes"] = tuple(cfg.model.contribution_hidden_sizes)
     f_c = make(*names.values(), structure=CausalStructure.full(**names), members=members, encoder=f_c_encoder,
                **f_c_kwargs)
-    mask_mode = cfg.model.get("mask_mode", "sample")  # sample: what configs written before the option ran with
+    mask_mode = setting(cfg, "model.mask_mode")
     f_d = make(*names.values(), mask_mode=mask_mode, encoder=cfg.model.encoder, **kwargs)
     return task.wrap_model(f_c).to(cfg.device), task.wrap_model(f_d).to(cfg.device)
 
@@ -76,9 +77,9 @@ MPPI_KEYS = ("inverse_temperature", "noise_std", "noise_correlation")  # the pla
 
 def make_planner(cfg, model, task: TaskSpec, action_spec):
     p = cfg.planner
-    reward_fn = task.objective(p.get("objective", "reward"))  # "reward": the env's own (configs before the key too)
+    reward_fn = task.objective(setting(cfg, "planner.objective"))  # "reward": the env's own
     common = dict(horizon=p.horizon, population=p.population, iterations=p.iterations, particles=p.particles,
-                  propagation=p.get("propagation", "sample"))  # sample: configs written before the key
+                  propagation=setting(cfg, "planner.propagation"))
     if p.name == "cem":
         return CEMPlanner(model, reward_fn, task.termination_fn, action_spec,
                           elite_ratio=p.elite_ratio, alpha=p.alpha, min_std=p.min_std, **common)
@@ -207,7 +208,7 @@ def structure_to_score(task: TaskSpec, f_c, f_d, buffer, cfg, seed: int) -> Caus
     if not keep.any():
         return f_d.structure
     return estimate_causal_structure(f_c, data[keep], steps=cfg.model.ig_steps, rho_min=cfg.model.rho_min,
-                                     estimator=cfg.model.get("estimator", "paper"),
+                                     estimator=setting(cfg, "model.estimator"),
                                      max_samples=cfg.model.ig_samples, generator=torch.Generator().manual_seed(seed))
 
 

@@ -123,6 +123,23 @@ def test_resume_refuses_other_settings_naming_each_and_writes_nothing(cut, tmp_p
     assert after == before  # config.yaml still says seed 0
 
 
+def test_a_run_from_before_a_key_existed_resumes_with_the_value_it_ran_with(cut, tmp_path):
+    """A checkpoint written before ``planner.propagation`` and ``model.contribution_hidden_sizes``
+    existed resumes under today's config where that config keeps their old behaviour
+    (``config_check.KEYS_ADDED_LATER``), and is refused, naming the key, where it does not."""
+    for name, overrides in [("same", ()), ("other", ("planner.propagation=mean",))]:
+        run_dir = copy_of(cut, tmp_path / name)
+        state = RF.load_checkpoint(run_dir / "checkpoint.pt")
+        del state["config"]["planner"]["propagation"], state["config"]["model"]["contribution_hidden_sizes"]
+        RF.save_checkpoint(state, run_dir / "checkpoint.pt")
+        if not overrides:
+            assert len(cady_mbrl.train(config(run_dir, "resume=true", "trials=1"))["rows"]) == 2
+        else:
+            with pytest.raises(RF.RunFolderError,
+                               match=re.escape("planner.propagation: 'sample' (absent) in the checkpoint -> 'mean' now")):
+                cady_mbrl.train(config(run_dir, "resume=true", "trials=1", *overrides))
+
+
 def test_resume_with_more_trials_grows_the_buffer_and_equals_uninterrupted(cut, tmp_path, reference):
     run_dir = copy_of(cut, tmp_path)
     # trials 1 -> 2, with settings that may change on resume changed too
