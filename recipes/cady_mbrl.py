@@ -95,17 +95,17 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
             return fit_d, None
         # CADY: fit f^C, estimate p from its attributions, then fit f^D
         estimate = dict(steps=cfg.model.ig_steps, rho_min=cfg.model.rho_min, max_samples=cfg.model.ig_samples,
-                        estimator=cfg.model.estimator)
-        dynamics_decay = cfg.fit.get("dynamics_weight_decay")  # null: f^C's (configs before the key too)
+                        estimator=setting(cfg, "model.estimator"))
+        dynamics_decay = setting(cfg, "fit.dynamics_weight_decay")  # null: f^C's
         dynamics_fit = None if dynamics_decay is None else dict(weight_decay=dynamics_decay)
-        # model.ig_data=random: attribute trial 0's random-action transitions only (configs before the key: all)
+        # model.ig_data=random: attribute trial 0's random-action transitions only
         attribute = buffer[: cfg.task.random_steps] if setting(cfg, "model.ig_data") == "random" else None
         result = fit_cady(f_c, f_d, buffer, fit=fit_kw, dynamics_fit=dynamics_fit, estimate=estimate,
                           attribute=attribute, optimizers=(fits["c"], fits["d"]), generator=generator)
         fits["c"], fits["d"] = result.contribution.optimizer, result.dynamics.optimizer
         return result.dynamics, result.contribution.epochs
 
-    every = cfg.fit.get("every_steps")  # null: refit once per trial (configs before the key too)
+    every = setting(cfg, "fit.every_steps")  # null: refit once per trial
     started = time.perf_counter()
     trials = tqdm(range(start_trial, cfg.trials + 1), desc=f"{cfg.task.name} trials", disable=not cfg.progress,
                   initial=start_trial, total=cfg.trials + 1)

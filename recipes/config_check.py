@@ -15,6 +15,7 @@ Example:
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any, Callable
 
 from torchrl_cady.causal import ESTIMATORS
@@ -130,27 +131,26 @@ KEYS_ADDED_LATER: dict[str, Any] = {
     "model.contribution_members": 1, "model.contribution_encoder": None, "model.contribution_hidden_sizes": None,
     "model.mask_mode": "sample", "model.estimator": "paper", "model.ig_data": "all",
     "planner.objective": "reward", "planner.propagation": "sample",
+    "fit.dynamics_weight_decay": None, "fit.every_steps": None,  # f^D with f^C's decay; one refit per trial
 }
 OPTIONAL = {"stop_after_trial", "planner.inverse_temperature", "planner.noise_std", "planner.noise_correlation",
-            "eval.episodes", "eval.seed", "eval.render", "fit.dynamics_weight_decay", "fit.every_steps",
-            *KEYS_ADDED_LATER}  # keys a config may lack: configs written before them
+            "eval.episodes", "eval.seed", "eval.render", *KEYS_ADDED_LATER}  # keys a config may lack: configs written before them
 
 
 def setting(cfg, key: str):
     """``cfg``'s value of the dotted ``key``, or for a key of :data:`KEYS_ADDED_LATER` that an
     older config lacks, what runs did before it."""
-    node = cfg
-    for part in key.split("."):
-        if part not in node:
-            return KEYS_ADDED_LATER[key]
-        node = node[part]
-    return node
+    try:
+        return _get(cfg, key)
+    except KeyError:
+        return KEYS_ADDED_LATER[key]
 
 
-def _get(config: dict, key: str):
+def _get(config: Mapping, key: str):
+    """The value of the dotted ``key`` in a nested mapping (a plain dict or a DictConfig)."""
     node = config
     for part in key.split("."):
-        if not isinstance(node, dict) or part not in node:
+        if not isinstance(node, Mapping) or part not in node:
             raise KeyError(key)
         node = node[part]
     return node

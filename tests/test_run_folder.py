@@ -131,6 +131,7 @@ def test_a_run_from_before_a_key_existed_resumes_with_the_value_it_ran_with(cut,
         run_dir = copy_of(cut, tmp_path / name)
         state = RF.load_checkpoint(run_dir / "checkpoint.pt")
         del state["config"]["planner"]["propagation"], state["config"]["model"]["contribution_hidden_sizes"]
+        del state["config"]["fit"]["dynamics_weight_decay"], state["config"]["fit"]["every_steps"]
         RF.save_checkpoint(state, run_dir / "checkpoint.pt")
         if not overrides:
             assert len(cady_mbrl.train(config(run_dir, "resume=true", "trials=1"))["rows"]) == 2
