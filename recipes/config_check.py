@@ -79,6 +79,13 @@ def choice(*options) -> Rule:
     return rule
 
 
+def widths(v) -> str | None:
+    """Hidden-layer widths: null (the default's) or a non-empty list of positive integers."""
+    if v is None or (type(v) in (list, tuple) and v and all(type(h) is int and h >= 1 for h in v)):
+        return None
+    return f"must be null or a non-empty list of positive integers, {_got(v)}"
+
+
 def device(v) -> str | None:
     import torch
 
@@ -121,7 +128,8 @@ MODEL: dict[str, dict[str, Rule]] = {
              "model.rho_min": real(0.0, 0.5, low_open=True, high_open=True), "model.ig_steps": integer(1),
              "model.ig_samples": integer(1, optional=True), "task.preset": choice(*CADY_PRESETS, None),
              "model.mask_mode": choice(*CADY_MASK_MODES), "model.estimator": choice(*ESTIMATORS),
-             "model.ig_data": choice("all", "random")},
+             "model.ig_data": choice("all", "random"), "model.hidden_sizes": widths,
+             "model.contribution_hidden_sizes": widths},
     "pets": {"model.preset": choice(*PETS_PRESETS), "model.propagation": choice(*PROPAGATIONS)},
 }
 #: Keys added to the recipe after runs were made without them, and what such a run did: the value
@@ -134,7 +142,7 @@ KEYS_ADDED_LATER: dict[str, Any] = {
     "fit.dynamics_weight_decay": None, "fit.every_steps": None,  # f^D with f^C's decay; one refit per trial
 }
 OPTIONAL = {"stop_after_trial", "planner.inverse_temperature", "planner.noise_std", "planner.noise_correlation",
-            "eval.episodes", "eval.seed", "eval.render", *KEYS_ADDED_LATER}  # keys a config may lack: configs written before them
+            "eval.episodes", "eval.seed", "eval.render", "model.hidden_sizes", *KEYS_ADDED_LATER}  # keys a config may lack: configs written before them
 
 
 def setting(cfg, key: str):

@@ -297,3 +297,16 @@ def test_an_unfitted_model_warns_once_and_a_fitted_or_loaded_one_never():
         loaded.predict(torch.zeros(2, 2), torch.zeros(2, 1))
         warnings.filterwarnings("ignore", category=UnfittedModelWarning)  # the quiet way for benchmarks
         CADYWorldModel(**NAMES).predict(torch.zeros(2, 2), torch.zeros(2, 1))
+
+
+@SETTINGS
+@given(sizes=st.lists(st.one_of(st.integers(-3, 40), st.floats(-3, 40), st.just(math.nan), st.booleans()), max_size=4))
+def test_hidden_widths_are_positive_integers_or_refused_by_name(sizes):
+    good = all(not isinstance(h, bool) and h == h and float(h).is_integer() and h >= 1 for h in sizes)
+    for make in (lambda: CADYWorldModel(**NAMES, hidden_sizes=sizes),
+                 lambda: PETSWorldModel(2, 1, ensemble_size=1, hidden_sizes=sizes)):
+        if good:
+            assert make().hidden_sizes == tuple(int(h) for h in sizes)
+        else:
+            with pytest.raises(ValueError, match=r"hidden_sizes\[\d\] must be an integer in \[1, inf\]"):
+                make()

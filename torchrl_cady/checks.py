@@ -100,6 +100,23 @@ def check_number(name: str, value, *, low: float | None = None, high: float | No
     return int(value) if integer else value
 
 
+def check_sizes(name: str, sizes) -> tuple[int, ...]:
+    """``sizes`` as a tuple of positive integers (hidden-layer widths), else a ``ValueError`` naming
+    ``name``: a fraction such as ``2.5`` is refused rather than truncated.
+
+    Example:
+        >>> check_sizes("hidden_sizes", [32, 32.0])
+        (32, 32)
+        >>> check_sizes("hidden_sizes", [2.5])
+        Traceback (most recent call last):
+        ...
+        ValueError: hidden_sizes[0] must be an integer in [1, inf], got 2.5
+    """
+    if isinstance(sizes, (str, bytes)) or not hasattr(sizes, "__iter__"):
+        raise ValueError(f"{name} must be a sequence of positive integers, got {sizes!r}")
+    return tuple(check_number(f"{name}[{i}]", h, low=1, integer=True) for i, h in enumerate(sizes))
+
+
 def transition_fields(data, keys) -> list[torch.Tensor]:
     """The entries ``keys`` of a TensorDict or a torchrl replay buffer of transitions, each flat
     ``[N, dim]``: how fitting and estimation read the same data (values are not checked here)."""

@@ -10,6 +10,7 @@ from torch import nn
 
 from ..causal.structure import MASK_MODES, CausalStructure, _as_names, _random_bytes
 from .base import GaussianWorldModel
+from ..checks import check_sizes
 from .common import ACTIVATIONS, Choice, check_number, soft_clamp_logvar
 from .rollout import check_propagation, check_rollout_shapes
 
@@ -167,8 +168,7 @@ class CADYWorldModel(GaussianWorldModel):
         if hidden_sizes is None:
             n_encoded = len(state_names) + len(action_names) if encoder_inputs is None else len(encoder_inputs)
             hidden_sizes = default_hidden_sizes(n_encoded, len(state_names))
-        if any(int(h) < 1 for h in hidden_sizes):
-            raise ValueError(f"hidden sizes must be positive, got {tuple(hidden_sizes)}")
+        hidden_sizes = check_sizes("hidden_sizes", hidden_sizes)
         if isinstance(members, bool) or int(members) != members or members < 1:
             raise ValueError(f"members must be a positive integer, got {members!r}")
         min_logvar, max_logvar = float(check_number("min_logvar", min_logvar)), float(check_number("max_logvar", max_logvar))
@@ -177,7 +177,7 @@ class CADYWorldModel(GaussianWorldModel):
         self.structure = structure
         self.mask_mode = mask_mode
         self.encoder_kind, self.activation_name, self.members = encoder, activation, int(members)
-        self.hidden_sizes, self.logvar_bounds = tuple(int(h) for h in hidden_sizes), (min_logvar, max_logvar)
+        self.hidden_sizes, self.logvar_bounds = hidden_sizes, (min_logvar, max_logvar)
         names = state_names + action_names
         self.register_buffer("encoder_index", torch.as_tensor(self._resolve(encoder_inputs, names), dtype=torch.long))
         d, n = self.encoder_index.numel(), self.state_dim
@@ -187,7 +187,7 @@ class CADYWorldModel(GaussianWorldModel):
         else:
             self.encoder_weight = nn.Parameter(torch.empty(k * d).uniform_(-1.0, 1.0))
             self.encoder_bias = nn.Parameter(torch.zeros(k * d))
-        sizes = [d, *map(int, hidden_sizes), 2]
+        sizes = [d, *hidden_sizes, 2]
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
         for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):

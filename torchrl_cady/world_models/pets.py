@@ -8,6 +8,7 @@ import torch
 from torch import nn
 
 from .base import GaussianWorldModel
+from ..checks import check_sizes
 from .common import ACTIVATIONS, Choice, check_number, gaussian_nll, soft_clamp_logvar
 
 __all__ = ["PETSWorldModel", "PETS_PRESETS", "PROPAGATIONS"]
@@ -116,10 +117,8 @@ class PETSWorldModel(GaussianWorldModel):
         **kwargs,
     ) -> None:
         super().__init__(_as_dim(state_dim, "state_dim"), _as_dim(action_dim, "action_dim"), **kwargs)
-        if int(ensemble_size) < 1:
-            raise ValueError(f"ensemble_size must be >= 1, got {ensemble_size}")
-        if any(int(h) < 1 for h in hidden_sizes):
-            raise ValueError(f"hidden sizes must be positive, got {tuple(hidden_sizes)}")
+        ensemble_size = check_number("ensemble_size", ensemble_size, low=1, integer=True)
+        hidden_sizes = check_sizes("hidden_sizes", hidden_sizes)
         if activation not in ACTIVATIONS:
             raise ValueError(f"unknown activation {activation!r}; choose from {sorted(ACTIVATIONS)}")
         min_logvar, max_logvar = float(check_number("min_logvar", min_logvar)), float(check_number("max_logvar", max_logvar))
@@ -127,7 +126,7 @@ class PETSWorldModel(GaussianWorldModel):
             raise ValueError(f"min_logvar ({min_logvar}) must be below max_logvar ({max_logvar})")
         check_number("bound_penalty_weight", bound_penalty_weight, low=0.0)
         self.ensemble_size = int(ensemble_size)
-        self.hidden_sizes = tuple(int(h) for h in hidden_sizes)
+        self.hidden_sizes = hidden_sizes
         self.activation_name = activation
         self.propagation = propagation
         self.bound_penalty_weight = float(bound_penalty_weight)
