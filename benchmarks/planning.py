@@ -15,7 +15,10 @@ Pusher: ``CADYWorldModel.from_preset("pusher", ...)`` on Pusher-v5's 20 dynamic 
 goal passes through, as in the recipe), normalisers fitted on random transitions; population 500,
 horizon 25, 5 iterations, 1 particle, mask mode ``sample``; our CEMPlanner beside torchrl's on
 the same model, and the arithmetic floor of one call: its matrix-product FLOPs (population x
-horizon x iterations model steps) at this CPU's single-thread sgemm rate, measured here.
+horizon x iterations model steps) at this CPU's single-thread sgemm rate, measured here, and that
+floor plus the decoders' hidden activations (SiLU: an exponential each) at this CPU's measured
+cost per element, ``pusher_activation_floor_ms``: what one call's arithmetic costs at the kernels'
+own rates. Both scale with the host, so ``pusher_ours_cpu_ms`` over them compares hosts.
 
 Batched envs: ``--envs 1,32,1000`` plans that many cartpole envs in one call (one plan each) and
 reports, per batch size, the wall ms of a call and the actions per second each env gets
@@ -29,7 +32,7 @@ and run only with ``--device cpu`` (the default).
 Run:  python benchmarks/planning.py   (about a minute). The last line is one JSON object:
 ``ours_cem_ms``, ``torchrl_cem_ms``, ``speedup`` (wall), ``ours_mppi_ms``, ``batch32_ms_per_env``,
 ``ours_cem_cpu_ms``, ``pusher_ours_cpu_ms``, ``pusher_torchrl_cpu_ms``, ``pusher_speedup`` (CPU),
-``pusher_floor_ms``, ``device`` and ``batched_envs`` (``{B: {"ms_per_call", "actions_per_s_per_env",
+``pusher_floor_ms``, ``pusher_activation_floor_ms``, ``device`` and ``batched_envs`` (``{B: {"ms_per_call", "actions_per_s_per_env",
 "actions_per_s"}}``); with another device the torchrl and floor keys are absent and
 ``pusher_ours_ms`` is wall time. ``--smoke`` (CI) runs the same code at population 50, horizon 4,
 2 iterations, batches 1 and 4, in seconds.
@@ -216,6 +219,18 @@ def sgemm_gflops() -> float:
     return 2 * 1024**3 / best / 1e9
 
 
+def activation_ns(name: str, size: int) -> float:
+    """This CPU's single-thread cost of the activation ``name``, ns per element, on ``size``
+    fresh values (one imagined step's hidden activations; best of 5 passes of 20)."""
+    from torchrl_cady.world_models.common import ACTIVATIONS
+
+    act = ACTIVATIONS[name](inplace=True)
+    source, work = torch.randn(size) * 2, torch.empty(size)
+    copy = min(_cpu_seconds(lambda: [work.copy_(source) for _ in range(20)]) for _ in range(5))
+    both = min(_cpu_seconds(lambda: [act(work.copy_(source)) for _ in range(20)]) for _ in range(5))
+    return max(both - copy, 0.0) / 20 / size * 1e9
+
+
 def _cpu_seconds(call) -> float:
     start = time.thread_time()
     call()
@@ -265,14 +280,21 @@ def pusher(smoke: bool, rounds: int, repeats: int, device: torch.device = torch.
     steps = settings["population"] * settings["horizon"] * settings["iterations"]
     gflops = sgemm_gflops()
     floor = 2 * macs * steps / gflops / 1e6
+    hidden = inner.state_dim * sum(inner.hidden_sizes)  # activations per model step and row
+    ns = activation_ns(inner.activation_name, hidden * settings["population"])
+    activations = hidden * steps * ns / 1e6
     print(f"{'planner':34s} {'CPU ms / action':>20s}")
     print(f"{'ours CEMPlanner':34s} {cpu['ours']:20.1f}")
     print(f"{'torchrl CEMPlanner via ModelEnv':34s} {cpu['torchrl']:20.1f}")
     print(f"{'arithmetic floor':34s} {floor:20.1f}   ({2 * macs * steps / 1e6:.0f} MFLOP of matrix products "
           f"at this CPU's {gflops:.0f} GFLOP/s single-thread sgemm)")
-    print(f"speedup of ours over torchrl's CEM: {cpu['torchrl'] / cpu['ours']:.1f}x CPU")
+    print(f"{'  + the activations':34s} {floor + activations:20.1f}   ({hidden * steps / 1e6:.1f} M "
+          f"{inner.activation_name} at {ns:.2f} ns each, measured here)")
+    print(f"speedup of ours over torchrl's CEM: {cpu['torchrl'] / cpu['ours']:.1f}x CPU; ours over the floor with "
+          f"activations: {cpu['ours'] / (floor + activations):.2f}x")
     return {"pusher_ours_cpu_ms": round(cpu["ours"], 2), "pusher_torchrl_cpu_ms": round(cpu["torchrl"], 2),
-            "pusher_speedup": round(cpu["torchrl"] / cpu["ours"], 2), "pusher_floor_ms": round(floor, 2)}
+            "pusher_speedup": round(cpu["torchrl"] / cpu["ours"], 2), "pusher_floor_ms": round(floor, 2),
+            "pusher_activation_floor_ms": round(floor + activations, 2)}
 
 
 if __name__ == "__main__":

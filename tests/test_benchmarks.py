@@ -26,6 +26,10 @@ def compute_figures(result, out):
     assert cartpole["cady"]["matmul_flops_reference"] == 2 * cartpole["cady"]["macs"] == 362
 
 
+def floors_ordered(result, out):
+    assert 0 < result["pusher_floor_ms"] < result["pusher_activation_floor_ms"]
+
+
 def heatmap_written(result, out):
     assert (out / "cartpole_seed0.png").stat().st_size > 0
 
@@ -55,8 +59,8 @@ SMOKES = {
     "compute.py": ([], [*COMPUTE_KEYS, "timing_ms_1thread.cady", "timing_batch"], compute_figures),
     "planning.py": ([], ["ours_cem_ms", "torchrl_cem_ms", "speedup", "ours_mppi_ms", "batch32_ms_per_env",
                          "ours_cem_cpu_ms", "pusher_ours_cpu_ms", "pusher_torchrl_cpu_ms", "pusher_speedup",
-                         "pusher_floor_ms", "device", "batched_envs.1.actions_per_s_per_env",
-                         "batched_envs.32.ms_per_call"], None),
+                         "pusher_floor_ms", "pusher_activation_floor_ms", "device", "batched_envs.1.actions_per_s_per_env",
+                         "batched_envs.32.ms_per_call"], floors_ordered),
     "causal_discovery.py": (["--out", "{out}"], ["env", "members", "auroc_median", "auroc_identifiable_min",
                                                  "weak_edges_p", "shd_median", "seconds"], heatmap_written),
     "recipe_cartpole.py": (["--out", "{out}"], ["returns_median_by_trial", "auroc_final", "auroc_identifiable_final", "min_after_first_200",
