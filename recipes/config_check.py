@@ -80,10 +80,10 @@ def choice(*options) -> Rule:
 
 
 def widths(v) -> str | None:
-    """Hidden-layer widths: null (the default's) or a non-empty list of positive integers."""
-    if v is None or (type(v) in (list, tuple) and v and all(type(h) is int and h >= 1 for h in v)):
+    """Hidden-layer widths: null (the default's) or a list of positive integers ([]: linear decoders)."""
+    if v is None or (type(v) in (list, tuple) and all(type(h) is int and h >= 1 for h in v)):
         return None
-    return f"must be null or a non-empty list of positive integers, {_got(v)}"
+    return f"must be null or a list of positive integers, {_got(v)}"
 
 
 def device(v) -> str | None:

@@ -101,8 +101,8 @@ def check_number(name: str, value, *, low: float | None = None, high: float | No
 
 
 def check_sizes(name: str, sizes) -> tuple[int, ...]:
-    """``sizes`` as a tuple of positive integers (hidden-layer widths), else a ``ValueError`` naming
-    ``name``: a fraction such as ``2.5`` is refused rather than truncated.
+    """``sizes`` as a tuple of positive integers (hidden-layer widths; empty: no hidden layer), else
+    a ``ValueError`` naming ``name``: a fraction such as ``2.5`` is refused rather than truncated.
 
     Example:
         >>> check_sizes("hidden_sizes", [32, 32.0])
