@@ -9,8 +9,8 @@ import torch
 from torch import nn
 
 from ..causal.structure import MASK_MODES, CausalStructure, _as_names, _random_bytes
-from .base import GaussianWorldModel
 from ..checks import check_sizes
+from .base import GaussianWorldModel
 from .common import ACTIVATIONS, Choice, check_number, soft_clamp_logvar
 from .rollout import check_propagation, check_rollout_shapes
 

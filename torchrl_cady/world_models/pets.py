@@ -7,8 +7,8 @@ from typing import Sequence
 import torch
 from torch import nn
 
-from .base import GaussianWorldModel
 from ..checks import check_sizes
+from .base import GaussianWorldModel
 from .common import ACTIVATIONS, Choice, check_number, gaussian_nll, soft_clamp_logvar
 
 __all__ = ["PETSWorldModel", "PETS_PRESETS", "PROPAGATIONS"]
