@@ -32,8 +32,8 @@ and run only with ``--device cpu`` (the default).
 Run:  python benchmarks/planning.py   (about a minute). The last line is one JSON object:
 ``ours_cem_ms``, ``torchrl_cem_ms``, ``speedup`` (wall), ``ours_mppi_ms``, ``batch32_ms_per_env``,
 ``ours_cem_cpu_ms``, ``pusher_ours_cpu_ms``, ``pusher_torchrl_cpu_ms``, ``pusher_speedup`` (CPU),
-``pusher_floor_ms``, ``pusher_activation_floor_ms``, ``device`` and ``batched_envs`` (``{B: {"ms_per_call", "actions_per_s_per_env",
-"actions_per_s"}}``); with another device the torchrl and floor keys are absent and
+``pusher_floor_ms``, ``pusher_activation_floor_ms``, ``device`` and ``batched_envs``
+(``{B: {"ms_per_call", "actions_per_s_per_env", "actions_per_s"}}``); with another device the torchrl and floor keys are absent and
 ``pusher_ours_ms`` is wall time. ``--smoke`` (CI) runs the same code at population 50, horizon 4,
 2 iterations, batches 1 and 4, in seconds.
 """

@@ -125,7 +125,7 @@ class PETSWorldModel(GaussianWorldModel):
         if not min_logvar < max_logvar:
             raise ValueError(f"min_logvar ({min_logvar}) must be below max_logvar ({max_logvar})")
         check_number("bound_penalty_weight", bound_penalty_weight, low=0.0)
-        self.ensemble_size = int(ensemble_size)
+        self.ensemble_size = ensemble_size  # an int: check_number(integer=True) returns one
         self.hidden_sizes = hidden_sizes
         self.activation_name = activation
         self.propagation = propagation
