@@ -15,7 +15,8 @@ another mask mode or estimator is one more line):
 - ``pets``: the recipe's PETS (5 x 3 x 200 ensemble, TSinf), planner **reduced** as in
   docs/learning_curves.md: CEM population 200 and 5 particles (mbrl-lib: 500 and 20);
 - ``full``: the fully wired model: CADY's f^D with ``mask_mode=full`` (all-ones masks; the
-  architecture and training of f^C), fitted and planned exactly like ``cady``.
+  architecture and training of f^C, its weight decay included where a task's config fits f^D
+  without it), planned exactly like ``cady``.
 
 These three are the default (:data:`DEFAULT_MODELS`); on request (``--models cady,sample``):
 ``sample`` (the paper's setting: masks ``M ~ Bernoulli(p)`` drawn per imagined step),
@@ -56,7 +57,7 @@ from seed_stats import seed_parser  # noqa: E402  (beside this script)
 MODELS: dict[str, tuple[str, ...]] = {
     "cady": (),
     "pets": ("model=pets", "planner.population=200", "planner.particles=5"),  # REDUCED (mbrl-lib: 500, 20)
-    "full": ("model.mask_mode=full",),
+    "full": ("model.mask_mode=full", "fit.dynamics_weight_decay=null"),  # f^C: its architecture and its fit
     "sample": ("model.mask_mode=sample",),  # the paper's setting
     "noise_floor": ("model.estimator=noise_floor",),
     "dropout": ("model.mask_mode=dropout",),

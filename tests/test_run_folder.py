@@ -133,8 +133,9 @@ def test_a_run_from_before_a_key_existed_resumes_with_the_value_it_ran_with(cut,
         del state["config"]["planner"]["propagation"], state["config"]["model"]["contribution_hidden_sizes"]
         del state["config"]["fit"]["dynamics_weight_decay"], state["config"]["fit"]["every_steps"]
         RF.save_checkpoint(state, run_dir / "checkpoint.pt")
-        if not overrides:
-            assert len(cady_mbrl.train(config(run_dir, "resume=true", "trials=1"))["rows"]) == 2
+        if not overrides:  # an absent fit.dynamics_weight_decay is f^C's decay (null), no longer the default
+            rows = cady_mbrl.train(config(run_dir, "resume=true", "trials=1", "fit.dynamics_weight_decay=null"))["rows"]
+            assert len(rows) == 2
         else:
             with pytest.raises(RF.RunFolderError,
                                match=re.escape("planner.propagation: 'sample' (absent) in the checkpoint -> 'mean' now")):
