@@ -29,7 +29,7 @@ import utils_cady_mbrl as U
 from config_check import KEYS_ADDED_LATER, check_config, setting
 from evaluation import evaluate_planner
 from torchrl_cady import fit_cady, fit_world_model
-from torchrl_cady.world_models import as_transitions
+from torchrl_cady.world_models import as_transitions, make_optimizer
 
 CONFIG_DIR = str(Path(__file__).parent / "config")
 
@@ -75,7 +75,7 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
         RF.restore_transitions(buffer, ckpt["buffer"])  # into a buffer sized for this config's trials
         for k, model in (("c", f_c), ("d", f_d)):
             if model is not None and ckpt["optim"][k] is not None:
-                fits[k] = torch.optim.Adam(model.parameters(), lr=cfg.fit.lr, weight_decay=cfg.fit.weight_decay)
+                fits[k] = make_optimizer(model, lr=cfg.fit.lr, weight_decay=cfg.fit.weight_decay)
                 fits[k].load_state_dict(ckpt["optim"][k])
         RF.set_rng_state(ckpt["rng"])
         rows, start_trial, wall_before, logger_state = ckpt["rows"], ckpt["trial"] + 1, ckpt["wall_s"], ckpt["logger"]

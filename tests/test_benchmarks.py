@@ -72,6 +72,8 @@ SMOKES = {
         "wall_s", "seeds", "trials", "device"], figure_and_csv_written),
     "structure_quality.py": (["both"], ["part", "rows", "gap_ratio_max", "nonedge_p_max", "ident_p_min", "seconds"],
                              None),
+    "fitting.py": ([], ["threads", *(f"{m}.{k}" for m in ("cartpole_cady", "pusher_cady", "cartpole_pets_s")
+                                     for k in ("fused_ms", "default_ms", "speedup"))], None),
     "plot_runs.py": (["--out", "{out}/runs.png", "--target", "20"], ["returns_median_by_trial", "window_mean", "trial_s",
                                                    "plan_ms_median"], plot_written),
 }

@@ -5,7 +5,7 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_cady.causal import CausalStructure
-from torchrl_cady.world_models import CADYWorldModel, default_hidden_sizes, fit_world_model
+from torchrl_cady.world_models import CADYWorldModel, default_hidden_sizes, fit_world_model, make_optimizer
 from torchrl_cady.world_models import cady as cady_module
 
 CARTPOLE = (["x", "x_dot", "theta", "theta_dot"], ["force"])
@@ -124,21 +124,31 @@ def test_bad_inputs_raise_clear_errors():
         CADYWorldModel(*CARTPOLE, activation="gelu6")
 
 
-def test_inference_path_equals_training_path_and_follows_weight_updates():
+# make_optimizer: the fused Adam, which writes the weights without bumping their version counters
+OPTIMIZERS = {"sgd": lambda m: torch.optim.SGD(m.parameters(), lr=0.1), "make_optimizer": lambda m: make_optimizer(m, lr=0.1)}
+
+
+@pytest.mark.parametrize("optimizer", list(OPTIMIZERS))
+def test_inference_path_equals_training_path_and_follows_weight_updates(optimizer):
     torch.manual_seed(0)
     model = CADYWorldModel.from_preset("cartpole", *CARTPOLE)
     x, mask = torch.randn(6, 5), torch.ones(6, 5, 4)
+    obs, actions = torch.randn(6, 4), torch.randn(3, 6, 1)
     with torch.no_grad():
         fast = model.normalized_forward(x, mask)  # block-diagonal decoders
-    slow = model.normalized_forward(x, mask)  # autograd on: per-output einsum
+        rolled = model.rollout(obs, actions, propagation="mean")  # the folded, cached step
+    slow = model.normalized_forward(x, mask)  # autograd on: decoder-major batched products
     assert torch.allclose(fast[0], slow[0], atol=1e-6) and torch.allclose(fast[1], slow[1], atol=1e-6)
-    optimizer = torch.optim.SGD(model.parameters(), lr=0.1)
+    step = OPTIMIZERS[optimizer](model)
     slow[0].sum().backward()
-    optimizer.step()
+    step.step()
     with torch.no_grad():
         updated = model.normalized_forward(x, mask)
+        rolled_again = model.rollout(obs, actions, propagation="mean")
     assert torch.allclose(updated[0], model.normalized_forward(x, mask)[0].detach(), atol=1e-6)
     assert not torch.allclose(updated[0], fast[0])
+    reference = model.rollout(obs, actions, propagation="mean")  # autograd on: through predict, no cache
+    assert torch.allclose(rolled_again, reference.detach(), atol=1e-5) and not torch.allclose(rolled_again, rolled)
 
 
 @pytest.mark.parametrize("encoder", ["dense", "per_feature"])

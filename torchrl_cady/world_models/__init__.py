@@ -5,12 +5,12 @@ from .cady import CADY_MASK_MODES, CADY_PRESETS, CADYWorldModel, default_hidden_
 from .partial import PartialStateModel
 from .pets import PETS_PRESETS, PROPAGATIONS, PETSWorldModel
 from .rollout import PROPAGATION_MODES, RolloutMixin, TensorDictPredictor, as_world_model
-from .training import PATIENCE, FitResult, GaussianNLLLoss, as_transitions, fit_world_model
+from .training import PATIENCE, FitResult, GaussianNLLLoss, as_transitions, fit_world_model, make_optimizer
 
 __all__ = [
     "GaussianWorldModel", "WorldModelBase", "RolloutMixin", "TensorDictPredictor", "as_world_model",
     "PROPAGATION_MODES", "CADYWorldModel", "CADY_PRESETS", "CADY_MASK_MODES", "default_hidden_sizes",
     "PETSWorldModel", "PartialStateModel", "PETS_PRESETS",
     "PROPAGATIONS", "FitResult", "GaussianNLLLoss", "as_transitions", "fit_world_model",
-    "UnfittedModelWarning", "PATIENCE",
+    "make_optimizer", "UnfittedModelWarning", "PATIENCE",
 ]

@@ -283,18 +283,29 @@ class CADYWorldModel(GaussianWorldModel):
         gate = mask.transpose(-1, -2)
         if gate.is_floating_point() and gate.dtype != z.dtype:
             gate = gate.to(z.dtype)
-        if self.members == 1:
-            h = z.unsqueeze(-2) * gate
-        else:
-            h = (z.unflatten(-1, (self.members, -1)).unsqueeze(-2) * gate.unsqueeze(-3)).flatten(-3, -2)
         last = len(self.weights) - 1
         blocks = self._block_diagonal_decoders(math.prod(batch))
         if blocks is None:
+            # Decoder-major [members * n, rows, d]: one batched product per layer with its bias
+            # (baddbmm), and one transpose back at the end (a third of the kernels of a per-layer
+            # einsum, forward and backward; the same numbers).
+            if self.members == 1 and gate.dim() == 2:  # one mask for every row: gate it in place
+                h = z.reshape(1, -1, z.shape[-1]) * gate.unsqueeze(1)
+                lead = batch
+            else:
+                if self.members == 1:
+                    h = z.unsqueeze(-2) * gate
+                else:
+                    h = (z.unflatten(-1, (self.members, -1)).unsqueeze(-2) * gate.unsqueeze(-3)).flatten(-3, -2)
+                lead = h.shape[:-2]
+                h = h.reshape(-1, *h.shape[-2:]).transpose(0, 1)
             for k, (w, b) in enumerate(zip(self.weights, self.biases)):
-                h = torch.einsum("...jd,jdo->...jo", h, w) + b
+                h = torch.baddbmm(b.unsqueeze(1), h, w)
                 if k < last:
                     h = self.act(h)
+            h = h.transpose(0, 1).reshape(*lead, h.shape[0], 2)
         else:
+            h = z.unsqueeze(-2) * gate
             h = h.reshape(-1, h.shape[-2] * h.shape[-1])
             for k, (w, b) in enumerate(blocks):
                 h = torch.addmm(b, h, w)
@@ -389,7 +400,9 @@ class CADYWorldModel(GaussianWorldModel):
         horizon buffer, with no copy per step.
 
         How the step is fused (weights folded once, cached, rebuilt when a parameter or buffer
-        changes). Feature-major: every product is ``W^T @ x^T`` on rows of ``R`` contiguous
+        changes: its autograd version counter, which an optimiser step, ``load_state_dict`` or an
+        in-place write under ``torch.no_grad`` bumps; a fused optimiser does not, see
+        :func:`~torchrl_cady.world_models.make_optimizer`). Feature-major: every product is ``W^T @ x^T`` on rows of ``R`` contiguous
         values, so every bias, gate and activation runs along long contiguous vectors. The input
         normaliser and the encoder bias are folded into one encoder matrix (the input carries a
         constant 1); the output normaliser into the means of the last layer; the log-variance

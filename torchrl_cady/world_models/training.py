@@ -5,6 +5,7 @@ from dataclasses import dataclass, field
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from torch.autograd.graph import increment_version
 from torchrl.data import ReplayBuffer
 from torchrl.objectives import LossModule
 from tqdm.auto import tqdm
@@ -12,7 +13,7 @@ from tqdm.auto import tqdm
 from .base import GaussianWorldModel
 from ..checks import check_finite, check_number, transition_fields
 
-__all__ = ["as_transitions", "fit_world_model", "FitResult", "GaussianNLLLoss", "PATIENCE"]
+__all__ = ["as_transitions", "fit_world_model", "make_optimizer", "FitResult", "GaussianNLLLoss", "PATIENCE"]
 
 NEXT_OBS = ("next", "observation")
 
@@ -27,6 +28,37 @@ def as_transitions(data: TensorDictBase | ReplayBuffer, *, obs_key="observation"
     for name, t in (("observation", obs), ("action", action), ("next observation", next_obs)):
         check_finite(name, t)
     return obs, action, next_obs
+
+
+def make_optimizer(model: torch.nn.Module, *, lr: float = 3e-3, weight_decay: float = 0.0) -> torch.optim.Adam:
+    """The Adam that :func:`fit_world_model` creates: PyTorch's fused kernel where it has one (CPU
+    and CUDA parameters), one kernel per step for all parameters instead of a dozen per parameter.
+
+    The world models here have ten or so small parameter tensors, so the per-parameter loop of the
+    default Adam was about a third of a Cartpole training step (``benchmarks/fitting.py``,
+    docs/compute.md). Same update rule; its rounding differs from the default implementation's in
+    the last bits. The fused kernel writes the parameters without bumping their autograd version
+    counters, which is how CADY's inference caches (the folded planning step, the block-diagonal
+    decoders) notice new weights, so every step of this optimiser bumps them itself (a step
+    post-hook; about a microsecond). Training with a fused optimiser of your own, or writing
+    ``param.data`` in place, needs the same: ``torch.autograd.graph.increment_version(list(model.parameters()))``.
+
+    Example:
+        >>> from torchrl_cady.world_models import CADYWorldModel
+        >>> make_optimizer(CADYWorldModel(2, 1), lr=1e-3).defaults["fused"]
+        True
+    """
+    params = list(model.parameters())
+    fused = bool(params) and all(p.device.type in ("cpu", "cuda") and p.is_floating_point() for p in params)
+    optimizer = torch.optim.Adam(params, lr=lr, weight_decay=weight_decay, fused=fused or None)
+    if fused:
+        optimizer.register_step_post_hook(_bump_versions)
+    return optimizer
+
+
+def _bump_versions(optimizer: torch.optim.Optimizer, args, kwargs) -> None:
+    """Step post-hook of a fused optimiser: mark its parameters modified (see :func:`make_optimizer`)."""
+    increment_version([p for group in optimizer.param_groups for p in group["params"]])
 
 
 @dataclass
@@ -73,7 +105,7 @@ def fit_world_model(
     Keyword Args:
         epochs: maximum number of passes over the training split.
         batch_size: minibatch size.
-        lr, weight_decay: Adam's settings (ignored when ``optimizer`` is given).
+        lr, weight_decay: Adam's settings (:func:`make_optimizer`; ignored when ``optimizer`` is given).
         tol: early-stopping threshold on the change of the epoch loss.
         patience: consecutive epochs of a change below ``tol`` that stop the fit (1: the
             paper's rule; default :data:`PATIENCE`, measured in docs/structure_quality.md).
@@ -111,7 +143,7 @@ def fit_world_model(
     if fit_normalizers:
         model.fit_normalizers(obs[train_idx], action[train_idx], next_obs[train_idx])
     if optimizer is None:
-        optimizer = torch.optim.Adam(model.parameters(), lr=lr, weight_decay=weight_decay)
+        optimizer = make_optimizer(model, lr=lr, weight_decay=weight_decay)
     result = FitResult(optimizer=optimizer)
     model.train()
     bar = tqdm(range(epochs), desc=f"fit {type(model).__name__}", leave=False, disable=not progress)
