@@ -115,7 +115,7 @@ def test_members_average_attributions_of_their_mean_prediction():
     torch.testing.assert_close(s.probs, expected)
 
 
-def synthetic_fit(name="linear4", transitions=2000, epochs=16, seed=0):
+def synthetic_fit(name="linear4", transitions=2000, epochs=32, seed=0):
     """f^C fitted on a synthetic system of ``tests/synthetic_systems.py`` (known graph, minor edges)."""
     from synthetic_systems import SYSTEMS
 
@@ -132,8 +132,12 @@ def synthetic_fit(name="linear4", transitions=2000, epochs=16, seed=0):
 def test_noise_floor_finds_a_weak_but_real_edge_that_the_paper_map_halves(seed=0):
     """On linear4, the minor edge s0 -> d s1 is ~8x weaker than d s1's other parents but far above
     the fit's noise: noise_floor gives it 1 - rho_min and non-edges rho_min; the paper's map, which
-    divides by the column's strongest parent, gives it a middling p. (Seeds 0-2 measured: minor
-    edge 0.96-0.98 against the paper's 0.50-0.51, every edge >= 0.946, non-edge mean <= 0.047.)"""
+    divides by the column's strongest parent, gives it a middling p. (Seeds 0-3 measured with the
+    fused Adam of ``fit_world_model``: minor edge 0.97-0.98 against the paper's 0.51-0.52, every
+    edge >= 0.968, non-edge mean <= 0.052.) 32 epochs, because noise_floor divides by f^C's
+    predicted std, which is still settling after 16: there seed 0's std of d s1 was 0.038 with
+    the fused Adam and 0.016 with the default one (same fit up to rounding), and the minor edge's
+    p 0.84 against 0.97; after 32 both are 0.010-0.012 and p 0.98."""
     system, fc, data = synthetic_fit(seed=seed)
     (i, j), = system.minor_edges
     kw = dict(max_samples=500, steps=16)

@@ -280,10 +280,13 @@ def estimate_causal_structure(
         >>> f_c = CADYWorldModel(**names, structure=CausalStructure.full(**names), hidden_sizes=(16, 16))
         >>> _ = fit_world_model(f_c, data, epochs=16, batch_size=32, progress=False, generator=g)
         >>> ig = dict(max_samples=200, steps=8)  # a small, quick estimate
-        >>> estimate_causal_structure(f_c, data, estimator="noise_floor", **ig).probs.round(decimals=2)  # exists?
-        tensor([[0.0200, 0.0200],
-                [0.9800, 0.0500],
-                [0.9100, 0.9800]])
+        >>> p = estimate_causal_structure(f_c, data, estimator="noise_floor", **ig).probs  # exists?
+        >>> (p > 0.5).int()  # rows x, v, u; columns x', v': exactly the true graph
+        tensor([[0, 0],
+                [1, 0],
+                [1, 1]], dtype=torch.int32)
+        >>> bool(p[2, 0] > 0.85)  # u -> x, 10x weaker than v -> x, is there (0.90 here)
+        True
         >>> estimate_causal_structure(f_c, data, **ig).probs[2, 0] < 0.9  # the paper's map: weaker than v, so lower
         tensor(True)
 
