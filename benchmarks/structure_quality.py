@@ -115,8 +115,10 @@ def fit(model, train: TensorDict, args, seed: int):
                            tol=args.tol, weight_decay=args.weight_decay, generator=g, progress=False)
 
 
-def model_kwargs(system: System, width: str | None, encoder: str) -> dict:
+def model_kwargs(system: System, width: str | None, encoder: str, min_logvar: float | None = None) -> dict:
     kwargs = dict(system.model)
+    if min_logvar is not None:  # the model's floor of the normalised log-variance (class default -10)
+        kwargs["min_logvar"] = min_logvar
     if width in (None, "own"):
         pass
     elif width == "default":
@@ -133,7 +135,7 @@ def run(system: System, seed: int, args) -> list[dict]:
     rows = []
     for width in args.widths:
         for encoder in args.encoders:
-            kwargs = model_kwargs(system, width, encoder)
+            kwargs = model_kwargs(system, width, encoder, args.min_logvar)
             torch.manual_seed(seed)
             f_c = CADYWorldModel(system.states, system.actions, structure=CausalStructure.full(**system.names),
                                  mask_mode="full", **kwargs)
@@ -166,7 +168,7 @@ def run_stopping(system: System, seed: int, args) -> list[dict]:
     """One from-scratch f^C fit of the whole epoch budget, one epoch at a time, with the held-out
     error after each; every stopping rule is then read off the same loss trajectory."""
     train, test = system.data(args.transitions, seed), system.data(args.test_transitions, 10_000 + seed)
-    kwargs = model_kwargs(system, args.widths[0], args.encoders[0])
+    kwargs = model_kwargs(system, args.widths[0], args.encoders[0], args.min_logvar)
     torch.manual_seed(seed)
     f_c = CADYWorldModel(system.states, system.actions, structure=CausalStructure.full(**system.names),
                          mask_mode="full", **kwargs)
@@ -245,6 +247,8 @@ def main() -> None:
                         help="decoder widths '32,32', 'default' (the class default), 'own' (the system's: cartpole's preset, ...)")
     parser.add_argument("--encoders", nargs="+", default=["dense"], choices=["dense", "per_feature"])
     parser.add_argument("--estimators", nargs="+", default=["paper"])
+    parser.add_argument("--min-logvar", type=float, default=None,
+                        help="both models' floor of the normalised log-variance (default: the class's, -10)")
     parser.add_argument("--patience", nargs="+", type=int, default=[1, 2, 3, 5, 8, 64], help="stopping: rules compared")
     parser.add_argument("--stop-tol", type=float, default=1e-3, help="stopping: the tol of the rules compared")
     parser.add_argument("--json", default=None)
