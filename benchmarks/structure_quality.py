@@ -4,6 +4,7 @@
     python benchmarks/structure_quality.py gap --systems trig8 --widths 3,3,3 32,32 --encoders dense per_feature
     python benchmarks/structure_quality.py calibration --seeds 3 --estimators paper noise_floor
     python benchmarks/structure_quality.py stopping --systems cartpole linear4 trig8 --batch-size 8
+    python benchmarks/structure_quality.py agreement --systems cartpole trig8 --widths default --refits 5
 
 Systems: the synthetic systems of ``tests/synthetic_systems.py`` (known sparse graphs, i.i.d.
 uniform transitions) and the registry's tasks with a true graph (cartpole, diff_drive) on
@@ -19,13 +20,21 @@ the same whatever its units. ``ratio`` = f^D / f^C; the done-means asks <= 1.1.
 ``calibration``: fit f^C, estimate p with each estimator, score it against the truth: mean p of the
 non-edges, the smallest p of an identifiable true edge, the SHD of the p > 0.5 graph, AUROC.
 
+``agreement``: ``--refits`` fits of f^C on the same data (other initialisations and minibatch
+orders), each attributed on the same transitions; per entry, two statistics a "does it exist"
+estimator could threshold: the magnitude (mean |IG| over samples, averaged over refits: what
+``noise_floor`` divides by the noise) and the refits' agreement (the correlation over samples of
+two refits' signed per-sample IG, averaged over pairs: a real dependence is the same function in
+every refit, a spurious one need not be). Reports the smallest value on an identifiable edge and
+the largest and median on a non-edge.
+
 ``stopping``: one from-scratch f^C fit over the whole budget, the held-out error after every
 epoch; each ``--patience`` rule (``fit_world_model(tol=..., patience=...)``) is read off the same
 loss trajectory: where it stops, and its error there over the error after every epoch.
 
 Prints one JSON line per row (``--json`` writes them all to a file too), then the tables, and as
 its last line one JSON object: ``{"part", "rows", "gap_ratio_max", "nonedge_p_max", "ident_p_min",
-"seconds"}`` (the figures of the tables, ``null`` where the part has none). ``--smoke`` (CI): one
+"agreement_ident_min", "agreement_nonedge_max", "seconds"}`` (the figures of the tables, ``null`` where the part has none). ``--smoke`` (CI): one
 small synthetic system, one seed, tiny data and budget, both parts.
 """
 from __future__ import annotations
@@ -164,6 +173,39 @@ def run(system: System, seed: int, args) -> list[dict]:
     return rows
 
 
+def run_agreement(system: System, seed: int, args) -> list[dict]:
+    """``--refits`` f^C fits on one data set; magnitude and refit agreement of the attributions."""
+    from torchrl_cady.causal import integrated_gradients
+
+    train = system.data(args.transitions, seed)
+    kwargs = model_kwargs(system, args.widths[0], args.encoders[0], args.min_logvar)
+    per_sample = []
+    for refit in range(args.refits):
+        torch.manual_seed(1000 * seed + refit)
+        f_c = CADYWorldModel(system.states, system.actions, structure=CausalStructure.full(**system.names),
+                             mask_mode="full", **kwargs)
+        fit(f_c, train, args, 1000 * seed + refit)
+        x = f_c.inputs(train["observation"], train["action"])[:2000]
+        per_sample.append(integrated_gradients(f_c.attributed_mean, x))  # [N, inputs, outputs]
+    ig = torch.stack(per_sample)  # [refits, N, inputs, outputs]
+    magnitude = ig.abs().mean(1).mean(0)
+    centred = ig - ig.mean(1, keepdim=True)
+    unit = centred / centred.norm(dim=1, keepdim=True).clamp_min(1e-12)
+    corr = torch.einsum("anij,bnij->abij", unit, unit)
+    pairs = ~torch.eye(args.refits, dtype=torch.bool)
+    agreement = corr[pairs].mean(0)
+    truth = system.truth
+    identifiable = truth.clone()
+    for i, j in system.weak:
+        identifiable[i, j] = False
+    row = dict(system=system.name, seed=seed, width=str(tuple(f_c_hidden(f_c))), part="agreement", refits=args.refits)
+    for name, stat in (("magnitude", magnitude), ("agreement", agreement)):
+        row.update({f"{name}_ident_min": float(stat[identifiable].min()), f"{name}_nonedge_max": float(stat[~truth].max()),
+                    f"{name}_nonedge_median": float(stat[~truth].median())})
+    print(json.dumps(row), flush=True)
+    return [row]
+
+
 def run_stopping(system: System, seed: int, args) -> list[dict]:
     """One from-scratch f^C fit of the whole epoch budget, one epoch at a time, with the held-out
     error after each; every stopping rule is then read off the same loss trajectory."""
@@ -232,7 +274,7 @@ def f_c_hidden(model) -> list[int]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("part", choices=["gap", "calibration", "both", "stopping"])
+    parser.add_argument("part", choices=["gap", "calibration", "both", "stopping", "agreement"])
     parser.add_argument("--systems", nargs="+", default=[*SYSTEMS, *ENV_TASKS])
     parser.add_argument("--seeds", type=int, default=2)
     parser.add_argument("--seed-offset", type=int, default=0)
@@ -251,6 +293,7 @@ def main() -> None:
                         help="both models' floor of the normalised log-variance (default: the class's, -10)")
     parser.add_argument("--patience", nargs="+", type=int, default=[1, 2, 3, 5, 8, 64], help="stopping: rules compared")
     parser.add_argument("--stop-tol", type=float, default=1e-3, help="stopping: the tol of the rules compared")
+    parser.add_argument("--refits", type=int, default=5, help="agreement: f^C fits per system and seed")
     parser.add_argument("--json", default=None)
     parser.add_argument("--smoke", action="store_true", help="seconds: linear4, 1 seed, tiny data and budget")
     args = parser.parse_args()
@@ -262,7 +305,8 @@ def main() -> None:
     for name in args.systems:
         system = System(name)
         for seed in range(args.seed_offset, args.seed_offset + args.seeds):
-            rows += run_stopping(system, seed, args) if args.part == "stopping" else run(system, seed, args)
+            part = {"stopping": run_stopping, "agreement": run_agreement}.get(args.part, run)
+            rows += part(system, seed, args)
     seconds = time.perf_counter() - start
     print(f"{seconds:.0f} s in all")
     summarise(rows, args.part)
@@ -275,7 +319,10 @@ def main() -> None:
 
     print(json.dumps({"part": args.part, "rows": len(rows), "gap_ratio_max": extreme(max, "gap", "ratio"),
                       "nonedge_p_max": extreme(max, "calibration", "nonedge_mean"),
-                      "ident_p_min": extreme(min, "calibration", "ident_min"), "seconds": round(seconds, 1)}))
+                      "ident_p_min": extreme(min, "calibration", "ident_min"),
+                      "agreement_ident_min": extreme(min, "agreement", "agreement_ident_min"),
+                      "agreement_nonedge_max": extreme(max, "agreement", "agreement_nonedge_max"),
+                      "seconds": round(seconds, 1)}))
 
 
 def summarise(rows: list[dict], part: str) -> None:
@@ -286,6 +333,16 @@ def summarise(rows: list[dict], part: str) -> None:
         summarise_ratios([r for r in rows if r["part"] == "ratios"])
     if part == "stopping":
         summarise_stopping(rows)
+    if part == "agreement":
+        summarise_agreement(rows)
+
+
+def summarise_agreement(rows: list[dict]) -> None:
+    print(f"\n{'system':>11} {'width':>10} {'seed':>4} {'statistic':>10} {'min ident. edge':>16} {'max non-edge':>13} {'median non-edge':>16}")
+    for r in rows:
+        for name in ("magnitude", "agreement"):
+            print(f"{r['system']:>11} {r['width']:>10} {r['seed']:>4} {name:>10} {r[name + '_ident_min']:>16.4f} "
+                  f"{r[name + '_nonedge_max']:>13.4f} {r[name + '_nonedge_median']:>16.4f}")
 
 
 def summarise_stopping(rows: list[dict]) -> None:

@@ -79,6 +79,11 @@ SMOKES = {
 }
 
 
+def correlations(result, out):
+    assert result["part"] == "agreement" and result["gap_ratio_max"] is None
+    assert -1.0 <= result["agreement_ident_min"] <= 1.0 and -1.0 <= result["agreement_nonedge_max"] <= 1.0
+
+
 def off_cpu(result, out):
     assert result["device"] == "meta" and "torchrl_cem_ms" not in result and "pusher_ours_cpu_ms" not in result
 
@@ -90,6 +95,9 @@ VARIANTS = {
                                   ["ours_cem_ms", "ours_mppi_ms", "batched_envs.4.ms_per_call", "device",
                                    "pusher_ours_ms"],
                                   off_cpu),
+    # refit agreement of f^C's attributions: correlations, so within [-1, 1]
+    "structure_quality.py agreement": ("structure_quality.py", ["agreement", "--refits", "2"],
+                                       ["part", "agreement_ident_min", "agreement_nonedge_max"], correlations),
     # PETS through the same benchmark: no structure, so its AUROC figures are null
     "recipe_cartpole.py model=pets": ("recipe_cartpole.py", ["--out", "{out}", "model=pets", "model.preset=pets_s"],
                                       ["returns_median_by_trial", "auroc_final", "min_after_first_200",
