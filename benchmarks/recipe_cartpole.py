@@ -5,7 +5,9 @@
 Each seed is one full run of ``recipes/cady_mbrl.py`` (in-process, logger none unless
 overridden, run folders under ``runs/bench_cartpole/``). Prints per-trial returns and timings
 per seed and their medians; the last line is one JSON object with ``returns_median_by_trial``
-(index 0 = the random trial 0), ``auroc_final`` and ``auroc_identifiable_final`` (one per seed) and
+(index 0 = the random trial 0), ``auroc_final`` and ``auroc_identifiable_final`` (one per seed),
+``auroc_identifiable_trials`` (over every planner trial of every seed: ``mean``, ``at_1`` of
+``of`` trials at 1.0; null for PETS) and
 ``wall_s_median``, ``min_after_first_200`` (per seed, the lowest return once that seed first
 reached 200; null for a seed that never did) and ``falls_after_first_200`` (per seed, each shorter
 episode after that as ``[trial, steps, where]``: ``"edge"`` when the cart ended within
@@ -113,9 +115,16 @@ def main() -> None:
           f"{sum(map(len, falls))} with the cart within {EDGE_MARGIN} m of the track's end")
     print(f"final AUROC per seed: {_rounded(auroc)} (6 identifiable edges: {_rounded(auroc_ident)}); "
           f"median wall time {wall:.0f} s per run")
+    # every planner trial's structure, not only the last: one seed's final AUROC moves with rounding
+    per_trial = [row["causal/auroc_identifiable"] for r in runs for row in r["rows"][1:] if "causal/auroc_identifiable" in row]
+    trials_summary = ({"mean": statistics.mean(per_trial), "at_1": sum(v == 1.0 for v in per_trial), "of": len(per_trial)}
+                      if per_trial else None)
+    if trials_summary:
+        print(f"identifiable-edge AUROC over every planner trial of every seed: mean {trials_summary['mean']:.3f}, "
+              f"{trials_summary['at_1']} of {trials_summary['of']} at 1.0")
     print(json.dumps({"returns_median_by_trial": by_trial, "auroc_final": auroc,
-                      "auroc_identifiable_final": auroc_ident, "wall_s_median": wall,
-                      "min_after_first_200": fallback, "falls_after_first_200": falls}))
+                      "auroc_identifiable_final": auroc_ident, "auroc_identifiable_trials": trials_summary,
+                      "wall_s_median": wall, "min_after_first_200": fallback, "falls_after_first_200": falls}))
 
 
 if __name__ == "__main__":

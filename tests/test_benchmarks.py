@@ -44,9 +44,17 @@ def run_folder_written(result, out):
     assert len(json.loads((out / "seed0" / "metrics.json").read_text())) == 2  # trial 0 + 1 planner trial
 
 
+def cady_run_written(result, out):
+    run_folder_written(result, out)
+    trials = result["auroc_identifiable_trials"]  # one seed, one planner trial: that trial's AUROC
+    assert trials["of"] == 1 and trials["mean"] == result["auroc_identifiable_final"][0]
+    assert trials["at_1"] == int(trials["mean"] == 1.0)
+
+
 def pets_run_written(result, out):
     run_folder_written(result, out)
     assert result["auroc_final"] == [None] and result["auroc_identifiable_final"] == [None]  # PETS: no structure
+    assert result["auroc_identifiable_trials"] is None
 
 
 def plot_written(result, out):
@@ -64,7 +72,8 @@ SMOKES = {
     "causal_discovery.py": (["--out", "{out}"], ["env", "members", "auroc_median", "auroc_identifiable_min",
                                                  "weak_edges_p", "shd_median", "seconds"], heatmap_written),
     "recipe_cartpole.py": (["--out", "{out}"], ["returns_median_by_trial", "auroc_final", "auroc_identifiable_final", "min_after_first_200",
-                                                "wall_s_median", "falls_after_first_200"], run_folder_written),
+                                                "wall_s_median", "falls_after_first_200", "auroc_identifiable_trials.mean"],
+                           cady_run_written),
     "learning_curves.py": (["--out", "{out}"], [
         "cady_returns_mean_by_trial", "pets_returns_mean_by_trial", "cady_returns_min_by_trial",
         "pets_returns_min_by_trial", "first_mean_200", "cady_plan_ms", "pets_plan_ms", "plan_cpu_ms_isolated.cady",
