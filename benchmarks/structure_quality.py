@@ -194,10 +194,7 @@ def run_agreement(system: System, seed: int, args) -> list[dict]:
     corr = torch.einsum("anij,bnij->abij", unit, unit)
     pairs = ~torch.eye(args.refits, dtype=torch.bool)
     agreement = corr[pairs].mean(0)
-    truth = system.truth
-    identifiable = truth.clone()
-    for i, j in system.weak:
-        identifiable[i, j] = False
+    truth, identifiable = system.truth, identifiable_edges(system)
     row = dict(system=system.name, seed=seed, width=str(tuple(f_c_hidden(f_c))), part="agreement", refits=args.refits)
     for name, stat in (("magnitude", magnitude), ("agreement", agreement)):
         row.update({f"{name}_ident_min": float(stat[identifiable].min()), f"{name}_nonedge_max": float(stat[~truth].max()),
@@ -257,11 +254,16 @@ def noise_ratios(f_c, train: TensorDict, seed: int) -> torch.Tensor:
     return attributions / _noise_level(f_c, x)
 
 
-def score(p: CausalStructure, system: System) -> dict:
-    truth = system.truth
-    identifiable = truth.clone()
+def identifiable_edges(system: System) -> torch.Tensor:
+    """The true graph without its weak edges (those no estimator is asked to find)."""
+    identifiable = system.truth.clone()
     for i, j in system.weak:
         identifiable[i, j] = False
+    return identifiable
+
+
+def score(p: CausalStructure, system: System) -> dict:
+    truth, identifiable = system.truth, identifiable_edges(system)
     edges_or_non = ~(truth & ~identifiable)  # every entry except the weak edges
     return dict(nonedge_mean=float(p.probs[~truth].mean()), ident_min=float(p.probs[identifiable].min()),
                 shd=p.shd(truth), weak=len(system.weak), auroc=p.auroc(truth),
