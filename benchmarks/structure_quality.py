@@ -2,7 +2,7 @@
 
     python benchmarks/structure_quality.py gap --seeds 2
     python benchmarks/structure_quality.py gap --systems trig8 --widths 3,3,3 32,32 --encoders dense per_feature
-    python benchmarks/structure_quality.py calibration --seeds 3 --estimators paper noise_floor
+    python benchmarks/structure_quality.py calibration --seeds 3 --estimators paper noise_floor shadow [--members 5]
     python benchmarks/structure_quality.py stopping --systems cartpole linear4 trig8 --batch-size 8
     python benchmarks/structure_quality.py agreement --systems cartpole trig8 --widths default --refits 5
 
@@ -19,6 +19,8 @@ the same whatever its units. ``ratio`` = f^D / f^C; the done-means asks <= 1.1.
 
 ``calibration``: fit f^C, estimate p with each estimator, score it against the truth: mean p of the
 non-edges, the smallest p of an identifiable true edge, the SHD of the p > 0.5 graph, AUROC.
+``shadow`` fits a second f^C, on the same data with ``--shadow-copies`` shadow inputs
+(``with_shadow_inputs``), the plain f^C's widths and members, and estimates from it.
 
 ``agreement``: ``--refits`` fits of f^C on the same data (other initialisations and minibatch
 orders), each attributed on the same transitions; per entry, two statistics a "does it exist"
@@ -52,7 +54,8 @@ from tensordict import TensorDict
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from synthetic_systems import SYSTEMS  # noqa: E402
 
-from torchrl_cady.causal import CausalStructure, estimate_causal_structure  # noqa: E402
+from torchrl_cady.causal import (CausalStructure, estimate_causal_structure, shadow_names,  # noqa: E402
+                                 with_shadow_inputs)
 from torchrl_cady.envs import get_task  # noqa: E402
 from torchrl_cady.world_models import CADY_PRESETS, CADYWorldModel, fit_world_model  # noqa: E402
 
@@ -145,9 +148,10 @@ def run(system: System, seed: int, args) -> list[dict]:
     for width in args.widths:
         for encoder in args.encoders:
             kwargs = model_kwargs(system, width, encoder, args.min_logvar)
+            fc_kwargs = dict(kwargs, members=args.members)
             torch.manual_seed(seed)
             f_c = CADYWorldModel(system.states, system.actions, structure=CausalStructure.full(**system.names),
-                                 mask_mode="full", **kwargs)
+                                 mask_mode="full", **fc_kwargs)
             fit_c = fit(f_c, train, args, seed)
             mse_c = normalised_mse(f_c, test)
             base = dict(system=system.name, seed=seed, width=str(tuple(f_c_hidden(f_c))), encoder=encoder)
@@ -166,11 +170,25 @@ def run(system: System, seed: int, args) -> list[dict]:
                                  truth=system.truth.tolist(), weak=list(system.weak)))
                 for estimator in args.estimators:
                     g = torch.Generator().manual_seed(seed)
-                    p = estimate_causal_structure(f_c, train, estimator=estimator, generator=g)
+                    model = shadow_fit(system, train, f_c, fc_kwargs, args, seed) if estimator == "shadow" else f_c
+                    p = estimate_causal_structure(model, train, estimator=estimator, generator=g)
                     rows.append(dict(base, part="calibration", estimator=estimator, mse_fc=mse_c,
                                      **score(p, system), probs=p.probs.tolist()))
                     print(json.dumps({k: v for k, v in rows[-1].items() if k != "probs"}), flush=True)
     return rows
+
+
+def shadow_fit(system: System, train: TensorDict, f_c, kwargs: dict, args, seed: int):
+    """f^C refitted with ``--shadow-copies`` shadow inputs (``with_shadow_inputs``) and the plain
+    f^C's widths (the class default would widen it for the extra inputs), for ``estimator="shadow"``."""
+    names = dict(state_names=system.states,
+                 action_names=(*system.actions, *shadow_names(system.states, system.actions, args.shadow_copies)))
+    shadowed = with_shadow_inputs(train, copies=args.shadow_copies, generator=torch.Generator().manual_seed(seed + 77))
+    torch.manual_seed(seed)
+    model = CADYWorldModel(**names, structure=CausalStructure.full(**names), mask_mode="full",
+                           **dict(kwargs, hidden_sizes=tuple(f_c_hidden(f_c))))
+    fit(model, shadowed, args, seed)
+    return model
 
 
 def run_agreement(system: System, seed: int, args) -> list[dict]:
@@ -296,6 +314,8 @@ def main() -> None:
     parser.add_argument("--patience", nargs="+", type=int, default=[1, 2, 3, 5, 8, 64], help="stopping: rules compared")
     parser.add_argument("--stop-tol", type=float, default=1e-3, help="stopping: the tol of the rules compared")
     parser.add_argument("--refits", type=int, default=5, help="agreement: f^C fits per system and seed")
+    parser.add_argument("--members", type=int, default=1, help="calibration: f^C's side-by-side members")
+    parser.add_argument("--shadow-copies", type=int, default=3, help="calibration, estimator shadow: copies per variable")
     parser.add_argument("--json", default=None)
     parser.add_argument("--smoke", action="store_true", help="seconds: linear4, 1 seed, tiny data and budget")
     args = parser.parse_args()

@@ -241,6 +241,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--final-episodes", type=int, default=0,
                         help="also score each run's last planner on this many evaluation episodes ('final'; baselines on as many)")
     parser.add_argument("--figures", default=None, help="folder of the per-task figures (default: --out)")
+    parser.add_argument("--seed-offset", type=int, default=0, help="first seed (seeds offset .. offset + seeds - 1)")
     args = parser.parse_args(argv)
     args.out = args.out or "runs/tasks"
 
@@ -249,7 +250,7 @@ def main(argv=None) -> dict:
     unknown = [m for m in models if m not in MODELS]
     if unknown:
         parser.error(f"unknown models {unknown}; MODELS has {list(MODELS)}")
-    seeds = list(range(1 if args.smoke else args.seeds))
+    seeds = list(range(args.seed_offset, args.seed_offset + (1 if args.smoke else args.seeds)))
     overrides = tuple(args.overrides) + ((f"trials={args.trials}",) if args.trials is not None else ())
     out = tempfile.mkdtemp(prefix="tasks_smoke_") if args.smoke else args.out
     from torchrl_cady.envs import TASKS

@@ -22,6 +22,7 @@ from torchrl.envs.utils import RandomPolicy
 from config_check import setting
 from run_folder import atomic_write_text
 from torchrl_cady import CADYWorldModel, CausalStructure, PETSWorldModel, estimate_causal_structure
+from torchrl_cady.causal import shadow_names
 from torchrl_cady.envs import TaskSpec, get_task
 from torchrl_cady.planners import CEMPlanner, MPPIPlanner
 
@@ -65,8 +66,15 @@ def make_world_models(cfg, task: TaskSpec):
     f_c_kwargs = dict(kwargs)
     if setting(cfg, "model.contribution_hidden_sizes") is not None:  # null: f^D's widths (the paper's f^C is a copy of f^D)
         f_c_kwargs["hidden_sizes"] = tuple(cfg.model.contribution_hidden_sizes)
-    f_c = make(*names.values(), structure=CausalStructure.full(**names), members=members, encoder=f_c_encoder,
-               **f_c_kwargs)
+    f_c_names = names
+    if setting(cfg, "model.estimator") == "shadow":  # f^C reads shadow inputs too, at f^D's widths
+        if task.modelled_index is not None:
+            raise ValueError(f"model.estimator=shadow: task {task.name!r} passes observation entries through "
+                             "(a partial-state model); shadows are built for a fully modelled observation")
+        f_c_kwargs.setdefault("hidden_sizes", make(*names.values()).hidden_sizes)
+        f_c_names = dict(names, action_names=(*task.action_names, *shadow_names(*names.values())))
+    f_c = make(*f_c_names.values(), structure=CausalStructure.full(**f_c_names), members=members,
+               encoder=f_c_encoder, **f_c_kwargs)
     mask_mode = setting(cfg, "model.mask_mode")
     f_d = make(*names.values(), mask_mode=mask_mode, encoder=cfg.model.encoder, **kwargs)
     return task.wrap_model(f_c).to(cfg.device), task.wrap_model(f_d).to(cfg.device)

@@ -1,5 +1,7 @@
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from tensordict import TensorDict
 from torch import nn
 
@@ -10,6 +12,8 @@ from torchrl_cady.causal import (
     estimate_causal_structure,
     integrated_gradients,
     quadrature,
+    shadow_names,
+    with_shadow_inputs,
 )
 from torchrl_cady.world_models import CADYWorldModel, fit_world_model
 
@@ -177,3 +181,78 @@ def test_detection_probabilities_ignore_the_other_parents():
     assert torch.equal(stronger[1:], p[1:]) and stronger[0, 0] == 0.98
     with pytest.raises(ValueError, match="noise"):
         detection_probabilities(a, torch.tensor([1.0, 0.0]))
+
+
+def shadow_fit(name="linear4", transitions=2000, epochs=32, seed=0, copies=3):
+    """f^C fitted with ``copies`` shadow inputs on a synthetic system, with the widths the plain
+    class default gives that system (more inputs would widen it)."""
+    from synthetic_systems import SYSTEMS
+
+    system = SYSTEMS[name]
+    g = torch.Generator().manual_seed(seed)
+    data = system.transitions(transitions, generator=g)
+    states, actions = system.state_names, system.action_names
+    plain = CADYWorldModel(states, actions, structure=CausalStructure.full(state_names=states, action_names=actions))
+    names = dict(state_names=states, action_names=(*actions, *shadow_names(states, actions, copies)))
+    torch.manual_seed(seed)
+    fc = CADYWorldModel(**names, structure=CausalStructure.full(**names), hidden_sizes=plain.hidden_sizes)
+    fit_world_model(fc, with_shadow_inputs(data, copies=copies, generator=g), epochs=epochs, batch_size=32,
+                    progress=False, generator=g)
+    return system, fc, data
+
+
+def test_shadow_inputs_are_permuted_copies_of_every_variable():
+    g = torch.Generator().manual_seed(0)
+    obs, act = torch.randn(40, 3, generator=g), torch.randn(40, 2, generator=g)
+    data = TensorDict({"observation": obs, "action": act, ("next", "observation"): obs + 1}, [40])
+    out = with_shadow_inputs(data, copies=2, generator=g)
+    assert torch.equal(out["observation"], obs) and torch.equal(out["next", "observation"], obs + 1)
+    assert out["action"].shape == (40, 2 + 2 * 5) and torch.equal(out["action"][:, :2], act)
+    source = torch.cat([obs, act], -1).repeat(1, 2)
+    shadows = out["action"][:, 2:]
+    assert torch.equal(shadows.sort(0).values, source.sort(0).values)  # same values per column
+    assert not torch.equal(shadows, source)  # but in another order
+    assert len(shadow_names(["a", "b", "c"], ["u", "w"], copies=2)) == 10
+    with pytest.raises(ValueError, match="copies"):
+        with_shadow_inputs(data, copies=0)
+    with pytest.raises(KeyError, match="next"):
+        with_shadow_inputs(data.exclude("next"))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_shadow_estimator_is_calibrated_where_the_paper_map_is_not(seed):
+    """On linear4 the minor edge s0 -> d s1 (8x weaker than d s1's other parents) clears the
+    strongest shadow by far: every true edge >= 0.9, non-edges <= 0.1 on average, the exact graph.
+    (Seeds 0-3 measured: every edge 0.98, non-edge mean 0.031, 0.020, 0.023, 0.095.)"""
+    system, fc, data = shadow_fit(seed=seed)
+    p = estimate_causal_structure(fc, data, estimator="shadow", max_samples=500, steps=16,
+                                  generator=torch.Generator().manual_seed(0))
+    truth = system.graph
+    assert p.probs.shape == truth.shape and p.action_names == system.action_names
+    assert p.probs[truth].min() >= 0.9 and p.probs[~truth].mean() <= 0.1
+    assert p.shd(truth) == 0
+
+
+def test_shadow_estimator_needs_a_model_fitted_with_shadows():
+    torch.manual_seed(0)
+    names = dict(state_names=["a", "b"], action_names=["u"])
+    fc = CADYWorldModel(**names, hidden_sizes=(4,), structure=CausalStructure.full(**names))
+    obs, act = torch.randn(50, 2), torch.randn(50, 1)
+    with pytest.raises(ValueError, match="shadow inputs"):
+        estimate_causal_structure(fc, obs, act, estimator="shadow")
+    shadowed = dict(names, action_names=["u", *shadow_names(["a", "b"], ["u"], copies=1)])
+    fc = CADYWorldModel(**shadowed, hidden_sizes=(4,), structure=CausalStructure.full(**shadowed))
+    p = estimate_causal_structure(fc, obs, act, estimator="shadow", max_samples=None)
+    assert p.probs.shape == (3, 2) and p.action_names == ("u",)
+    with pytest.raises(ValueError, match="columns"):
+        estimate_causal_structure(fc, obs, torch.randn(50, 2), estimator="shadow")
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(1, 4), p=st.integers(0, 3), copies=st.integers(1, 4))
+def test_shadow_names_are_read_back_from_any_model(n, p, copies):
+    from torchrl_cady.causal.estimation import _shadow_split
+
+    states, actions = [f"s{i}" for i in range(n)], [f"a{i}" for i in range(p)]
+    structure = CausalStructure.full(state_names=states, action_names=[*actions, *shadow_names(states, actions, copies)])
+    assert _shadow_split(structure) == (tuple(actions), copies)

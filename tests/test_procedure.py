@@ -63,3 +63,24 @@ def test_the_estimate_attributes_the_given_transitions():
                       generator=torch.Generator().manual_seed(0))
     assert torch.equal(result.structure.probs, estimate_causal_structure(f_c, calm, **estimate).probs)
     assert not torch.equal(result.structure.probs, estimate_causal_structure(f_c, data, **estimate).probs)
+
+
+def test_fit_cady_fits_a_shadowed_contribution_model_on_shadowed_data():
+    """``estimator="shadow"``: f^C (built over the shadow names) is fitted on ``with_shadow_inputs``
+    of the data, the structure handed to f^D is over the real variables and finds x <- v, v <- u."""
+    import pytest
+
+    from torchrl_cady.causal import shadow_names
+
+    shadowed = dict(NAMES, action_names=["u", *shadow_names(**NAMES)])
+    torch.manual_seed(0)
+    f_c = CADYWorldModel(**shadowed, structure=CausalStructure.full(**shadowed), hidden_sizes=(16, 16))
+    f_d = CADYWorldModel(**NAMES, hidden_sizes=(8,))
+    result = fit_cady(f_c, f_d, _data(1024), fit=dict(epochs=16, batch_size=32),
+                      estimate=dict(estimator="shadow", max_samples=256, steps=8),
+                      generator=torch.Generator().manual_seed(0))
+    assert result.structure.action_names == ("u",) and torch.equal(f_d.structure.probs, result.structure.probs)
+    assert ((result.structure.probs > 0.5) == torch.tensor([[False, False], [True, False], [False, True]])).all()
+    plain = CADYWorldModel(**NAMES, structure=CausalStructure.full(**NAMES), hidden_sizes=(8,))
+    with pytest.raises(ValueError, match="shadow inputs"):
+        fit_cady(plain, None, _data(), fit=dict(epochs=1), estimate=dict(estimator="shadow"))

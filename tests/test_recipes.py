@@ -222,3 +222,23 @@ def test_the_planner_propagates_what_the_config_says(tmp_path):
         env = task.make_env(seed=0)
         planner = U.make_planner(cfg, U.make_world_models(cfg, task)[1], task, env.action_spec)
         assert planner.propagation == expected
+
+
+def test_shadow_estimator_fits_f_c_with_shadow_inputs_at_f_d_s_widths(tmp_path):
+    """``model.estimator=shadow``: f^C reads the real inputs and 3 shadow copies of each variable
+    at f^D's widths (the preset), f^D and the logged structure only the real ones; a task that
+    passes observation entries through (a partial-state model) is refused with a message."""
+    import utils_cady_mbrl as U
+    from torchrl_cady.causal import shadow_names
+
+    cfg = config(tmp_path / "run", "logger.backend=none", "model.estimator=shadow", "trials=1")
+    task = U.resolve_task(cfg)
+    f_c, f_d = U.make_world_models(cfg, task)
+    assert f_c.structure.action_names == (*task.action_names, *shadow_names(task.state_names, task.action_names))
+    assert tuple(f_c.hidden_sizes) == tuple(f_d.hidden_sizes) == (3, 3, 3)
+    results = cady_mbrl.train(cfg)
+    structure = torch.tensor(results["structure"])
+    assert structure.shape == (5, 4) and bool(((structure >= 0.02) & (structure <= 0.98)).all())
+    reacher = U.compose_recipe("reacher", ["model.estimator=shadow"])
+    with pytest.raises(ValueError, match="partial-state"):
+        U.make_world_models(reacher, U.resolve_task(reacher))

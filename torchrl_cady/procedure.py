@@ -12,7 +12,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.data import ReplayBuffer
 
-from .causal import CausalStructure, estimate_causal_structure
+from .causal import CausalStructure, estimate_causal_structure, shadow_copies, with_shadow_inputs
 from .world_models import FitResult, fit_world_model
 
 __all__ = ["CADYFit", "fit_cady"]
@@ -42,7 +42,9 @@ def fit_cady(
 ) -> CADYFit:
     """Fit ``f^C`` on ``data``, estimate ``p`` from its attributions, then fit ``f^D`` under ``p``.
 
-    1. :func:`~torchrl_cady.world_models.fit_world_model` on the fully wired ``contribution_model``;
+    1. :func:`~torchrl_cady.world_models.fit_world_model` on the fully wired ``contribution_model``
+       (built with shadow inputs for ``estimate=dict(estimator="shadow")``: it is then fitted on
+       :func:`~torchrl_cady.causal.with_shadow_inputs` of ``data``, drawn with ``generator``);
     2. :func:`~torchrl_cady.causal.estimate_causal_structure` on it, and
        ``dynamics_model.structure.set_probs(p)``;
     3. :func:`~torchrl_cady.world_models.fit_world_model` on ``dynamics_model``, which draws its
@@ -65,7 +67,7 @@ def fit_cady(
             step, and f^D's decoders, each reading a few gated latents, can collapse to exactly 0
             under it; docs/recipes.md, Pusher).
         estimate: keyword arguments of the estimate (``steps``, ``rho_min``, ``max_samples``,
-            ``estimator="paper"`` or ``"noise_floor"``, ...).
+            ``estimator="paper"``, ``"noise_floor"`` or ``"shadow"``, ...).
         attribute: the transitions whose attributions give ``p`` (default ``data``). A planner
             that controls the system well collects calm data, whose small deviations Integrated
             Gradients barely credits: the MBRL recipe can pass its random-action transitions here
@@ -94,7 +96,14 @@ def fit_cady(
         if len(data) == 0:
             raise ValueError("the replay buffer is empty")
         data = data[:]  # read once, for both fits and the attributions
-    contribution = fit_world_model(contribution_model, data, optimizer=optimizers[0], generator=generator,
+    data_c = data
+    if estimate.get("estimator") == "shadow":
+        copies = shadow_copies(contribution_model.structure)
+        if copies == 0:
+            raise ValueError("estimator='shadow' needs a contribution model built with shadow inputs: "
+                             "action_names=(*actions, *shadow_names(states, actions, copies))")
+        data_c = with_shadow_inputs(data, copies=copies, generator=generator)
+    contribution = fit_world_model(contribution_model, data_c, optimizer=optimizers[0], generator=generator,
                                    progress=progress, **fit)
     structure = estimate_causal_structure(contribution_model, data if attribute is None else attribute,
                                           generator=generator, **estimate)

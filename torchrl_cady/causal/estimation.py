@@ -10,10 +10,15 @@ from ..checks import as_dtype, check_finite, check_number, transition_fields
 from .structure import CausalStructure
 
 __all__ = ["integrated_gradients", "quadrature", "edge_probabilities", "detection_probabilities",
-           "estimate_causal_structure", "ESTIMATORS"]
+           "estimate_causal_structure", "shadow_copies", "shadow_names", "with_shadow_inputs", "ESTIMATORS"]
 
 #: The maps from attributions to edge probabilities that :func:`estimate_causal_structure` offers.
-ESTIMATORS = ("paper", "noise_floor")
+ESTIMATORS = ("paper", "noise_floor", "shadow")
+
+#: ``estimator="shadow"``: p = 0.5 where an input's attribution is this many times the strongest
+#: shadow's, and the slope of the sigmoid in log r (chosen on linear4, trig8 and diff_drive with
+#: 3 shadow copies, checked on product12 and cartpole: docs/structure_quality.md).
+SHADOW_THRESHOLD, SHADOW_SHARPNESS = 2.5, 3.0
 
 QUADRATURE_METHODS = ("gausslegendre", "riemann_trapezoid", "riemann_middle", "riemann_left", "riemann_right")
 
@@ -202,6 +207,81 @@ def _noise_level(model, x: torch.Tensor) -> torch.Tensor:
     return logvar.mul(0.5).exp().reshape(-1, logvar.shape[-1]).mean(0)
 
 
+def shadow_names(state_names, action_names, copies: int = 3) -> tuple[str, ...]:
+    """Names of the shadow inputs :func:`with_shadow_inputs` appends: ``shadow<c>:<name>`` for copy
+    ``c`` of every state and action variable, in input order.
+
+        >>> shadow_names(["x"], ["u"], copies=2)
+        ('shadow0:x', 'shadow0:u', 'shadow1:x', 'shadow1:u')
+    """
+    check_number("copies", copies, low=1, integer=True)
+    return tuple(f"shadow{c}:{name}" for c in range(copies) for name in (*state_names, *action_names))
+
+
+def _shadows(obs: torch.Tensor, action: torch.Tensor, copies: int, generator) -> torch.Tensor:
+    """``copies`` blocks of every input column, each permuted over rows on its own: ``[N, copies * (n + p)]``."""
+    x = torch.cat([obs, action], -1)
+    perms = [torch.randperm(x.shape[0], generator=generator).to(x.device) for _ in range(copies * x.shape[1])]
+    return torch.stack([x[perm, k % x.shape[1]] for k, perm in enumerate(perms)], -1)
+
+
+def with_shadow_inputs(data, *, copies: int = 3, generator: torch.Generator | None = None):
+    """The transitions with shadow inputs appended to ``action``, for a contribution model that
+    ``estimate_causal_structure(..., estimator="shadow")`` reads (Boruta's shadow features).
+
+    A shadow is a copy of one observation or action column permuted over the transitions: it
+    has that variable's distribution but no relation to anything, so whatever a fitted model
+    attributes to it is the fit's own spurious dependence on an irrelevant input, per output and
+    in this data's units. Build ``f^C`` over ``action_names=(*actions, *shadow_names(states,
+    actions, copies))`` and fit it on the returned transitions; the observations, the next
+    observations and every other entry are the given ones.
+
+    Args:
+        data: transitions, a TensorDict or torchrl replay buffer with ``observation``, ``action``
+            and ``("next", "observation")``.
+
+    Keyword Args:
+        copies: shadow copies of each variable (the estimator's threshold was chosen with 3).
+        generator: RNG of the permutations.
+
+    Returns:
+        A flat ``[N]`` TensorDict: ``observation``, ``action`` ``[N, p + copies * (n + p)]`` and
+        ``("next", "observation")``.
+    """
+    from tensordict import TensorDict
+
+    check_number("copies", copies, low=1, integer=True)
+    obs, action, next_obs = transition_fields(data, ("observation", "action", ("next", "observation")))
+    if not (obs.shape[0] == action.shape[0] == next_obs.shape[0]):
+        raise ValueError(f"observation, action and next observation disagree on the number of transitions: "
+                         f"{obs.shape[0]}, {action.shape[0]}, {next_obs.shape[0]}")
+    action = action.to(obs.dtype)
+    shadowed = torch.cat([action, _shadows(obs, action, copies, generator)], -1)
+    return TensorDict({"observation": obs, "action": shadowed, ("next", "observation"): next_obs}, [obs.shape[0]])
+
+
+def _shadow_split(structure) -> tuple[tuple[str, ...], int]:
+    """``(real action names, copies)`` of an f^C built over :func:`with_shadow_inputs` transitions."""
+    states, actions = tuple(structure.state_names), tuple(structure.action_names)
+    for p in range(len(actions)):
+        copies, rest = divmod(len(actions) - p, len(states) + p)
+        if copies >= 1 and rest == 0 and actions[p:] == shadow_names(states, actions[:p], copies):
+            return actions[:p], copies
+    raise ValueError(
+        "estimator='shadow' needs a contribution model fitted with shadow inputs: build it with "
+        "action_names=(*actions, *shadow_names(states, actions, copies)) and fit it on "
+        f"with_shadow_inputs(data); this one's action names are {list(actions)}")
+
+
+def shadow_copies(structure) -> int:
+    """How many shadow copies of each variable a structure's inputs hold (its trailing action
+    names, :func:`shadow_names`); 0 for a structure without shadows."""
+    try:
+        return _shadow_split(structure)[1]
+    except ValueError:
+        return 0
+
+
 def estimate_causal_structure(
     contribution_model,
     obs,
@@ -251,6 +331,19 @@ def estimate_causal_structure(
       first reaching 200 (docs/cartpole_ablation.md). But an edge weaker than a noisy fit's error
       gets ``rho_min``: on Pusher most joint outputs keep 2-3 parents (the fingertip 3-6), f^D cannot
       model the arm, and CADY plans no better than zero torques (docs/recipes.md).
+    - ``"shadow"``: whether the edge *exists*, judged against inputs known to be irrelevant.
+      ``f^C`` must have been fitted on :func:`with_shadow_inputs` transitions (each variable's
+      column permuted over the transitions, ``copies`` times, appended to the actions; names from
+      :func:`shadow_names`). ``r_ij = A_ij / max_s A_sj``, the input's attribution over the
+      largest any shadow ``s`` gets for the same output (the fit's spurious dependence on an
+      input it could only overfit, measured in the same fit), and
+      ``p = clip(sigmoid(3 log(r / 2.5)), rho_min, 1 - rho_min)``: 0.5 at 2.5x the strongest
+      shadow, 0.9 from 5.2x, 0.1 below 1.2x. Unlike ``"noise_floor"`` it does not rest on the
+      predicted variance, which sits at its floor on an accurate fit. The shadows are independent
+      of the other inputs, so a non-parent correlated with a parent (closed-loop or trajectory
+      data) can get more than any shadow: on Cartpole's random-action data non-edges average
+      p 0.1-0.2 (docs/structure_quality.md). Pass the real transitions (fresh shadows are drawn
+      with ``generator``) or ``with_shadow_inputs``' own; ``p`` is over the real variables.
 
     Args:
         contribution_model: the fitted, fully wired ``f^C``.
@@ -265,8 +358,8 @@ def estimate_causal_structure(
         rho_min: the clip bound of ``p``, both estimators.
         smoothing: the paper's ``s`` (``"paper"`` only), see :func:`edge_probabilities`.
         max_samples: a random subset of at most this many transitions is attributed.
-        generator: RNG of that subset.
-        estimator: ``"paper"`` or ``"noise_floor"`` (:data:`ESTIMATORS`), see above.
+        generator: RNG of that subset (and of ``"shadow"``'s fresh shadows).
+        estimator: ``"paper"``, ``"noise_floor"`` or ``"shadow"`` (:data:`ESTIMATORS`), see above.
 
     Example:
         >>> from tensordict import TensorDict
@@ -312,6 +405,14 @@ def estimate_causal_structure(
     structure = contribution_model.structure
     if not bool((structure.probs == 1).all()):
         raise ValueError("the contribution model must be fully wired: build it with CausalStructure.full(...)")
+    action_names = structure.action_names
+    if estimator == "shadow":
+        action_names, copies = _shadow_split(structure)
+        if action.shape[-1] == len(action_names):  # the real actions: draw the shadows afresh
+            action = torch.cat([action, _shadows(obs, action, copies, generator)], -1)
+        elif action.shape[-1] != len(structure.action_names):
+            raise ValueError(f"action has {action.shape[-1]} columns; the shadow model takes {len(action_names)} "
+                             f"(the real actions) or {len(structure.action_names)} (with_shadow_inputs' data)")
     x = contribution_model.inputs(obs, action).detach()
     if max_samples is not None and x.shape[0] > max_samples:
         x = x[torch.randperm(x.shape[0], generator=generator)[:max_samples].to(x.device)]
@@ -321,7 +422,12 @@ def estimate_causal_structure(
     attributions = ig.abs().mean(0)
     if estimator == "paper":
         probs = edge_probabilities(attributions, rho_min=rho_min, smoothing=smoothing)
-    else:
+    elif estimator == "noise_floor":
         probs = detection_probabilities(attributions, _noise_level(contribution_model, x), rho_min=rho_min)
+    else:
+        real = len(structure.state_names) + len(action_names)
+        null = attributions[real:].amax(0).clamp_min(torch.finfo(attributions.dtype).tiny)
+        probs = detection_probabilities(attributions[:real], null, threshold=SHADOW_THRESHOLD,
+                                        sharpness=SHADOW_SHARPNESS, rho_min=rho_min)
     contribution_model.train(was_training)
-    return CausalStructure(probs.detach(), state_names=structure.state_names, action_names=structure.action_names)
+    return CausalStructure(probs.detach(), state_names=structure.state_names, action_names=action_names)
