@@ -166,11 +166,16 @@ def run(system: System, seed: int, args) -> list[dict]:
                                  epochs=(fit_c.epochs, fit_d.epochs)))
                 print(json.dumps(rows[-1]), flush=True)
             if args.part in ("calibration", "both"):
-                rows.append(dict(base, part="ratios", ratios=noise_ratios(f_c, train, seed).tolist(),
+                rows.append(dict(base, part="ratios", null="noise", ratios=noise_ratios(f_c, train, seed).tolist(),
                                  truth=system.truth.tolist(), weak=list(system.weak)))
                 for estimator in args.estimators:
                     g = torch.Generator().manual_seed(seed)
-                    model = shadow_fit(system, train, f_c, fc_kwargs, args, seed) if estimator == "shadow" else f_c
+                    model = f_c
+                    if estimator == "shadow":
+                        model = shadow_fit(system, train, f_c, fc_kwargs, args, seed)
+                        rows.append(dict(base, part="ratios", null="shadow", truth=system.truth.tolist(),
+                                         ratios=noise_ratios(model, train, seed, args.shadow_copies).tolist(),
+                                         weak=list(system.weak)))
                     p = estimate_causal_structure(model, train, estimator=estimator, generator=g)
                     rows.append(dict(base, part="calibration", estimator=estimator, mse_fc=mse_c,
                                      **score(p, system), probs=p.probs.tolist()))
@@ -258,18 +263,26 @@ def stop_epoch(losses: list[float], tol: float, patience: int) -> int:
     return len(losses)
 
 
-def noise_ratios(f_c, train: TensorDict, seed: int) -> torch.Tensor:
-    """``r = mean |IG| / f^C's predictive std`` per edge, on the subset the estimate attributes:
-    what ``estimator="noise_floor"`` maps to p (recorded to choose its threshold and sharpness)."""
+def noise_ratios(f_c, train: TensorDict, seed: int, shadow_copies: int = 0) -> torch.Tensor:
+    """The ``r`` a "does it exist" estimator maps to p, per edge, on the subset the estimate
+    attributes: ``mean |IG|`` over f^C's predictive std (``noise_floor``), or, for an f^C fitted
+    with ``shadow_copies`` shadow inputs, over the strongest shadow's attribution to the same
+    output (``shadow``); recorded to choose their thresholds and slopes."""
     from torchrl_cady.causal import integrated_gradients
     from torchrl_cady.causal.estimation import _noise_level
 
-    x = f_c.inputs(train["observation"], train["action"])
+    action = train["action"]
+    if shadow_copies:
+        action = with_shadow_inputs(train, copies=shadow_copies, generator=torch.Generator().manual_seed(seed))["action"]
+    x = f_c.inputs(train["observation"], action)
     g = torch.Generator().manual_seed(seed)
     if x.shape[0] > 2000:
         x = x[torch.randperm(x.shape[0], generator=g)[:2000]]
     attributions = integrated_gradients(f_c.attributed_mean, x).abs().mean(0)
-    return attributions / _noise_level(f_c, x)
+    if not shadow_copies:
+        return attributions / _noise_level(f_c, x)
+    real = train["observation"].shape[-1] + train["action"].shape[-1]
+    return attributions[:real] / attributions[real:].amax(0)
 
 
 def identifiable_edges(system: System) -> torch.Tensor:
@@ -386,15 +399,16 @@ def summarise_gap(rows: list[dict]) -> None:
 
 
 def summarise_ratios(rows: list[dict]) -> None:
-    """Where ``r`` (attribution over f^C's noise) of the weakest identifiable edge and of the
-    strongest non-edge lie, per system and seed: the room a threshold on r has."""
-    print(f"\n{'system':>11} {'width':>12} {'seed':>4} {'min r, identifiable edge':>24} {'max r, non-edge':>16} {'median r, non-edge':>18}")
+    """Where ``r`` (attribution over f^C's noise, or over the strongest shadow's) of the weakest
+    identifiable edge and of the strongest non-edge lie, per system and seed: the room a
+    threshold on r has."""
+    print(f"\n{'system':>11} {'width':>12} {'seed':>4} {'null':>7} {'min r, identifiable edge':>24} {'max r, non-edge':>16} {'median r, non-edge':>18}")
     for r in rows:
         ratio, truth = torch.tensor(r["ratios"]), torch.tensor(r["truth"])
         ident = truth.clone()
         for i, j in r["weak"]:
             ident[i, j] = False
-        print(f"{r['system']:>11} {r['width']:>12} {r['seed']:>4} {ratio[ident].min():>24.3f} {ratio[~truth].max():>16.3f} "
+        print(f"{r['system']:>11} {r['width']:>12} {r['seed']:>4} {r.get('null', 'noise'):>7} {ratio[ident].min():>24.3f} {ratio[~truth].max():>16.3f} "
               f"{ratio[~truth].median():>18.3f}")
 
 

@@ -79,7 +79,8 @@ SMOKES = {
         "pets_returns_min_by_trial", "first_mean_200", "cady_plan_ms", "pets_plan_ms", "plan_cpu_ms_isolated.cady",
         "plan_cpu_ms_isolated.pets", "plan_cpu_ms_isolated.pets_full", "cady_settings", "pets_settings", "run_wall_s",
         "wall_s", "seeds", "trials", "device"], figure_and_csv_written),
-    "structure_quality.py": (["both"], ["part", "rows", "gap_ratio_max", "nonedge_p_max", "ident_p_min", "seconds"],
+    "structure_quality.py": (["both", "--estimators", "paper", "noise_floor", "shadow"],
+                             ["part", "rows", "gap_ratio_max", "nonedge_p_max", "ident_p_min", "seconds"],
                              None),
     "fitting.py": ([], ["threads", *(f"{m}.{k}" for m in ("cartpole_cady", "pusher_cady", "cartpole_pets_s")
                                      for k in ("fused_ms", "default_ms", "speedup"))], None),
