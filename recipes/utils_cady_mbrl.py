@@ -68,9 +68,6 @@ def make_world_models(cfg, task: TaskSpec):
         f_c_kwargs["hidden_sizes"] = tuple(cfg.model.contribution_hidden_sizes)
     f_c_names = names
     if setting(cfg, "model.estimator") == "shadow":  # f^C reads shadow inputs too, at f^D's widths
-        if task.modelled_index is not None:
-            raise ValueError(f"model.estimator=shadow: task {task.name!r} passes observation entries through "
-                             "(a partial-state model); shadows are built for a fully modelled observation")
         f_c_kwargs.setdefault("hidden_sizes", make(*names.values()).hidden_sizes)
         f_c_names = dict(names, action_names=(*task.action_names, *shadow_names(*names.values())))
     f_c = make(*f_c_names.values(), structure=CausalStructure.full(**f_c_names), members=members,

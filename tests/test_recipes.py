@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
+from tensordict import TensorDict
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 sys.path.insert(0, str(RECIPES))
@@ -226,9 +227,10 @@ def test_the_planner_propagates_what_the_config_says(tmp_path):
 
 def test_shadow_estimator_fits_f_c_with_shadow_inputs_at_f_d_s_widths(tmp_path):
     """``model.estimator=shadow``: f^C reads the real inputs and 3 shadow copies of each variable
-    at f^D's widths (the preset), f^D and the logged structure only the real ones; a task that
-    passes observation entries through (a partial-state model) is refused with a message."""
+    at f^D's widths (the preset), f^D and the logged structure only the real ones; on a task that
+    passes observation entries through (Reacher's target), only the modelled states get shadows."""
     import utils_cady_mbrl as U
+    from torchrl_cady import fit_cady
     from torchrl_cady.causal import shadow_names
 
     cfg = config(tmp_path / "run", "logger.backend=none", "model.estimator=shadow", "trials=1")
@@ -240,5 +242,13 @@ def test_shadow_estimator_fits_f_c_with_shadow_inputs_at_f_d_s_widths(tmp_path):
     structure = torch.tensor(results["structure"])
     assert structure.shape == (5, 4) and bool(((structure >= 0.02) & (structure <= 0.98)).all())
     reacher = U.compose_recipe("reacher", ["model.estimator=shadow"])
-    with pytest.raises(ValueError, match="partial-state"):
-        U.make_world_models(reacher, U.resolve_task(reacher))
+    task = U.resolve_task(reacher)
+    f_c, f_d = U.make_world_models(reacher, task)
+    n, p = len(task.state_names), len(task.action_names)
+    assert task.observation_dim > n and len(f_c.structure.action_names) == p + 3 * (n + p)
+    g = torch.Generator().manual_seed(0)
+    obs, act = torch.randn(64, task.observation_dim, generator=g), torch.rand(64, p, generator=g) * 2 - 1
+    data = TensorDict({"observation": obs, "action": act, ("next", "observation"): obs + 0.01}, [64])
+    result = fit_cady(f_c, f_d, data, fit=dict(epochs=1), estimate=dict(estimator="shadow", max_samples=32, steps=2),
+                      generator=g)
+    assert result.structure.probs.shape == (n + p, n) and result.structure.action_names == task.action_names

@@ -102,7 +102,8 @@ def fit_cady(
         if copies == 0:
             raise ValueError("estimator='shadow' needs a contribution model built with shadow inputs: "
                              "action_names=(*actions, *shadow_names(states, actions, copies))")
-        data_c = with_shadow_inputs(data, copies=copies, generator=generator)
+        data_c = with_shadow_inputs(data, copies=copies, generator=generator,
+                                    observation_index=getattr(contribution_model, "modelled_index", None))
     contribution = fit_world_model(contribution_model, data_c, optimizer=optimizers[0], generator=generator,
                                    progress=progress, **fit)
     structure = estimate_causal_structure(contribution_model, data if attribute is None else attribute,

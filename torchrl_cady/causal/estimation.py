@@ -225,7 +225,8 @@ def _shadows(obs: torch.Tensor, action: torch.Tensor, copies: int, generator) ->
     return torch.stack([x[perm, k % x.shape[1]] for k, perm in enumerate(perms)], -1)
 
 
-def with_shadow_inputs(data, *, copies: int = 3, generator: torch.Generator | None = None):
+def with_shadow_inputs(data, *, copies: int = 3, generator: torch.Generator | None = None,
+                       observation_index=None):
     """The transitions with shadow inputs appended to ``action``, for a contribution model that
     ``estimate_causal_structure(..., estimator="shadow")`` reads (Boruta's shadow features).
 
@@ -243,6 +244,9 @@ def with_shadow_inputs(data, *, copies: int = 3, generator: torch.Generator | No
     Keyword Args:
         copies: shadow copies of each variable (the estimator's threshold was chosen with 3).
         generator: RNG of the permutations.
+        observation_index: the observation entries that are state variables (a
+            :class:`~torchrl_cady.world_models.PartialStateModel`'s ``modelled_index``); default
+            every entry. Only those, and the actions, get shadows.
 
     Returns:
         A flat ``[N]`` TensorDict: ``observation``, ``action`` ``[N, p + copies * (n + p)]`` and
@@ -256,7 +260,8 @@ def with_shadow_inputs(data, *, copies: int = 3, generator: torch.Generator | No
         raise ValueError(f"observation, action and next observation disagree on the number of transitions: "
                          f"{obs.shape[0]}, {action.shape[0]}, {next_obs.shape[0]}")
     action = action.to(obs.dtype)
-    shadowed = torch.cat([action, _shadows(obs, action, copies, generator)], -1)
+    states = obs if observation_index is None else obs[..., torch.as_tensor(observation_index, device=obs.device).long()]
+    shadowed = torch.cat([action, _shadows(states, action, copies, generator)], -1)
     return TensorDict({"observation": obs, "action": shadowed, ("next", "observation"): next_obs}, [obs.shape[0]])
 
 
@@ -409,7 +414,8 @@ def estimate_causal_structure(
     if estimator == "shadow":
         action_names, copies = _shadow_split(structure)
         if action.shape[-1] == len(action_names):  # the real actions: draw the shadows afresh
-            action = torch.cat([action, _shadows(obs, action, copies, generator)], -1)
+            states = contribution_model.modelled_entries(obs) if hasattr(contribution_model, "modelled_entries") else obs
+            action = torch.cat([action, _shadows(states, action, copies, generator)], -1)
         elif action.shape[-1] != len(structure.action_names):
             raise ValueError(f"action has {action.shape[-1]} columns; the shadow model takes {len(action_names)} "
                              f"(the real actions) or {len(structure.action_names)} (with_shadow_inputs' data)")
