@@ -251,6 +251,16 @@ def with_shadow_inputs(data, *, copies: int = 3, generator: torch.Generator | No
     Returns:
         A flat ``[N]`` TensorDict: ``observation``, ``action`` ``[N, p + copies * (n + p)]`` and
         ``("next", "observation")``.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> obs, act = torch.arange(8.0).reshape(4, 2), torch.ones(4, 1)
+        >>> data = TensorDict({"observation": obs, "action": act, ("next", "observation"): obs}, [4])
+        >>> shadowed = with_shadow_inputs(data, copies=2, generator=torch.Generator().manual_seed(0))
+        >>> shadowed["action"].shape  # u, then two shadows of each of x, v, u
+        torch.Size([4, 7])
+        >>> sorted(shadowed["action"][:, 1].tolist()) == obs[:, 0].tolist()  # x's values, reordered
+        True
     """
     from tensordict import TensorDict
 
@@ -360,7 +370,7 @@ def estimate_causal_structure(
     Keyword Args:
         steps, method: IG quadrature (defaults: 32-node Gauss-Legendre, exact for polynomials of
             degree 63 along the path).
-        rho_min: the clip bound of ``p``, both estimators.
+        rho_min: the clip bound of ``p``, every estimator.
         smoothing: the paper's ``s`` (``"paper"`` only), see :func:`edge_probabilities`.
         max_samples: a random subset of at most this many transitions is attributed.
         generator: RNG of that subset (and of ``"shadow"``'s fresh shadows).
