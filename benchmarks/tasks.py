@@ -20,8 +20,8 @@ another mask mode or estimator is one more line):
 
 These three are the default (:data:`DEFAULT_MODELS`); on request (``--models cady,sample``):
 ``sample`` (the paper's setting: masks ``M ~ Bernoulli(p)`` drawn per imagined step),
-``noise_floor`` (the calibrated estimator), ``dropout`` (masks sampled while fitting, the most
-likely graph when planning), ``expected`` (p as soft gates, named: what ``cady`` was compared
+``noise_floor`` (the calibrated estimator), ``shadow`` (p against shadow inputs), ``dropout``
+(masks sampled while fitting, the most likely graph when planning), ``expected`` (p as soft gates, named: what ``cady`` was compared
 against before it became the default) and ``per_feature`` (f^D with the per-input encoder, f^C
 dense).
 
@@ -60,6 +60,7 @@ MODELS: dict[str, tuple[str, ...]] = {
     "full": ("model.mask_mode=full", "fit.dynamics_weight_decay=null"),  # f^C: its architecture and its fit
     "sample": ("model.mask_mode=sample",),  # the paper's setting
     "noise_floor": ("model.estimator=noise_floor",),
+    "shadow": ("model.estimator=shadow",),  # f^C with shadow inputs, p against the strongest shadow
     "dropout": ("model.mask_mode=dropout",),
     "expected": ("model.mask_mode=expected",),
     "per_feature": ("model.encoder=per_feature", "model.contribution_encoder=dense"),  # f^D per_feature, f^C dense
