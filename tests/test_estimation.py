@@ -223,7 +223,7 @@ def test_shadow_inputs_are_permuted_copies_of_every_variable():
 def test_shadow_estimator_is_calibrated_where_the_paper_map_is_not(seed):
     """On linear4 the minor edge s0 -> d s1 (8x weaker than d s1's other parents) clears the
     strongest shadow by far: every true edge >= 0.9, non-edges <= 0.1 on average, the exact graph.
-    (Seeds 0-3 measured: every edge 0.98, non-edge mean 0.031, 0.020, 0.023, 0.095.)"""
+    (Seeds 0-3 measured: every edge >= 0.972, non-edge mean 0.025, 0.020, 0.021, 0.064.)"""
     system, fc, data = shadow_fit(seed=seed)
     p = estimate_causal_structure(fc, data, estimator="shadow", max_samples=500, steps=16,
                                   generator=torch.Generator().manual_seed(0))

@@ -18,7 +18,7 @@ ESTIMATORS = ("paper", "noise_floor", "shadow")
 #: ``estimator="shadow"``: p = 0.5 where an input's attribution is this many times the strongest
 #: shadow's, and the slope of the sigmoid in log r (chosen on linear4, trig8 and diff_drive with
 #: 3 shadow copies, checked on product12 and cartpole: docs/structure_quality.md).
-SHADOW_THRESHOLD, SHADOW_SHARPNESS = 2.5, 3.0
+SHADOW_THRESHOLD, SHADOW_SHARPNESS = 3.0, 3.0
 
 QUADRATURE_METHODS = ("gausslegendre", "riemann_trapezoid", "riemann_middle", "riemann_left", "riemann_right")
 
@@ -352,13 +352,14 @@ def estimate_causal_structure(
       :func:`shadow_names`). ``r_ij = A_ij / max_s A_sj``, the input's attribution over the
       largest any shadow ``s`` gets for the same output (the fit's spurious dependence on an
       input it could only overfit, measured in the same fit), and
-      ``p = clip(sigmoid(3 log(r / 2.5)), rho_min, 1 - rho_min)``: 0.5 at 2.5x the strongest
-      shadow, 0.9 from 5.2x, 0.1 below 1.2x. Unlike ``"noise_floor"`` it does not rest on the
+      ``p = clip(sigmoid(3 log(r / 3)), rho_min, 1 - rho_min)``: 0.5 at 3x the strongest
+      shadow, 0.9 from 6.2x, 0.1 below 1.4x. Unlike ``"noise_floor"`` it does not rest on the
       predicted variance, which sits at its floor on an accurate fit. The shadows are independent
       of the other inputs, so a non-parent correlated with a parent (closed-loop or trajectory
-      data) can get more than any shadow: on Cartpole's random-action data non-edges average
-      p 0.1-0.2 (docs/structure_quality.md). Pass the real transitions (fresh shadows are drawn
-      with ``generator``) or ``with_shadow_inputs``' own; ``p`` is over the real variables.
+      data) can get more than any shadow: on Cartpole's random-action data the non-edges average
+      up to 0.17 per seed (docs/structure_quality.md). Pass the real transitions (fresh shadows
+      are drawn with ``generator``) or ``with_shadow_inputs``' own; ``p`` is over the real
+      variables.
 
     Args:
         contribution_model: the fitted, fully wired ``f^C``.
