@@ -15,7 +15,7 @@ from torchrl_cady.causal import (
     shadow_names,
     with_shadow_inputs,
 )
-from torchrl_cady.world_models import CADYWorldModel, fit_world_model
+from torchrl_cady.world_models import CADYWorldModel, default_hidden_sizes, fit_world_model
 
 
 def small_net(seed=0):
@@ -192,10 +192,10 @@ def shadow_fit(name="linear4", transitions=2000, epochs=32, seed=0, copies=3):
     g = torch.Generator().manual_seed(seed)
     data = system.transitions(transitions, generator=g)
     states, actions = system.state_names, system.action_names
-    plain = CADYWorldModel(states, actions, structure=CausalStructure.full(state_names=states, action_names=actions))
     names = dict(state_names=states, action_names=(*actions, *shadow_names(states, actions, copies)))
     torch.manual_seed(seed)
-    fc = CADYWorldModel(**names, structure=CausalStructure.full(**names), hidden_sizes=plain.hidden_sizes)
+    widths = default_hidden_sizes(len(states) + len(actions), len(states))
+    fc = CADYWorldModel(**names, structure=CausalStructure.full(**names), hidden_sizes=widths)
     fit_world_model(fc, with_shadow_inputs(data, copies=copies, generator=g), epochs=epochs, batch_size=32,
                     progress=False, generator=g)
     return system, fc, data

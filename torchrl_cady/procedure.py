@@ -98,11 +98,7 @@ def fit_cady(
         data = data[:]  # read once, for both fits and the attributions
     data_c = data
     if estimate.get("estimator") == "shadow":
-        copies = shadow_copies(contribution_model.structure)
-        if copies == 0:
-            raise ValueError("estimator='shadow' needs a contribution model built with shadow inputs: "
-                             "action_names=(*actions, *shadow_names(states, actions, copies))")
-        data_c = with_shadow_inputs(data, copies=copies, generator=generator,
+        data_c = with_shadow_inputs(data, copies=shadow_copies(contribution_model.structure), generator=generator,
                                     observation_index=getattr(contribution_model, "modelled_index", None))
     contribution = fit_world_model(contribution_model, data_c, optimizer=optimizers[0], generator=generator,
                                    progress=progress, **fit)

@@ -218,8 +218,11 @@ def shadow_names(state_names, action_names, copies: int = 3) -> tuple[str, ...]:
     return tuple(f"shadow{c}:{name}" for c in range(copies) for name in (*state_names, *action_names))
 
 
-def _shadows(obs: torch.Tensor, action: torch.Tensor, copies: int, generator) -> torch.Tensor:
-    """``copies`` blocks of every input column, each permuted over rows on its own: ``[N, copies * (n + p)]``."""
+def _shadows(obs: torch.Tensor, action: torch.Tensor, copies: int, generator, observation_index=None) -> torch.Tensor:
+    """``copies`` blocks of every state and action column (the states: ``obs[..., observation_index]``,
+    default all of ``obs``), each permuted over rows on its own: ``[N, copies * (n + p)]``."""
+    if observation_index is not None:
+        obs = obs[..., torch.as_tensor(observation_index, device=obs.device).long()]
     x = torch.cat([obs, action], -1)
     perms = [torch.randperm(x.shape[0], generator=generator).to(x.device) for _ in range(copies * x.shape[1])]
     return torch.stack([x[perm, k % x.shape[1]] for k, perm in enumerate(perms)], -1)
@@ -270,8 +273,7 @@ def with_shadow_inputs(data, *, copies: int = 3, generator: torch.Generator | No
         raise ValueError(f"observation, action and next observation disagree on the number of transitions: "
                          f"{obs.shape[0]}, {action.shape[0]}, {next_obs.shape[0]}")
     action = action.to(obs.dtype)
-    states = obs if observation_index is None else obs[..., torch.as_tensor(observation_index, device=obs.device).long()]
-    shadowed = torch.cat([action, _shadows(states, action, copies, generator)], -1)
+    shadowed = torch.cat([action, _shadows(obs, action, copies, generator, observation_index)], -1)
     return TensorDict({"observation": obs, "action": shadowed, ("next", "observation"): next_obs}, [obs.shape[0]])
 
 
@@ -290,11 +292,9 @@ def _shadow_split(structure) -> tuple[tuple[str, ...], int]:
 
 def shadow_copies(structure) -> int:
     """How many shadow copies of each variable a structure's inputs hold (its trailing action
-    names, :func:`shadow_names`); 0 for a structure without shadows."""
-    try:
-        return _shadow_split(structure)[1]
-    except ValueError:
-        return 0
+    names, :func:`shadow_names`); a ``ValueError`` that says how to build one for a structure
+    without shadows."""
+    return _shadow_split(structure)[1]
 
 
 def estimate_causal_structure(
@@ -425,8 +425,8 @@ def estimate_causal_structure(
     if estimator == "shadow":
         action_names, copies = _shadow_split(structure)
         if action.shape[-1] == len(action_names):  # the real actions: draw the shadows afresh
-            states = contribution_model.modelled_entries(obs) if hasattr(contribution_model, "modelled_entries") else obs
-            action = torch.cat([action, _shadows(states, action, copies, generator)], -1)
+            index = getattr(contribution_model, "modelled_index", None)  # a PartialStateModel's states
+            action = torch.cat([action, _shadows(obs, action, copies, generator, index)], -1)
         elif action.shape[-1] != len(structure.action_names):
             raise ValueError(f"action has {action.shape[-1]} columns; the shadow model takes {len(action_names)} "
                              f"(the real actions) or {len(structure.action_names)} (with_shadow_inputs' data)")
