@@ -29,8 +29,9 @@ from torchrl.envs import GymEnv
 from tqdm.auto import tqdm
 
 import torchrl_cady.envs as envs
-from torchrl_cady.causal import ESTIMATORS, CausalStructure, estimate_causal_structure
-from torchrl_cady.world_models import CADY_PRESETS, CADYWorldModel, fit_world_model
+from torchrl_cady.causal import ESTIMATORS, CausalStructure, shadow_names
+from torchrl_cady.procedure import fit_cady
+from torchrl_cady.world_models import CADY_PRESETS, CADYWorldModel
 
 # model: keyword arguments of CADYWorldModel for f^C; weak: true edges too small to identify.
 TASKS = {
@@ -55,13 +56,16 @@ def random_transitions(env_id: str, steps: int, seed: int):
 
 def run_seed(task: dict, seed: int, args) -> dict:
     data = random_transitions(task["env_id"], args.transitions, seed)
-    names = dict(state_names=task["states"], action_names=task["actions"])
+    actions = task["actions"]
+    if args.estimator == "shadow":  # f^C reads shadow copies beside the real inputs (fit_cady draws them)
+        actions = (*actions, *shadow_names(task["states"], actions))
+    names = dict(state_names=task["states"], action_names=actions)
     torch.manual_seed(seed)
-    f_c = CADYWorldModel(task["states"], task["actions"], structure=CausalStructure.full(**names), members=args.members, **task["model"])
+    f_c = CADYWorldModel(**names, structure=CausalStructure.full(**names), members=args.members, **task["model"])
     g = torch.Generator().manual_seed(seed)
-    fit = fit_world_model(f_c, data, epochs=args.epochs, batch_size=args.batch_size, patience=1, generator=g,
-                          progress=False)  # patience 1: the paper's stopping rule, as measured in docs/causal_discovery.md
-    p = estimate_causal_structure(f_c, data["observation"], data["action"], generator=g, estimator=args.estimator)
+    result = fit_cady(f_c, None, data, fit=dict(epochs=args.epochs, batch_size=args.batch_size, patience=args.patience),
+                      estimate=dict(estimator=args.estimator), generator=g)
+    p, fit = result.structure, result.contribution
     truth = task["truth"]()
     identifiable = torch.ones_like(truth)
     for i, j in task["weak"]:
@@ -83,6 +87,8 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=64, help="f^C's maximum epochs (the paper's 64)")
     parser.add_argument("--batch-size", type=int, default=8, help="the paper's 8")
     parser.add_argument("--members", type=int, default=5, help="copies of f^C fitted side by side (1: the paper's)")
+    parser.add_argument("--patience", type=int, default=1,
+                        help="epochs in a row with a loss change under 1e-3 that stop f^C's fit (1: the paper's rule)")
     parser.add_argument("--estimator", choices=ESTIMATORS, default="paper", help="attributions -> p (default: the paper's)")
     parser.add_argument("--out", default=None, help="heatmap folder (default benchmarks/out)")
     parser.add_argument("--smoke", action="store_true", help="CI check: tiny sizes, seconds")

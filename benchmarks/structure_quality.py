@@ -5,6 +5,7 @@
     python benchmarks/structure_quality.py calibration --seeds 3 --estimators paper noise_floor shadow [--members 5]
     python benchmarks/structure_quality.py stopping --systems cartpole linear4 trig8 --batch-size 8
     python benchmarks/structure_quality.py agreement --systems cartpole trig8 --widths default --refits 5
+    python benchmarks/structure_quality.py strength --systems cartpole diff_drive linear4 trig8 product12 --seeds 4
 
 Systems: the synthetic systems of ``tests/synthetic_systems.py`` (known sparse graphs, i.i.d.
 uniform transitions) and the registry's tasks with a true graph (cartpole, diff_drive) on
@@ -30,13 +31,20 @@ two refits' signed per-sample IG, averaged over pairs: a real dependence is the 
 every refit, a spurious one need not be). Reports the smallest value on an identifiable edge and
 the largest and median on a non-edge.
 
+``strength``: how strong each true edge is in the benchmark's data, with no model fitted: the
+mean ``|IG|`` of the TRUE dynamics' delta (in the normalised units f^C is fitted and attributed
+in) per edge, and that over the strongest parent of the same output. An edge a few percent of its
+output's scale is one a fit's error can hide; the task's ``weak_edges`` are the ones no estimator
+is asked to find.
+
 ``stopping``: one from-scratch f^C fit over the whole budget, the held-out error after every
 epoch; each ``--patience`` rule (``fit_world_model(tol=..., patience=...)``) is read off the same
 loss trajectory: where it stops, and its error there over the error after every epoch.
 
 Prints one JSON line per row (``--json`` writes them all to a file too), then the tables, and as
 its last line one JSON object: ``{"part", "rows", "gap_ratio_max", "nonedge_p_max", "ident_p_min",
-"agreement_ident_min", "agreement_nonedge_max", "seconds"}`` (the figures of the tables, ``null`` where the part has none). ``--smoke`` (CI): one
+"agreement_ident_min", "agreement_nonedge_max", "strength_ident_min", "strength_dynamics_error_max",
+"seconds"}`` (the figures of the tables, ``null`` where the part has none). ``--smoke`` (CI): one
 small synthetic system, one seed, tiny data and budget, both parts.
 """
 from __future__ import annotations
@@ -57,12 +65,16 @@ from synthetic_systems import SYSTEMS  # noqa: E402
 from torchrl_cady.causal import (CausalStructure, estimate_causal_structure, shadow_names,  # noqa: E402
                                  with_shadow_inputs)
 from torchrl_cady.envs import get_task  # noqa: E402
+from torchrl_cady.envs.cartpole import cartpole_dynamics  # noqa: E402
+from torchrl_cady.envs.diff_drive import diff_drive_dynamics  # noqa: E402
 from torchrl_cady.world_models import CADY_PRESETS, CADYWorldModel, fit_world_model  # noqa: E402
 
 ENV_TASKS = ("cartpole", "diff_drive")
 # f^C's architecture per env task, as in benchmarks/causal_discovery.py (diff_drive reads all five
 # inputs, not its position-dropping preset, so that x and y have rows to reject).
 ENV_MODELS = {"cartpole": CADY_PRESETS["cartpole"], "diff_drive": dict(hidden_sizes=(20, 20))}
+# The env tasks' true one-step dynamics (next observation from observation and action), for ``strength``.
+ENV_DYNAMICS = {"cartpole": cartpole_dynamics, "diff_drive": diff_drive_dynamics}
 
 
 class System:
@@ -74,14 +86,14 @@ class System:
             s = SYSTEMS[name]
             self.states, self.actions, self.truth, self.weak = s.state_names, s.action_names, s.graph, s.weak_edges
             self._sample = lambda count, seed: s.transitions(count, generator=torch.Generator().manual_seed(seed))
-            self.model = {}
+            self.model, self.delta = {}, s.delta
         elif ":" in name or "-v" in name:  # a gymnasium id: no known graph, for ``stopping`` only
             from torchrl.envs import GymEnv
 
             env = GymEnv(name)
             n, p = env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1]
             self.states, self.actions = tuple(f"s{i}" for i in range(n)), tuple(f"a{i}" for i in range(p))
-            self.truth, self.weak, self.model = None, (), {}
+            self.truth, self.weak, self.model, self.delta = None, (), {}, None
             self._sample = lambda count, seed: _random_env_transitions(GymEnv(name), count, seed)
         else:
             task = get_task(name)
@@ -89,6 +101,7 @@ class System:
             self.truth, self.weak = task.true_graph(), task.weak_edges
             self._sample = lambda count, seed: _random_env_transitions(task, count, seed)
             self.model = ENV_MODELS[name]
+            self.delta = lambda obs, action, step=ENV_DYNAMICS[name]: step(obs, action) - obs
 
     def data(self, count: int, seed: int) -> TensorDict:
         return self._sample(count, seed)
@@ -226,6 +239,40 @@ def run_agreement(system: System, seed: int, args) -> list[dict]:
     return [row]
 
 
+def run_strength(system: System, seed: int, args) -> list[dict]:
+    """Per true edge: the true dynamics' mean |IG| on ``system``'s data, in f^C's normalised units,
+    and that over the strongest parent of the same output."""
+    from torchrl_cady.causal import integrated_gradients
+
+    if system.delta is None:
+        raise ValueError(f"{system.name} has no known dynamics to measure edge strengths on")
+    data = system.data(args.transitions, seed)
+    obs, action = data["observation"], data["action"]
+    n = obs.shape[-1]
+    x = torch.cat([obs, action], -1)
+    loc, scale = x.mean(0), x.std(0).clamp_min(1e-12)
+    delta = system.delta(obs, action)
+    out_loc, out_scale = delta.mean(0), delta.std(0).clamp_min(1e-12)
+    error = float((obs + delta - data["next", "observation"]).abs().max())  # the data are these dynamics'
+
+    def normalised_delta(z):
+        raw = z * scale + loc
+        return (system.delta(raw[:, :n], raw[:, n:]) - out_loc) / out_scale
+
+    attributions = integrated_gradients(normalised_delta, (x - loc) / scale).abs().mean(0)
+    relative = attributions / attributions.masked_fill(~system.truth, 0).amax(0).clamp_min(1e-12)
+    identifiable = identifiable_edges(system)
+    names = (*system.states, *system.actions)
+    edges = [dict(edge=f"{names[i]} -> d {system.states[j]}", strength=float(attributions[i, j]),
+                  relative=float(relative[i, j]),
+                  kind="weak" if (i, j) in set(map(tuple, system.weak)) else "identifiable")
+             for i, j in system.truth.nonzero().tolist()]
+    row = dict(system=system.name, seed=seed, part="strength", edges=edges, dynamics_error=error,
+               strength_ident_min=float(relative[identifiable].min()))
+    print(json.dumps(dict(row, edges=len(edges))), flush=True)
+    return [row]
+
+
 def run_stopping(system: System, seed: int, args) -> list[dict]:
     """One from-scratch f^C fit of the whole epoch budget, one epoch at a time, with the held-out
     error after each; every stopping rule is then read off the same loss trajectory."""
@@ -307,7 +354,7 @@ def f_c_hidden(model) -> list[int]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("part", choices=["gap", "calibration", "both", "stopping", "agreement"])
+    parser.add_argument("part", choices=["gap", "calibration", "both", "stopping", "agreement", "strength"])
     parser.add_argument("--systems", nargs="+", default=[*SYSTEMS, *ENV_TASKS])
     parser.add_argument("--seeds", type=int, default=2)
     parser.add_argument("--seed-offset", type=int, default=0)
@@ -340,7 +387,7 @@ def main() -> None:
     for name in args.systems:
         system = System(name)
         for seed in range(args.seed_offset, args.seed_offset + args.seeds):
-            part = {"stopping": run_stopping, "agreement": run_agreement}.get(args.part, run)
+            part = {"stopping": run_stopping, "agreement": run_agreement, "strength": run_strength}.get(args.part, run)
             rows += part(system, seed, args)
     seconds = time.perf_counter() - start
     print(f"{seconds:.0f} s in all")
@@ -357,6 +404,8 @@ def main() -> None:
                       "ident_p_min": extreme(min, "calibration", "ident_min"),
                       "agreement_ident_min": extreme(min, "agreement", "agreement_ident_min"),
                       "agreement_nonedge_max": extreme(max, "agreement", "agreement_nonedge_max"),
+                      "strength_ident_min": extreme(min, "strength", "strength_ident_min"),
+                      "strength_dynamics_error_max": extreme(max, "strength", "dynamics_error"),
                       "seconds": round(seconds, 1)}))
 
 
@@ -370,6 +419,26 @@ def summarise(rows: list[dict], part: str) -> None:
         summarise_stopping(rows)
     if part == "agreement":
         summarise_agreement(rows)
+    if part == "strength":
+        summarise_strength(rows)
+
+
+def summarise_strength(rows: list[dict]) -> None:
+    """Per system and true edge: its strength over its output's strongest parent (median and
+    smallest over seeds), identifiable edges from the weakest up, then the weak ones."""
+    print(f"\n{'system':>11} {'edge':>24} {'kind':>12} {'mean |IG|':>10} {'/ strongest parent (median, min)':>32}")
+    for name in dict.fromkeys(r["system"] for r in rows):
+        group = [r for r in rows if r["system"] == name]
+        per_edge = {}
+        for r in group:
+            for e in r["edges"]:
+                per_edge.setdefault((e["kind"] == "weak", e["edge"]), []).append(e)
+        order = sorted(per_edge, key=lambda k: (k[0], statistics.median(e["relative"] for e in per_edge[k])))
+        for key in order:
+            es = per_edge[key]
+            rel = [e["relative"] for e in es]
+            print(f"{name:>11} {key[1]:>24} {es[0]['kind']:>12} {statistics.median(e['strength'] for e in es):>10.4f} "
+                  f"{statistics.median(rel):>20.4f} {min(rel):>10.4f}")
 
 
 def summarise_agreement(rows: list[dict]) -> None:

@@ -94,6 +94,12 @@ def correlations(result, out):
     assert -1.0 <= result["agreement_ident_min"] <= 1.0 and -1.0 <= result["agreement_nonedge_max"] <= 1.0
 
 
+def strengths(result, out):
+    assert result["part"] == "strength" and result["ident_p_min"] is None
+    assert 0.0 < result["strength_ident_min"] <= 1.0  # over the strongest parent of the same output
+    assert result["strength_dynamics_error_max"] == 0.0  # the dynamics measured are the data's
+
+
 def off_cpu(result, out):
     assert result["device"] == "meta" and "torchrl_cem_ms" not in result and "pusher_ours_cpu_ms" not in result
 
@@ -108,6 +114,12 @@ VARIANTS = {
     # refit agreement of f^C's attributions: correlations, so within [-1, 1]
     "structure_quality.py agreement": ("structure_quality.py", ["agreement", "--refits", "2"],
                                        ["part", "agreement_ident_min", "agreement_nonedge_max"], correlations),
+    # the shadow estimator's f^C: built over the shadow names and fitted on shadowed transitions
+    "causal_discovery.py --estimator shadow": ("causal_discovery.py", ["--out", "{out}", "--estimator", "shadow"],
+                                               ["auroc_median", "auroc_identifiable_min", "weak_edges_p"], heatmap_written),
+    # the true dynamics' edge strengths: no model fitted
+    "structure_quality.py strength": ("structure_quality.py", ["strength"],
+                                      ["part", "strength_ident_min", "strength_dynamics_error_max"], strengths),
     # PETS through the same benchmark: no structure, so its AUROC figures are null
     "recipe_cartpole.py model=pets": ("recipe_cartpole.py", ["--out", "{out}", "model=pets", "model.preset=pets_s"],
                                       ["returns_median_by_trial", "auroc_final", "min_after_first_200",

@@ -201,17 +201,19 @@ def shadow_fit(name="linear4", transitions=2000, epochs=32, seed=0, copies=3):
     return system, fc, data
 
 
-def test_shadow_inputs_are_permuted_copies_of_every_variable():
+def test_shadow_inputs_are_other_transitions_rows():
     g = torch.Generator().manual_seed(0)
     obs, act = torch.randn(40, 3, generator=g), torch.randn(40, 2, generator=g)
     data = TensorDict({"observation": obs, "action": act, ("next", "observation"): obs + 1}, [40])
     out = with_shadow_inputs(data, copies=2, generator=g)
     assert torch.equal(out["observation"], obs) and torch.equal(out["next", "observation"], obs + 1)
     assert out["action"].shape == (40, 2 + 2 * 5) and torch.equal(out["action"][:, :2], act)
-    source = torch.cat([obs, act], -1).repeat(1, 2)
-    shadows = out["action"][:, 2:]
-    assert torch.equal(shadows.sort(0).values, source.sort(0).values)  # same values per column
-    assert not torch.equal(shadows, source)  # but in another order
+    source = torch.cat([obs, act], -1)
+    for block in out["action"][:, 2:].split(5, -1):  # each copy: every row is another transition's whole row
+        match = (block.unsqueeze(1) == source.unsqueeze(0)).all(-1)  # [shadow row, source row]
+        assert torch.equal(match.sum(0), torch.ones(40, dtype=torch.long))  # a permutation of the rows
+        assert torch.equal(match.sum(1), torch.ones(40, dtype=torch.long))
+        assert not torch.equal(block, source)  # in another order
     assert len(shadow_names(["a", "b", "c"], ["u", "w"], copies=2)) == 10
     with pytest.raises(ValueError, match="copies"):
         with_shadow_inputs(data, copies=0)
@@ -231,6 +233,35 @@ def test_shadow_estimator_is_calibrated_where_the_paper_map_is_not(seed):
     assert p.probs.shape == truth.shape and p.action_names == system.action_names
     assert p.probs[truth].min() >= 0.9 and p.probs[~truth].mean() <= 0.1
     assert p.shd(truth) == 0
+
+
+def test_shadow_estimator_on_collinear_cartpole_data(seed=0):
+    """Cartpole's random-action transitions have x_dot and theta_dot correlated at about -0.9, so a
+    fit can put cancelling weights on the pair; shadows that are whole rows of other transitions
+    have such a pair too. Every edge stronger than a tenth of its output's main parent gets
+    >= 0.9 (``structure_quality.py strength``; theta -> d x_dot, 1% of the force's effect, is not
+    asked for) and no non-edge > 0.5 (seeds 0-5 of this fit: non-edge mean 0.022-0.083)."""
+    from torchrl_cady.envs import get_task
+
+    task = get_task("cartpole")
+    torch.manual_seed(seed)
+    td = task.make_env(seed=seed).rollout(2000, break_when_any_done=False)
+    data = TensorDict({"observation": td["observation"], "action": td["action"],
+                       ("next", "observation"): td["next", "observation"]}, [2000])
+    states, actions = task.state_names, task.action_names
+    names = dict(state_names=states, action_names=(*actions, *shadow_names(states, actions)))
+    g = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)
+    fc = CADYWorldModel(**names, structure=CausalStructure.full(**names), hidden_sizes=(24, 24))
+    fit_world_model(fc, with_shadow_inputs(data, generator=g), epochs=64, batch_size=32, tol=0.0,
+                    progress=False, generator=g)
+    p = estimate_causal_structure(fc, data, estimator="shadow", generator=g).probs
+    truth = task.true_graph()
+    strong = truth.clone()
+    for i, j in (*task.weak_edges, (2, 1)):  # the weak edges and theta -> d x_dot
+        strong[i, j] = False
+    assert p[strong].min() >= 0.9
+    assert p[~truth].max() < 0.5 and p[~truth].mean() <= 0.1
 
 
 def test_shadow_estimator_needs_a_model_fitted_with_shadows():

@@ -220,12 +220,11 @@ def shadow_names(state_names, action_names, copies: int = 3) -> tuple[str, ...]:
 
 def _shadows(obs: torch.Tensor, action: torch.Tensor, copies: int, generator, observation_index=None) -> torch.Tensor:
     """``copies`` blocks of every state and action column (the states: ``obs[..., observation_index]``,
-    default all of ``obs``), each permuted over rows on its own: ``[N, copies * (n + p)]``."""
+    default all of ``obs``), each block the rows of one permutation: ``[N, copies * (n + p)]``."""
     if observation_index is not None:
         obs = obs[..., torch.as_tensor(observation_index, device=obs.device).long()]
     x = torch.cat([obs, action], -1)
-    perms = [torch.randperm(x.shape[0], generator=generator).to(x.device) for _ in range(copies * x.shape[1])]
-    return torch.stack([x[perm, k % x.shape[1]] for k, perm in enumerate(perms)], -1)
+    return torch.cat([x[torch.randperm(x.shape[0], generator=generator).to(x.device)] for _ in range(copies)], -1)
 
 
 def with_shadow_inputs(data, *, copies: int = 3, generator: torch.Generator | None = None,
@@ -233,12 +232,15 @@ def with_shadow_inputs(data, *, copies: int = 3, generator: torch.Generator | No
     """The transitions with shadow inputs appended to ``action``, for a contribution model that
     ``estimate_causal_structure(..., estimator="shadow")`` reads (Boruta's shadow features).
 
-    A shadow is a copy of one observation or action column permuted over the transitions: it
-    has that variable's distribution but no relation to anything, so whatever a fitted model
-    attributes to it is the fit's own spurious dependence on an irrelevant input, per output and
-    in this data's units. Build ``f^C`` over ``action_names=(*actions, *shadow_names(states,
-    actions, copies))`` and fit it on the returned transitions; the observations, the next
-    observations and every other entry are the given ones.
+    A shadow copy is the state and action row of another transition: each copy permutes the
+    transitions once, so its columns have the inputs' joint distribution (their correlations
+    included) but no relation to the real inputs or the targets. Whatever a fitted model
+    attributes to a shadow is the fit's own spurious dependence on an input that cannot matter,
+    per output and in this data's units, collinear inputs' cancelling weights included (a
+    column permuted on its own has no partner to cancel with). Build ``f^C`` over
+    ``action_names=(*actions, *shadow_names(states, actions, copies))`` and fit it on the
+    returned transitions; the observations, the next observations and every other entry are the
+    given ones.
 
     Args:
         data: transitions, a TensorDict or torchrl replay buffer with ``observation``, ``action``
@@ -263,6 +265,9 @@ def with_shadow_inputs(data, *, copies: int = 3, generator: torch.Generator | No
         >>> shadowed["action"].shape  # u, then two shadows of each of x, v, u
         torch.Size([4, 7])
         >>> sorted(shadowed["action"][:, 1].tolist()) == obs[:, 0].tolist()  # x's values, reordered
+        True
+        >>> rows = torch.cat([obs, act], -1).tolist()  # and each shadow row is one transition's (x, v, u)
+        >>> all(row in rows for row in shadowed["action"][:, 1:4].tolist())
         True
     """
     from tensordict import TensorDict
@@ -347,19 +352,22 @@ def estimate_causal_structure(
       gets ``rho_min``: on Pusher most joint outputs keep 2-3 parents (the fingertip 3-6), f^D cannot
       model the arm, and CADY plans no better than zero torques (docs/recipes.md).
     - ``"shadow"``: whether the edge *exists*, judged against inputs known to be irrelevant.
-      ``f^C`` must have been fitted on :func:`with_shadow_inputs` transitions (each variable's
-      column permuted over the transitions, ``copies`` times, appended to the actions; names from
+      ``f^C`` must have been fitted on :func:`with_shadow_inputs` transitions (``copies`` times
+      the state and action rows of other transitions, appended to the actions; names from
       :func:`shadow_names`). ``r_ij = A_ij / max_s A_sj``, the input's attribution over the
       largest any shadow ``s`` gets for the same output (the fit's spurious dependence on an
       input it could only overfit, measured in the same fit), and
       ``p = clip(sigmoid(3 log(r / 3)), rho_min, 1 - rho_min)``: 0.5 at 3x the strongest
       shadow, 0.9 from 6.2x, 0.1 below 1.4x. Unlike ``"noise_floor"`` it does not rest on the
-      predicted variance, which sits at its floor on an accurate fit. The shadows are independent
-      of the other inputs, so a non-parent correlated with a parent (closed-loop or trajectory
-      data) can get more than any shadow: on Cartpole's random-action data the non-edges average
-      up to 0.17 per seed (docs/structure_quality.md). Pass the real transitions (fresh shadows
-      are drawn with ``generator``) or ``with_shadow_inputs``' own; ``p`` is over the real
-      variables.
+      predicted variance, which sits at its floor on an accurate fit. Each shadow copy is whole
+      rows of other transitions, as collinear as the real inputs, so a fit's cancelling weights
+      on a collinear pair (x_dot and theta_dot on Cartpole's random-action data, correlation
+      about -0.9) fall on the shadows' pair too: Cartpole's non-edges average 0.045 over 12
+      seeds, against 0.089 with columns permuted one by one (docs/structure_quality.md). An edge
+      no stronger than the fit's spurious dependences stays under 0.5: Cartpole's
+      ``theta -> d x_dot``, 1% of the force's effect on the same output, gets 0.08-0.66. Pass
+      the real transitions (fresh shadows are drawn with ``generator``) or
+      ``with_shadow_inputs``' own; ``p`` is over the real variables.
 
     Args:
         contribution_model: the fitted, fully wired ``f^C``.
