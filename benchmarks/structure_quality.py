@@ -62,8 +62,8 @@ from tensordict import TensorDict
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from synthetic_systems import SYSTEMS  # noqa: E402
 
-from torchrl_cady.causal import (CausalStructure, estimate_causal_structure, shadow_names,  # noqa: E402
-                                 with_shadow_inputs)
+from torchrl_cady.causal import (CausalStructure, attributions_and_null, estimate_causal_structure,  # noqa: E402
+                                 shadow_names, with_shadow_inputs)
 from torchrl_cady.envs import get_task  # noqa: E402
 from torchrl_cady.envs.cartpole import cartpole_dynamics  # noqa: E402
 from torchrl_cady.envs.diff_drive import diff_drive_dynamics  # noqa: E402
@@ -311,25 +311,14 @@ def stop_epoch(losses: list[float], tol: float, patience: int) -> int:
 
 
 def noise_ratios(f_c, train: TensorDict, seed: int, shadow_copies: int = 0) -> torch.Tensor:
-    """The ``r`` a "does it exist" estimator maps to p, per edge, on the subset the estimate
-    attributes: ``mean |IG|`` over f^C's predictive std (``noise_floor``), or, for an f^C fitted
+    """The ``r`` a "does it exist" estimator maps to p, per edge (``attributions_and_null``'s
+    ``A / null``): ``mean |IG|`` over f^C's predictive std (``noise_floor``), or, for an f^C fitted
     with ``shadow_copies`` shadow inputs, over the strongest shadow's attribution to the same
     output (``shadow``); recorded to choose their thresholds and slopes."""
-    from torchrl_cady.causal import integrated_gradients
-    from torchrl_cady.causal.estimation import _noise_level
-
-    action = train["action"]
-    if shadow_copies:
-        action = with_shadow_inputs(train, copies=shadow_copies, generator=torch.Generator().manual_seed(seed))["action"]
-    x = f_c.inputs(train["observation"], action)
-    g = torch.Generator().manual_seed(seed)
-    if x.shape[0] > 2000:
-        x = x[torch.randperm(x.shape[0], generator=g)[:2000]]
-    attributions = integrated_gradients(f_c.attributed_mean, x).abs().mean(0)
-    if not shadow_copies:
-        return attributions / _noise_level(f_c, x)
-    real = train["observation"].shape[-1] + train["action"].shape[-1]
-    return attributions[:real] / attributions[real:].amax(0)
+    estimator = "shadow" if shadow_copies else "noise_floor"
+    attributions, null, _ = attributions_and_null(f_c, train, estimator=estimator, max_samples=2000,
+                                                  generator=torch.Generator().manual_seed(seed))
+    return attributions / null
 
 
 def identifiable_edges(system: System) -> torch.Tensor:

@@ -7,6 +7,7 @@ from torch import nn
 
 from torchrl_cady.causal import (
     CausalStructure,
+    attributions_and_null,
     detection_probabilities,
     edge_probabilities,
     estimate_causal_structure,
@@ -170,6 +171,38 @@ def test_the_paper_estimator_is_the_default_and_unchanged():
     with pytest.raises(ValueError, match="estimator"):
         estimate_causal_structure(fc, obs, act, estimator="bogus")
 
+
+
+def test_attributions_and_null_are_what_each_estimator_maps():
+    """``attributions_and_null`` returns what ``estimate_causal_structure`` maps to p: the real
+    inputs' mean |IG|, and per output no null (``paper``), f^C's predictive std (``noise_floor``) or
+    the strongest shadow's attribution (``shadow``, drawn with the same generator)."""
+    from torchrl_cady.causal.estimation import SHADOW_SHARPNESS, SHADOW_THRESHOLD
+
+    torch.manual_seed(0)
+    names = dict(state_names=["a", "b"], action_names=["u"])
+    fc = CADYWorldModel(*names.values(), hidden_sizes=(4,), structure=CausalStructure.full(**names))
+    obs, act = torch.randn(50, 2), torch.randn(50, 1)
+    ig = integrated_gradients(fc.attributed_mean, fc.inputs(obs, act)).abs().mean(0)
+    a, null, actions = attributions_and_null(fc, obs, act)
+    assert torch.equal(a, ig) and null is None and actions == ("u",)
+    a, null, _ = attributions_and_null(fc, obs, act, estimator="noise_floor")
+    assert torch.equal(a, ig) and null.shape == (2,) and bool((null > 0).all())
+    assert torch.equal(detection_probabilities(a, null),
+                       estimate_causal_structure(fc, obs, act, estimator="noise_floor").probs)
+
+    shadowed = dict(state_names=["a", "b"], action_names=("u", *shadow_names(["a", "b"], ["u"], 2)))
+    fs = CADYWorldModel(*shadowed.values(), hidden_sizes=(4,), structure=CausalStructure.full(**shadowed))
+    a, null, actions = attributions_and_null(fs, obs, act, estimator="shadow", generator=torch.Generator().manual_seed(1))
+    assert a.shape == (3, 2) and actions == ("u",)
+    data = TensorDict({"observation": obs, "action": act, ("next", "observation"): obs}, [50])
+    full = with_shadow_inputs(data, copies=2, generator=torch.Generator().manual_seed(1))["action"]
+    every = integrated_gradients(fs.attributed_mean, fs.inputs(obs, full)).abs().mean(0)
+    assert torch.equal(a, every[:3]) and torch.equal(null, every[3:].amax(0))
+    p = estimate_causal_structure(fs, obs, act, estimator="shadow", generator=torch.Generator().manual_seed(1))
+    assert torch.equal(p.probs, detection_probabilities(a, null, threshold=SHADOW_THRESHOLD, sharpness=SHADOW_SHARPNESS))
+    with pytest.raises(ValueError, match="estimator"):
+        attributions_and_null(fc, obs, act, estimator="bogus")
 
 def test_detection_probabilities_ignore_the_other_parents():
     """p depends on an edge's attribution over its output's noise only: r = 1 gives 0.5, r = 7 gives

@@ -302,6 +302,65 @@ def shadow_copies(structure) -> int:
     return _shadow_split(structure)[1]
 
 
+def attributions_and_null(contribution_model, obs, action=None, *, estimator: str = "paper", steps: int = 32,
+                          method: str = "gausslegendre", max_samples: int | None = None,
+                          generator: torch.Generator | None = None):
+    """What :func:`estimate_causal_structure` maps to p, before the map: ``(A, null, action_names)``.
+
+    ``A[i, j]`` is the mean ``|IG|`` of input ``i`` to output ``j`` over the (subsampled)
+    transitions, for the real inputs only; ``null[j]`` is the scale an estimator compares it with:
+    ``None`` for ``"paper"`` (it divides by the column's strongest parent itself), f^C's predictive
+    std of output ``j`` for ``"noise_floor"``, the strongest shadow's attribution to output ``j``
+    for ``"shadow"``. ``A / null`` is the ratio ``r`` the "does it exist" estimators threshold,
+    which benchmarks record to choose thresholds with. Arguments as for
+    :func:`estimate_causal_structure`.
+    """
+    if max_samples is not None:
+        check_number("max_samples", max_samples, low=1, integer=True)
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"unknown estimator {estimator!r}; choose from {ESTIMATORS}")
+    if action is None:
+        obs, action = _observations_and_actions(obs)
+    # The input policy of torchrl_cady.checks: cast, and every row checked (not only
+    # the subsample attributed below, or a NaN row would pass or fail by the luck of the draw).
+    dtype = getattr(contribution_model, "dtype", torch.float32)
+    obs, action = as_dtype("observation", obs, dtype), as_dtype("action", action, dtype)
+    if obs.shape[0] == 0 or action.shape[0] == 0:
+        raise ValueError(f"no transitions to attribute: observation {list(obs.shape)}, action {list(action.shape)}")
+    check_finite("observation", obs)
+    check_finite("action", action)
+    structure = contribution_model.structure
+    if not bool((structure.probs == 1).all()):
+        raise ValueError("the contribution model must be fully wired: build it with CausalStructure.full(...)")
+    action_names = structure.action_names
+    if estimator == "shadow":
+        action_names, copies = _shadow_split(structure)
+        if action.shape[-1] == len(action_names):  # the real actions: draw the shadows afresh
+            index = getattr(contribution_model, "modelled_index", None)  # a PartialStateModel's states
+            action = torch.cat([action, _shadows(obs, action, copies, generator, index)], -1)
+        elif action.shape[-1] != len(structure.action_names):
+            raise ValueError(f"action has {action.shape[-1]} columns; the shadow model takes {len(action_names)} "
+                             f"(the real actions) or {len(structure.action_names)} (with_shadow_inputs' data)")
+    x = contribution_model.inputs(obs, action).detach()
+    if max_samples is not None and x.shape[0] > max_samples:
+        x = x[torch.randperm(x.shape[0], generator=generator)[:max_samples].to(x.device)]
+    was_training = contribution_model.training
+    contribution_model.eval()
+    try:
+        attributions = integrated_gradients(contribution_model.attributed_mean, x, steps=steps, method=method)
+        attributions = attributions.abs().mean(0).detach()
+        null = None
+        if estimator == "noise_floor":
+            null = _noise_level(contribution_model, x)
+        elif estimator == "shadow":
+            real = len(structure.state_names) + len(action_names)
+            null = attributions[real:].amax(0).clamp_min(torch.finfo(attributions.dtype).tiny)
+            attributions = attributions[:real]
+    finally:
+        contribution_model.train(was_training)
+    return attributions, null, action_names
+
+
 def estimate_causal_structure(
     contribution_model,
     obs,
@@ -412,47 +471,15 @@ def estimate_causal_structure(
     """
     if not 0.0 < rho_min < 0.5:
         raise ValueError(f"rho_min must lie in (0, 0.5), got {rho_min}")
-    if max_samples is not None:
-        check_number("max_samples", max_samples, low=1, integer=True)
-    if estimator not in ESTIMATORS:
-        raise ValueError(f"unknown estimator {estimator!r}; choose from {ESTIMATORS}")
-    if action is None:
-        obs, action = _observations_and_actions(obs)
-    # The input policy of torchrl_cady.checks: cast, and every row checked (not only
-    # the subsample attributed below, or a NaN row would pass or fail by the luck of the draw).
-    dtype = getattr(contribution_model, "dtype", torch.float32)
-    obs, action = as_dtype("observation", obs, dtype), as_dtype("action", action, dtype)
-    if obs.shape[0] == 0 or action.shape[0] == 0:
-        raise ValueError(f"no transitions to attribute: observation {list(obs.shape)}, action {list(action.shape)}")
-    check_finite("observation", obs)
-    check_finite("action", action)
-    structure = contribution_model.structure
-    if not bool((structure.probs == 1).all()):
-        raise ValueError("the contribution model must be fully wired: build it with CausalStructure.full(...)")
-    action_names = structure.action_names
-    if estimator == "shadow":
-        action_names, copies = _shadow_split(structure)
-        if action.shape[-1] == len(action_names):  # the real actions: draw the shadows afresh
-            index = getattr(contribution_model, "modelled_index", None)  # a PartialStateModel's states
-            action = torch.cat([action, _shadows(obs, action, copies, generator, index)], -1)
-        elif action.shape[-1] != len(structure.action_names):
-            raise ValueError(f"action has {action.shape[-1]} columns; the shadow model takes {len(action_names)} "
-                             f"(the real actions) or {len(structure.action_names)} (with_shadow_inputs' data)")
-    x = contribution_model.inputs(obs, action).detach()
-    if max_samples is not None and x.shape[0] > max_samples:
-        x = x[torch.randperm(x.shape[0], generator=generator)[:max_samples].to(x.device)]
-    was_training = contribution_model.training
-    contribution_model.eval()
-    ig = integrated_gradients(contribution_model.attributed_mean, x, steps=steps, method=method)
-    attributions = ig.abs().mean(0)
+    attributions, null, action_names = attributions_and_null(
+        contribution_model, obs, action, estimator=estimator, steps=steps, method=method,
+        max_samples=max_samples, generator=generator)
     if estimator == "paper":
         probs = edge_probabilities(attributions, rho_min=rho_min, smoothing=smoothing)
     elif estimator == "noise_floor":
-        probs = detection_probabilities(attributions, _noise_level(contribution_model, x), rho_min=rho_min)
+        probs = detection_probabilities(attributions, null, rho_min=rho_min)
     else:
-        real = len(structure.state_names) + len(action_names)
-        null = attributions[real:].amax(0).clamp_min(torch.finfo(attributions.dtype).tiny)
-        probs = detection_probabilities(attributions[:real], null, threshold=SHADOW_THRESHOLD,
+        probs = detection_probabilities(attributions, null, threshold=SHADOW_THRESHOLD,
                                         sharpness=SHADOW_SHARPNESS, rho_min=rho_min)
-    contribution_model.train(was_training)
+    structure = contribution_model.structure
     return CausalStructure(probs.detach(), state_names=structure.state_names, action_names=action_names)
