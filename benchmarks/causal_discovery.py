@@ -79,7 +79,8 @@ def run_seed(task: dict, seed: int, args) -> dict:
     }
 
 
-def main() -> None:
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The command line (``argv``, default ``sys.argv``), with ``--smoke``'s sizes applied."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", choices=sorted(TASKS), default="cartpole")
     parser.add_argument("--seeds", type=int, default=3)
@@ -92,10 +93,15 @@ def main() -> None:
     parser.add_argument("--estimator", choices=ESTIMATORS, default="paper", help="attributions -> p (default: the paper's)")
     parser.add_argument("--out", default=None, help="heatmap folder (default benchmarks/out)")
     parser.add_argument("--smoke", action="store_true", help="CI check: tiny sizes, seconds")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if args.smoke:
         args.seeds, args.transitions, args.epochs, args.members = 1, 200, 1, 2
     args.out = args.out or (tempfile.mkdtemp(prefix="causal_discovery_smoke_") if args.smoke else "benchmarks/out")
+    return args
+
+
+def main() -> None:
+    args = parse_args()
     torch.set_num_threads(1)
     task = TASKS[args.env]
     start = time.perf_counter()

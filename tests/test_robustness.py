@@ -136,12 +136,9 @@ def test_causal_discovery_tasks():
 
 @pytest.mark.slow
 def test_causal_discovery_diff_drive_recovers_the_graph(tmp_path):
-    import argparse
-
     import causal_discovery
 
-    args = argparse.Namespace(transitions=2000, epochs=64, batch_size=8, out=str(tmp_path), env="diff_drive", members=1,
-                              estimator="paper")
+    args = causal_discovery.parse_args(["--env", "diff_drive", "--members", "1", "--out", str(tmp_path)])
     row = causal_discovery.run_seed(causal_discovery.TASKS["diff_drive"], 0, args)
     assert row["auroc"] == 1.0
 
