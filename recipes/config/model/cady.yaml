@@ -14,9 +14,10 @@ rho_min: 0.02        # the paper's clip bound of the edge probabilities
 estimator: paper     # attributions -> p: paper (the paper's: relative to the output's strongest parent; keeps weak
                      # parents, Pusher plans with it) | noise_floor (does the edge exist? calibrated; on Pusher it
                      # drops the arm's weaker parents and CADY plans no better than zero torques): docs/recipes.md
-                     # | shadow (does the edge exist, against permuted copies of the inputs that f^C also
+                     # | shadow (does the edge exist, against shadow copies of the inputs that f^C also
                      # reads; calibrated on the synthetic systems and diff_drive, not on Cartpole's collinear
-                     # inputs, and less steady there: docs/structure_quality.md, docs/cartpole_ablation.md)
+                     # inputs; less steady than paper on Cartpole, worse on Pusher and Reacher:
+                     # docs/structure_quality.md, docs/cartpole_ablation.md, docs/recipes.md, docs/tasks.md)
 ig_steps: 32         # Integrated-Gradients quadrature nodes (Gauss-Legendre)
 ig_samples: 2000     # transitions attributed per estimate
 ig_data: all         # which transitions are attributed: all (the buffer) | random (trial 0's random-action ones)
