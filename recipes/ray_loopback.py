@@ -32,15 +32,22 @@ def _environ(values: dict):
 
 
 @contextlib.contextmanager
-def ray_session(address: str | None = None, *, num_cpus: int | None = None, object_store_mb: int = 100):
+def ray_session(address: str | None = None, *, num_cpus: int | None = None, object_store_mb: int = 100,
+                worker_niceness: int = 0):
     """Ray for a sweep: with ``address=None`` a new local Ray on this machine, bound to 127.0.0.1;
     otherwise the running cluster at ``address`` (``auto`` on one of its nodes). Shut down on exit,
-    unless Ray was already initialised, which leaves it to its owner."""
+    unless Ray was already initialised, which leaves it to its owner.
+
+    ``worker_niceness`` is the runs' ``nice`` value. Ray's own default, 15, lets any other
+    process on the machine take the CPU from them: the sweep test's five tiny runs took 16 s on an
+    idle 2-core machine and 344 s beside two busy loops at nice 15, where one run outside Ray
+    takes 6.7 s and 11.6 s."""
     if ray.is_initialized():
         yield
         return
     # The runs import the recipe modules from this folder, on whichever node they land.
-    worker_env = {"PYTHONPATH": os.pathsep.join(filter(None, [RECIPES_DIR, os.environ.get("PYTHONPATH")]))}
+    worker_env = {"PYTHONPATH": os.pathsep.join(filter(None, [RECIPES_DIR, os.environ.get("PYTHONPATH")])),
+                  "RAY_worker_niceness": str(worker_niceness)}
     overlay, loopback_only = {"RAY_USAGE_STATS_ENABLED": "0"}, contextlib.nullcontext()
     if address is None:
         # Ray's processes inherit the overlay when ray.init starts them. Without the cluster flag

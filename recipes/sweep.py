@@ -166,7 +166,8 @@ def run_sweep(cfg: DictConfig) -> dict:
     print(f"sweep {sweep_dir}: {len(runs)} runs, {len(outcome)} already done, {len(pending)} to run")
     sweep_id = uuid.uuid4().hex[:12]
     if pending:
-        with ray_session(cfg.ray.address, num_cpus=cfg.ray.num_cpus, object_store_mb=cfg.ray.object_store_mb):
+        with ray_session(cfg.ray.address, num_cpus=cfg.ray.num_cpus, object_store_mb=cfg.ray.object_store_mb,
+                         worker_niceness=cfg.ray.worker_niceness):
             task = ray.remote(execute_run).options(num_cpus=cfg.ray.cpus_per_run, max_retries=cfg.max_retries,
                                                    retry_exceptions=True)
             refs = {task.remote(r.config, sweep_id, chosen in (r.name, r.config_name)): r for r in pending}

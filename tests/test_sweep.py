@@ -2,6 +2,7 @@
 import csv
 import doctest
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -69,6 +70,7 @@ def test_sweep_on_local_ray_retries_fails_and_resumes(tmp_path):
     with sweep.ray_session(num_cpus=2):
         assert [n["NodeManagerAddress"] for n in ray.nodes()] == ["127.0.0.1"]
         assert ray.get_runtime_context().gcs_address.startswith("127.0.0.1:")
+        assert ray.get(ray.remote(lambda: os.nice(0)).remote()) == 0  # not Ray's 15: busy machines starve those
         first = sweep.run_sweep(sweep_config(tmp_path, f"fail_on_purpose={FAILING}"))
         assert (first["runs"], first["completed"], first["skipped"], first["failed"]) == (4, 3, 0, 1)
         [failure] = first["failures"]

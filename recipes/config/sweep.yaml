@@ -15,6 +15,7 @@ ray:
   num_cpus: null       # CPUs of the local Ray; null = os.cpu_count()
   cpus_per_run: 1      # CPUs Ray reserves per run: the recipes train on threads=1
   object_store_mb: 100 # runs hand back small dicts, so the object store stays small
+  worker_niceness: 0   # the runs' nice value; Ray's default 15 lets any other job on the machine starve them
 
 hydra:
   run:
