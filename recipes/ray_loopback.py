@@ -39,9 +39,12 @@ def ray_session(address: str | None = None, *, num_cpus: int | None = None, obje
     unless Ray was already initialised, which leaves it to its owner.
 
     ``worker_niceness`` is the runs' ``nice`` value. Ray's own default, 15, lets any other
-    process on the machine take the CPU from them: the sweep test's five tiny runs took 16 s on an
-    idle 2-core machine and 344 s beside two busy loops at nice 15, where one run outside Ray
-    takes 6.7 s and 11.6 s."""
+    process on the machine take the CPU from them: ``tests/test_sweep.py``'s Ray test took 16 s
+    on an idle 2-core machine, 344 s beside two busy loops at nice 15 and 31 s at 0 (one of its
+    tiny runs outside Ray: 6.7 s idle, 11.6 s beside the loops)."""
+    if isinstance(worker_niceness, bool) or not isinstance(worker_niceness, int) or not 0 <= worker_niceness <= 19:
+        raise ValueError(f"worker_niceness must be an integer nice value in [0, 19] (Ray's default: 15), "
+                         f"got {worker_niceness!r}")
     if ray.is_initialized():
         yield
         return

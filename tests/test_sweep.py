@@ -66,6 +66,14 @@ def test_a_folder_with_other_settings_is_refused(tmp_path):
         sweep.check_same_settings(runs[0])
 
 
+@pytest.mark.parametrize("niceness", [-1, 20, 1.5, "0", True])
+def test_a_worker_niceness_outside_0_to_19_is_refused_before_ray_starts(niceness):
+    with pytest.raises(ValueError, match="worker_niceness"):
+        with sweep.ray_session(num_cpus=1, worker_niceness=niceness):
+            pass
+    assert not ray.is_initialized()
+
+
 def test_sweep_on_local_ray_retries_fails_and_resumes(tmp_path):
     with sweep.ray_session(num_cpus=2):
         assert [n["NodeManagerAddress"] for n in ray.nodes()] == ["127.0.0.1"]
