@@ -68,6 +68,7 @@ from torchrl_cady.envs import get_task  # noqa: E402
 from torchrl_cady.envs.cartpole import cartpole_dynamics  # noqa: E402
 from torchrl_cady.envs.diff_drive import diff_drive_dynamics  # noqa: E402
 from torchrl_cady.world_models import CADY_PRESETS, CADYWorldModel, fit_world_model  # noqa: E402
+from torchrl_cady.world_models.common import Normalizer  # noqa: E402
 
 ENV_TASKS = ("cartpole", "diff_drive")
 # f^C's architecture per env task, as in benchmarks/causal_discovery.py (diff_drive reads all five
@@ -250,16 +251,17 @@ def run_strength(system: System, seed: int, args) -> list[dict]:
     obs, action = data["observation"], data["action"]
     n = obs.shape[-1]
     x = torch.cat([obs, action], -1)
-    loc, scale = x.mean(0), x.std(0).clamp_min(1e-12)
     delta = system.delta(obs, action)
-    out_loc, out_scale = delta.mean(0), delta.std(0).clamp_min(1e-12)
     error = float((obs + delta - data["next", "observation"]).abs().max())  # the data are these dynamics'
+    inputs, outputs = Normalizer(x.shape[-1]), Normalizer(n)  # f^C's own statistics (fit_normalizers)
+    inputs.fit(x)
+    outputs.fit(delta)
 
     def normalised_delta(z):
-        raw = z * scale + loc
-        return (system.delta(raw[:, :n], raw[:, n:]) - out_loc) / out_scale
+        raw = inputs.denormalize(z)
+        return outputs.normalize(system.delta(raw[:, :n], raw[:, n:]))
 
-    attributions = integrated_gradients(normalised_delta, (x - loc) / scale).abs().mean(0)
+    attributions = integrated_gradients(normalised_delta, inputs.normalize(x)).abs().mean(0)
     relative = attributions / attributions.masked_fill(~system.truth, 0).amax(0).clamp_min(1e-12)
     identifiable = identifiable_edges(system)
     names = (*system.states, *system.actions)
