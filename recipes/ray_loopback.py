@@ -11,6 +11,8 @@ from unittest import mock
 import ray
 import ray._private.ray_constants as ray_constants
 
+from torchrl_cady.checks import check_number
+
 RECIPES_DIR = str(Path(__file__).resolve().parent)
 LOOPBACK = "127.0.0.1"
 _PROXY_VARS = ("http_proxy", "HTTP_PROXY", "https_proxy", "HTTPS_PROXY")
@@ -42,9 +44,7 @@ def ray_session(address: str | None = None, *, num_cpus: int | None = None, obje
     process on the machine take the CPU from them: ``tests/test_sweep.py``'s Ray test took 16 s
     on an idle 2-core machine, 344 s beside two busy loops at nice 15 and 31 s at 0 (one of its
     tiny runs outside Ray: 6.7 s idle, 11.6 s beside the loops)."""
-    if isinstance(worker_niceness, bool) or not isinstance(worker_niceness, int) or not 0 <= worker_niceness <= 19:
-        raise ValueError(f"worker_niceness must be an integer nice value in [0, 19] (Ray's default: 15), "
-                         f"got {worker_niceness!r}")
+    worker_niceness = check_number("worker_niceness", worker_niceness, low=0, high=19, integer=True)
     if ray.is_initialized():
         yield
         return
