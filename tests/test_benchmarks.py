@@ -51,6 +51,12 @@ def cady_run_written(result, out):
     assert trials["at_1"] == int(trials["mean"] == 1.0)
 
 
+def terms_add_up(result, out):
+    for total, near, dist, control in zip(result["returns"], *(result["terms"][t] for t in ("near", "dist", "control"))):
+        assert abs(total - (near + dist + control)) < 1e-3  # the env's reward is the three terms
+    assert result["settings"]["population"] == 16
+
+
 def pets_run_written(result, out):
     run_folder_written(result, out)
     assert result["auroc_final"] == [None] and result["auroc_identifiable_final"] == [None]  # PETS: no structure
@@ -84,6 +90,9 @@ SMOKES = {
                              None),
     "fitting.py": ([], ["threads", *(f"{m}.{k}" for m in ("cartpole_cady", "pusher_cady", "cartpole_pets_s")
                                      for k in ("fused_ms", "default_ms", "speedup"))], None),
+    "pusher_ceiling.py": ([], ["returns", "mean_return", "zero_action_returns", "terms.near", "terms.dist",
+                               "terms.control", "object_goal_start", "object_goal_end", "ms_per_action", "seconds"],
+                          terms_add_up),
     "plot_runs.py": (["--out", "{out}/runs.png", "--target", "20"], ["returns_median_by_trial", "window_mean", "trial_s",
                                                    "plan_ms_median"], plot_written),
 }

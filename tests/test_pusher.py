@@ -1,5 +1,7 @@
 """Pusher-v5: the torch reward reproduces the env's, the goal is constant, specs pass torchrl's checks."""
 import inspect
+import sys
+from pathlib import Path
 
 import gymnasium
 import numpy as np
@@ -101,3 +103,30 @@ def test_reward_shape_errors():
         pusher_reward(obs, action, torch.zeros(4, 20))
     with pytest.raises(ValueError, match="action"):
         pusher_reward(obs, torch.zeros(4, 3), obs)
+
+
+
+def test_simulator_model_steps_as_the_env_does():
+    """benchmarks/pusher_ceiling.py's perfect model: a rollout from the live state gives, step by
+    step, the observations env.step then reports for the same actions (to float32 rounding)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from pusher_ceiling import SimulatorModel
+
+    env = gymnasium.make(PUSHER_ENV_ID)
+    env.reset(seed=3)
+    for _ in range(5):  # away from the start, so that the arm and the object have velocities
+        obs, *_ = env.step(env.action_space.sample())
+    model = SimulatorModel(env.unwrapped, threads=2)
+    actions = torch.as_tensor(np.random.default_rng(0).uniform(-2, 2, (6, 4, 7)), dtype=torch.float32)  # [H, R, 7]
+    start = torch.as_tensor(obs, dtype=torch.float32).expand(4, 23)
+    try:
+        predicted = model.rollout(start, actions)
+        assert predicted.shape == (7, 4, 23) and torch.equal(predicted[0], start)
+        assert torch.equal(model.predict(start[:1], actions[0, :1])[0], predicted[1, :1])
+        assert not torch.equal(predicted[1:, 0], predicted[1:, 1])  # different actions, different paths
+        truth = np.stack([env.step(actions[t, 2].double().numpy())[0] for t in range(6)])  # replay rollout 2
+        assert np.abs(predicted[1:, 2].double().numpy() - truth).max() < 1e-5
+        with pytest.raises(ValueError, match="current observation"):
+            model.rollout(start, actions)  # the env has moved on: the start is stale
+    finally:
+        model.close()

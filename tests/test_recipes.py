@@ -135,6 +135,19 @@ def test_pusher_smoke(tmp_path, members):
     rows = json.loads((tmp_path / "metrics.json").read_text())
     assert all(r["train/return"] < 0 for r in rows)  # Pusher-v5's own (negative) reward
     assert "causal/auroc" not in rows[-1] and (tmp_path / "structure.png").exists()
+    # benchmarks/pusher_ceiling.py --runs reads the training episodes back from the checkpoint
+    sys.path.insert(0, str(RECIPES.parent / "benchmarks"))
+    import utils_cady_mbrl as U
+    from pusher_ceiling import RECIPE_PLANNER, run_terms
+
+    planner = U.compose_recipe("pusher", []).planner
+    assert {key: planner[key] for key in RECIPE_PLANNER} == RECIPE_PLANNER  # the ceiling plans as the recipe
+
+    figures = run_terms(tmp_path, (1, 2))
+    assert figures["return"] == pytest.approx([r["train/return"] for r in rows[1:]], abs=1e-4)
+    assert figures["return"] == pytest.approx([sum(t) for t in zip(*(figures[k] for k in ("near", "dist", "control")))])
+    with pytest.raises(ValueError, match=r"planner trial 3 is not in its replay buffer \(80 steps: trials 1-2\)"):
+        run_terms(tmp_path, (2, 3))
 
 
 def test_cartpole_smoke_with_mppi(tmp_path):

@@ -1,0 +1,227 @@
+"""The planner with a perfect model: CEM on Pusher-v5's own MuJoCo simulator.
+
+    python benchmarks/pusher_ceiling.py [--episodes 5] [--seed 1000000] [--horizon 25]
+                                        [--population 500] [--iterations 5] [--threads 2] [--smoke]
+
+What return does the recipe's planner reach on Pusher when the model is not the limit? The world
+model here is the simulator itself (:class:`SimulatorModel`): every candidate sequence is rolled
+out by MuJoCo (``mujoco.rollout``, ``--threads`` threads) from the live env's full physics
+state, object velocity included (the observation lacks it), and scored with the planner's own
+objective (:func:`~torchrl_cady.envs.pusher_reward`). Everything else is the recipe's Pusher
+planner: :class:`~torchrl_cady.planners.CEMPlanner` with ``recipes/config/pusher.yaml``'s
+settings (horizon 25, population 500, 5 iterations, elite ratio 0.1, alpha 0.1, 1 particle,
+warm start), run as a TorchRL policy by ``env.rollout`` on the task's env. The episodes start
+from the recipe's evaluation seeds (``eval.seed``, 1000000, 1000001, ...), so the figures sit
+beside a run's ``eval/return``.
+
+Reported per episode: the return, its three terms (``-0.5 sum ||obj - tip||``, ``-sum ||obj -
+goal||``, ``-0.1 sum ||a||^2``), the object-goal distance at the start and the end, and beside
+it the return of zero torques from the same start. The last line is one JSON object:
+``returns``, ``mean_return``, ``zero_action_returns``, ``terms`` (``near``, ``dist``,
+``control``: one list each), ``object_goal_start``, ``object_goal_end``, ``ms_per_action``,
+``settings`` and ``seconds``; with ``--runs DIR ...`` (Pusher recipe run folders), ``runs``: the
+same terms and distances for each run's training episodes of ``--window`` (trials 11-15 by
+default), read from its checkpoint's replay buffer. About 2.5 s per action on 2 threads here: 4-5 minutes an episode.
+
+``--smoke`` (CI): one 5-step episode at horizon 3, population 16, 1 iteration, 1 thread.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import mujoco
+import mujoco.rollout
+import numpy as np
+import torch
+from torch import nn
+
+from torchrl_cady.envs import PUSHER_TASK, pusher_reward
+from torchrl_cady.planners import CEMPlanner
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
+from checkpoint_file import load_checkpoint  # noqa: E402  (the recipes' checkpoint format)
+
+__all__ = ["RECIPE_PLANNER", "SimulatorModel", "main", "run_terms"]
+
+_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
+#: recipes/config/pusher.yaml's planner (tests/test_recipes.py checks that they agree)
+RECIPE_PLANNER = {"horizon": 25, "population": 500, "iterations": 5, "elite_ratio": 0.1, "alpha": 0.1, "particles": 1}
+
+
+class SimulatorModel(nn.Module):
+    """Pusher-v5's simulator as a world model for the planners: ``rollout`` steps MuJoCo.
+
+    ``rollout(start, actions)`` rolls every sequence ``actions`` ``[H, R, 7]`` out from the
+    *current* full physics state of ``env`` (a gymnasium ``PusherEnv``; it must be in the state
+    ``start`` ``[R, 23]`` shows, which is checked), each action held for the env's ``frame_skip``
+    physics steps as ``env.step`` does, and returns the observations ``[H + 1, R, 23]`` that
+    ``env.step`` would report: joint angles and velocities from the state, fingertip and object
+    positions from two ``framepos`` sensors (of the bodies' frames, what the env's
+    ``get_body_com`` reads) added to a copy of the env's model, the goal passed through.
+    ``propagation`` is accepted and ignored: the simulator is deterministic. ``predict`` is one
+    such step (loc = the next observation, scale zero), the interface the planners check for.
+    """
+
+    def __init__(self, env, *, threads: int = 1) -> None:
+        super().__init__()
+        self.env = env
+        spec = mujoco.MjSpec.from_file(env.fullpath)
+        for body in ("tips_arm", "object"):
+            spec.add_sensor(type=mujoco.mjtSensor.mjSENS_FRAMEPOS, objtype=mujoco.mjtObj.mjOBJ_XBODY, objname=body)
+        self.model = spec.compile()
+        if (self.model.nq, self.model.nv, self.model.nu) != (env.model.nq, env.model.nv, env.model.nu):
+            raise ValueError("the recompiled Pusher model differs from the env's")
+        self.threads = threads
+        self.datas = [mujoco.MjData(self.model) for _ in range(threads)]
+        self.runner = mujoco.rollout.Rollout(nthread=threads)
+        self.state_dim, self.action_dim = 23, env.model.nu
+        self._state = np.empty(mujoco.mj_stateSize(env.model, _STATE))
+
+    def close(self) -> None:
+        self.runner.close()
+
+    def predict(self, obs: torch.Tensor, action: torch.Tensor, mask=None):
+        next_obs = self.rollout(obs, action[None])[1]
+        return next_obs, next_obs, torch.zeros_like(next_obs)
+
+    def rollout(self, start: torch.Tensor, actions: torch.Tensor, propagation: str = "sample") -> torch.Tensor:
+        horizon, rollouts, _ = actions.shape
+        mujoco.mj_getState(self.env.model, self.env.data, self._state, _STATE)
+        now = np.asarray(self.env._get_obs(), dtype=np.float32)
+        if not np.allclose(start.cpu().numpy(), now[None], atol=1e-5):
+            raise ValueError("start states differ from the simulator's current observation: "
+                             "plan only from the env's current state")
+        skip = self.env.frame_skip
+        control = actions.permute(1, 0, 2).double().repeat_interleave(skip, 1).cpu().numpy()
+        states, sensors = self.runner.rollout(self.model, self.datas if self.threads > 1 else self.datas[0],
+                                              np.repeat(self._state[None], rollouts, 0), control)
+        states, sensors = states[:, skip - 1::skip], sensors[:, skip - 1::skip]  # after each env step
+        nq = self.model.nq
+        obs = np.concatenate([states[..., 1:8], states[..., 1 + nq:8 + nq], sensors,
+                              np.broadcast_to(now[20:23], (*states.shape[:2], 3))], -1)
+        obs = torch.as_tensor(obs, dtype=start.dtype).permute(1, 0, 2)
+        return torch.cat([start[None], obs], 0)
+
+
+def terms(obs: torch.Tensor, action: torch.Tensor) -> dict[str, float]:
+    """The three summed reward terms of an episode (``obs`` after each step ``[T, 23]``)."""
+    obj, tip, goal = obs[:, 17:20], obs[:, 14:17], obs[:, 20:23]
+    return {"near": -0.5 * (obj - tip).norm(dim=-1).sum().item(), "dist": -(obj - goal).norm(dim=-1).sum().item(),
+            "control": -0.1 * action.pow(2).sum().item()}
+
+
+def run_terms(run_dir: Path, window: tuple[int, int]) -> dict:
+    """The same figures for the training episodes ``window`` (trials, both ends included) of a
+    Pusher recipe run, read from its checkpoint's replay buffer and config (trial 0 holds the
+    random steps, each later trial one episode)."""
+    ckpt = load_checkpoint(run_dir / "checkpoint.pt")
+    task = ckpt["config"]["task"]
+    if task["name"] != "pusher":
+        raise ValueError(f"{run_dir} is a {task['name']!r} run, not a Pusher one")
+    data, first_steps, steps = ckpt["buffer"]["data"], task["random_steps"], task["max_steps"]
+    obs, action, after = data["observation"], data["action"], data["next"]["observation"]
+    rows = []
+    for trial in range(window[0], window[1] + 1):
+        part = slice(first_steps + (trial - 1) * steps, first_steps + trial * steps)
+        if trial < 1 or after[part].shape[0] != steps:
+            raise ValueError(f"{run_dir}: planner trial {trial} is not in its replay buffer "
+                             f"({after.shape[0]} steps: trials 1-{(after.shape[0] - first_steps) // steps})")
+        first, last = obs[part][0], after[part][-1]
+        rows.append({"trial": trial, "return": pusher_reward(obs[part], action[part], after[part]).sum().item(),
+                     **terms(after[part], action[part]),
+                     "object_goal_start": (first[17:20] - first[20:23]).norm().item(),
+                     "object_goal_end": (last[17:20] - last[20:23]).norm().item()})
+    return {key: [r[key] for r in rows] for key in rows[0]}
+
+
+def episode(planner, seed: int, steps: int, threads: int) -> dict:
+    env = PUSHER_TASK.make_env(seed=seed)
+    sim = env.base_env._env.unwrapped
+    model = SimulatorModel(sim, threads=threads)
+    planner = planner(model)
+    try:
+        zero = PUSHER_TASK.make_env(seed=seed)
+        zero_td = zero.rollout(steps, lambda td: td.set("action", torch.zeros(7)), break_when_any_done=False)
+        env.append_transform(planner.make_tensordict_primer())
+        td = env.rollout(steps, planner, break_when_any_done=False)
+    finally:
+        model.close()
+    if not torch.equal(td[0]["observation"], zero_td[0]["observation"]):
+        raise RuntimeError(f"seed {seed}: the two rollouts did not start from the same state")
+    first, after = td[0]["observation"], td["next", "observation"]
+    reward = pusher_reward(td["observation"], td["action"], after)
+    if not torch.allclose(reward, td["next", "reward"].squeeze(-1), atol=1e-4):
+        raise RuntimeError("the planner's objective differs from the env's reward")
+    return {"return": td["next", "reward"].sum().item(), "zero_action": zero_td["next", "reward"].sum().item(),
+            **terms(after, td["action"]), "object_goal_start": (first[17:20] - first[20:23]).norm().item(),
+            "object_goal_end": (after[-1, 17:20] - after[-1, 20:23]).norm().item(),
+            "ms_per_action": planner.timings.mean_ms}
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--episodes", type=int, default=5, help="planned episodes (0: only --runs)")
+    parser.add_argument("--seed", type=int, default=1_000_000, help="first env seed (the recipe's eval.seed)")
+    parser.add_argument("--steps", type=int, default=100, help="steps per episode (Pusher-v5's 100)")
+    for name in ("horizon", "population", "iterations"):
+        parser.add_argument(f"--{name}", type=int, default=RECIPE_PLANNER[name], help="the recipe's by default")
+    parser.add_argument("--threads", type=int, default=2, help="MuJoCo rollout threads")
+    parser.add_argument("--runs", nargs="*", default=[], type=Path,
+                        help="Pusher recipe run folders whose training episodes to show beside (their checkpoints)")
+    parser.add_argument("--window", nargs=2, type=int, default=(11, 15), help="their trials, both ends included")
+    parser.add_argument("--smoke", action="store_true", help="CI check: one 5-step episode, tiny planner")
+    return parser.parse_args(argv)
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+    if args.smoke:
+        args.episodes, args.steps, args.horizon, args.population, args.iterations, args.threads = 1, 5, 3, 16, 1, 1
+    settings = {**RECIPE_PLANNER, "horizon": args.horizon, "population": args.population, "iterations": args.iterations}
+    torch.manual_seed(0)
+    started = time.perf_counter()
+
+    def planner(model):
+        return CEMPlanner(model, pusher_reward, None, PUSHER_TASK.make_env().action_spec, **settings)
+
+    rows = []
+    print(f"{'seed':>8} {'return':>8} {'near':>8} {'dist':>8} {'control':>8} {'obj-goal start':>15} "
+          f"{'end':>6} {'zero torques':>13} {'ms/action':>10}")
+    for k in range(args.episodes):
+        seed = args.seed + k
+        row = episode(planner, seed, args.steps, args.threads)
+        rows.append(row)
+        print(f"{seed:>8} {row['return']:>8.2f} {row['near']:>8.2f} {row['dist']:>8.2f} {row['control']:>8.2f} "
+              f"{row['object_goal_start']:>15.3f} {row['object_goal_end']:>6.3f} {row['zero_action']:>13.2f} "
+              f"{row['ms_per_action']:>10.0f}", flush=True)
+    result = {
+        "returns": [r["return"] for r in rows],
+        "mean_return": float(np.mean([r["return"] for r in rows])) if rows else None,
+        "zero_action_returns": [r["zero_action"] for r in rows],
+        "terms": {t: [r[t] for r in rows] for t in ("near", "dist", "control")},
+        "object_goal_start": [r["object_goal_start"] for r in rows],
+        "object_goal_end": [r["object_goal_end"] for r in rows],
+        "ms_per_action": float(np.median([r["ms_per_action"] for r in rows])) if rows else None,
+        "settings": settings, "seconds": time.perf_counter() - started,
+    }
+    if rows:
+        print(f"mean return {result['mean_return']:.2f} over {args.episodes} episode(s), "
+              f"zero torques {np.mean(result['zero_action_returns']):.2f}")
+    if args.runs:
+        result["runs"] = {str(run): run_terms(run, tuple(args.window)) for run in args.runs}
+        print(f"\ntraining episodes of the runs, trials {args.window[0]}-{args.window[1]} (means):")
+        print(f"{'run':<40} {'return':>8} {'near':>8} {'dist':>8} {'control':>8} {'obj-goal start':>15} {'end':>6}")
+        for run, row in result["runs"].items():
+            mean = {key: float(np.mean(values)) for key, values in row.items()}
+            print(f"{run:<40} {mean['return']:>8.2f} {mean['near']:>8.2f} {mean['dist']:>8.2f} "
+                  f"{mean['control']:>8.2f} {mean['object_goal_start']:>15.3f} {mean['object_goal_end']:>6.3f}")
+    print(json.dumps(result))
+    return result
+
+
+if __name__ == "__main__":
+    main()
