@@ -21,7 +21,8 @@ it the return of zero torques from the same start. The last line is one JSON obj
 ``control``: one list each), ``object_goal_start``, ``object_goal_end``, ``ms_per_action``,
 ``settings`` and ``seconds``; with ``--runs DIR ...`` (Pusher recipe run folders), ``runs``: the
 same terms and distances for each run's training episodes of ``--window`` (trials 11-15 by
-default), read from its checkpoint's replay buffer. About 2.5 s per action on 2 threads here: 4-5 minutes an episode.
+default), read from its checkpoint's replay buffer, and ``open_loop``: :func:`open_loop`'s
+errors of its last f^D on its last episode. About 2.5 s per action on 2 threads here: 4-5 minutes an episode.
 
 ``--smoke`` (CI): one 5-step episode at horizon 3, population 16, 1 iteration, 1 thread.
 """
@@ -39,13 +40,16 @@ import numpy as np
 import torch
 from torch import nn
 
-from torchrl_cady.envs import PUSHER_TASK, pusher_reward
+from omegaconf import OmegaConf
+
+from torchrl_cady.envs import PUSHER_TASK, get_task, pusher_reward
 from torchrl_cady.planners import CEMPlanner
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
 from checkpoint_file import load_checkpoint  # noqa: E402  (the recipes' checkpoint format)
+from utils_cady_mbrl import make_world_models  # noqa: E402  (how the recipe builds its models)
 
-__all__ = ["RECIPE_PLANNER", "SimulatorModel", "main", "run_terms"]
+__all__ = ["RECIPE_PLANNER", "SimulatorModel", "main", "open_loop", "run_terms"]
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 #: recipes/config/pusher.yaml's planner (tests/test_recipes.py checks that they agree)
@@ -138,6 +142,43 @@ def run_terms(run_dir: Path, window: tuple[int, int]) -> dict:
     return {key: [r[key] for r in rows] for key in rows[0]}
 
 
+def open_loop(run_dir: Path, *, horizon: int = 25, every: int = 3, moved: float = 0.01) -> dict:
+    """How well a Pusher run's last f^D predicts its last episode, open loop, as the planner uses it.
+
+    The checkpoint's f^D (fitted before the last trial, which it then planned: that episode is not
+    in its fit) rolls the episode's recorded actions out on its predictive mean for ``horizon``
+    steps from every ``every``-th step. Returned: the mean distance between predicted and actual
+    fingertip (``tip``) and object (``object``) positions after ``after_steps`` steps (1, 5, 10
+and ``horizon``, those within it);
+    ``windows``, the number of rollouts; and over the rollouts in which the object moved more than
+    ``moved`` metres, ``moving``, their number, ``object_moving``, f^D's object error there, and
+    ``object_still``, the error of predicting that the object stays where it is.
+    """
+    ckpt = load_checkpoint(run_dir / "checkpoint.pt")
+    cfg = OmegaConf.create(ckpt["config"])
+    _, f_d = make_world_models(cfg, get_task(cfg.task.name))
+    f_d.load_state_dict(ckpt["f_d"])
+    data, steps = ckpt["buffer"]["data"], cfg.task.max_steps
+    obs, action, after = (x[-steps:] for x in (data["observation"], data["action"], data["next"]["observation"]))
+    starts = range(0, steps - horizon + 1, every)
+    with torch.inference_mode():
+        predicted = torch.stack([f_d.rollout(obs[t][None], action[t:t + horizon, None], propagation="mean")[1:, 0]
+                                 for t in starts])  # [windows, horizon, 23]
+    actual = torch.stack([after[t:t + horizon] for t in starts])
+    still = torch.stack([obs[t, 17:20].expand(horizon, 3) for t in starts])
+    error = {"tip": (predicted[..., 14:17] - actual[..., 14:17]).norm(dim=-1),
+             "object": (predicted[..., 17:20] - actual[..., 17:20]).norm(dim=-1)}
+    error_still = (still - actual[..., 17:20]).norm(dim=-1)
+    after_steps = sorted({k for k in (1, 5, 10) if k < horizon} | {horizon})
+    at = [k - 1 for k in after_steps]
+    out = {"after_steps": after_steps, **{name: e.mean(0)[at].tolist() for name, e in error.items()}}
+    moving = error_still[:, -1] > moved
+    out.update(windows=len(starts), moving=int(moving.sum()),
+               object_moving=error["object"][moving].mean(0)[at].tolist() if moving.any() else None,
+               object_still=error_still[moving].mean(0)[at].tolist() if moving.any() else None)
+    return out
+
+
 def episode(planner, seed: int, steps: int, threads: int) -> dict:
     env = PUSHER_TASK.make_env(seed=seed)
     sim = env.base_env._env.unwrapped
@@ -213,12 +254,20 @@ def main(argv=None) -> dict:
               f"zero torques {np.mean(result['zero_action_returns']):.2f}")
     if args.runs:
         result["runs"] = {str(run): run_terms(run, tuple(args.window)) for run in args.runs}
+        result["open_loop"] = {str(run): open_loop(run, horizon=args.horizon) for run in args.runs}
         print(f"\ntraining episodes of the runs, trials {args.window[0]}-{args.window[1]} (means):")
         print(f"{'run':<40} {'return':>8} {'near':>8} {'dist':>8} {'control':>8} {'obj-goal start':>15} {'end':>6}")
         for run, row in result["runs"].items():
             mean = {key: float(np.mean(values)) for key, values in row.items()}
             print(f"{run:<40} {mean['return']:>8.2f} {mean['near']:>8.2f} {mean['dist']:>8.2f} "
                   f"{mean['control']:>8.2f} {mean['object_goal_start']:>15.3f} {mean['object_goal_end']:>6.3f}")
+        steps = " / ".join(map(str, next(iter(result["open_loop"].values()))["after_steps"]))
+        print(f"\nopen loop on each run's last episode, f^D's mean, error in metres after {steps} steps:")
+        print(f"{'run':<40} {'fingertip':>26} {'object (object moving)':>26} {'object stays put':>26}")
+        for run, row in result["open_loop"].items():
+            line = lambda v: "-" if v is None else " / ".join(f"{x:.3f}" for x in v)  # noqa: E731
+            print(f"{run:<40} {line(row['tip']):>26} {line(row['object_moving']):>26} {line(row['object_still']):>26}"
+                  f"   ({row['moving']} of {row['windows']} windows with the object moving)")
     print(json.dumps(result))
     return result
 

@@ -138,7 +138,8 @@ def test_pusher_smoke(tmp_path, members):
     # benchmarks/pusher_ceiling.py --runs reads the training episodes back from the checkpoint
     sys.path.insert(0, str(RECIPES.parent / "benchmarks"))
     import utils_cady_mbrl as U
-    from pusher_ceiling import RECIPE_PLANNER, run_terms
+    from pusher_ceiling import RECIPE_PLANNER, open_loop, run_terms
+    from torchrl_cady.envs import get_task
 
     planner = U.compose_recipe("pusher", []).planner
     assert {key: planner[key] for key in RECIPE_PLANNER} == RECIPE_PLANNER  # the ceiling plans as the recipe
@@ -148,6 +149,19 @@ def test_pusher_smoke(tmp_path, members):
     assert figures["return"] == pytest.approx([sum(t) for t in zip(*(figures[k] for k in ("near", "dist", "control")))])
     with pytest.raises(ValueError, match=r"planner trial 3 is not in its replay buffer \(80 steps: trials 1-2\)"):
         run_terms(tmp_path, (2, 3))
+    # ... and replays the last episode through the last f^D: its one-step error is predict's
+    errors = open_loop(tmp_path, horizon=5, every=3)
+    assert errors["windows"] == len(range(0, 25 - 5 + 1, 3)) and errors["after_steps"] == [1, 5]
+    assert len(errors["tip"]) == len(errors["object"]) == 2
+    ckpt = RF.load_checkpoint(tmp_path / "checkpoint.pt")
+    _, f_d = U.make_world_models(config(tmp_path, name="pusher"), get_task("pusher"))
+    f_d.load_state_dict(ckpt["f_d"])
+    data = ckpt["buffer"]["data"]
+    starts = list(range(55, 75, 3))  # the last episode: steps 55-79 (30 random, then 25 per trial)
+    with torch.no_grad():
+        _, loc, _ = f_d.predict(data["observation"][starts], data["action"][starts])
+    tip = (loc[:, 14:17] - data["next"]["observation"][starts, 14:17]).norm(dim=-1).mean().item()
+    assert errors["tip"][0] == pytest.approx(tip, rel=1e-5)
 
 
 def test_cartpole_smoke_with_mppi(tmp_path):
