@@ -52,6 +52,7 @@ from utils_cady_mbrl import make_world_models  # noqa: E402  (how the recipe bui
 __all__ = ["RECIPE_PLANNER", "SimulatorModel", "main", "open_loop", "run_terms"]
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
+TIP, OBJECT, GOAL = slice(14, 17), slice(17, 20), slice(20, 23)  # in the observation (torchrl_cady.envs.pusher)
 #: recipes/config/pusher.yaml's planner (tests/test_recipes.py checks that they agree)
 RECIPE_PLANNER = {"horizon": 25, "population": 500, "iterations": 5, "elite_ratio": 0.1, "alpha": 0.1, "particles": 1}
 
@@ -106,16 +107,22 @@ class SimulatorModel(nn.Module):
         states, sensors = states[:, skip - 1::skip], sensors[:, skip - 1::skip]  # after each env step
         nq = self.model.nq
         obs = np.concatenate([states[..., 1:8], states[..., 1 + nq:8 + nq], sensors,
-                              np.broadcast_to(now[20:23], (*states.shape[:2], 3))], -1)
+                              np.broadcast_to(now[GOAL], (*states.shape[:2], 3))], -1)
         obs = torch.as_tensor(obs, dtype=start.dtype).permute(1, 0, 2)
         return torch.cat([start[None], obs], 0)
 
 
 def terms(obs: torch.Tensor, action: torch.Tensor) -> dict[str, float]:
-    """The three summed reward terms of an episode (``obs`` after each step ``[T, 23]``)."""
-    obj, tip, goal = obs[:, 17:20], obs[:, 14:17], obs[:, 20:23]
-    return {"near": -0.5 * (obj - tip).norm(dim=-1).sum().item(), "dist": -(obj - goal).norm(dim=-1).sum().item(),
-            "control": -0.1 * action.pow(2).sum().item()}
+    """The three summed terms of an episode's reward (``obs`` after each step ``[T, 23]``):
+    :func:`~torchrl_cady.envs.pusher_reward` with the other two weights set to zero."""
+    weights = {"near": (0.5, 0.0, 0.0), "dist": (0.0, 1.0, 0.0), "control": (0.0, 0.0, 0.1)}
+    return {name: pusher_reward(None, action, obs, near_weight=near, dist_weight=dist, control_weight=control)
+            .sum().item() for name, (near, dist, control) in weights.items()}
+
+
+def object_goal(obs: torch.Tensor) -> float:
+    """The object's distance from the goal in one observation ``[23]``."""
+    return (obs[OBJECT] - obs[GOAL]).norm().item()
 
 
 def run_terms(run_dir: Path, window: tuple[int, int]) -> dict:
@@ -137,8 +144,7 @@ def run_terms(run_dir: Path, window: tuple[int, int]) -> dict:
         first, last = obs[part][0], after[part][-1]
         rows.append({"trial": trial, "return": pusher_reward(obs[part], action[part], after[part]).sum().item(),
                      **terms(after[part], action[part]),
-                     "object_goal_start": (first[17:20] - first[20:23]).norm().item(),
-                     "object_goal_end": (last[17:20] - last[20:23]).norm().item()})
+                     "object_goal_start": object_goal(first), "object_goal_end": object_goal(last)})
     return {key: [r[key] for r in rows] for key in rows[0]}
 
 
@@ -149,8 +155,7 @@ def open_loop(run_dir: Path, *, horizon: int = 25, every: int = 3, moved: float 
     in its fit) rolls the episode's recorded actions out on its predictive mean for ``horizon``
     steps from every ``every``-th step. Returned: the mean distance between predicted and actual
     fingertip (``tip``) and object (``object``) positions after ``after_steps`` steps (1, 5, 10
-and ``horizon``, those within it);
-    ``windows``, the number of rollouts; and over the rollouts in which the object moved more than
+    and ``horizon``, those within it); ``windows``, the number of rollouts; and over the rollouts in which the object moved more than
     ``moved`` metres, ``moving``, their number, ``object_moving``, f^D's object error there, and
     ``object_still``, the error of predicting that the object stays where it is.
     """
@@ -165,10 +170,10 @@ and ``horizon``, those within it);
         predicted = torch.stack([f_d.rollout(obs[t][None], action[t:t + horizon, None], propagation="mean")[1:, 0]
                                  for t in starts])  # [windows, horizon, 23]
     actual = torch.stack([after[t:t + horizon] for t in starts])
-    still = torch.stack([obs[t, 17:20].expand(horizon, 3) for t in starts])
-    error = {"tip": (predicted[..., 14:17] - actual[..., 14:17]).norm(dim=-1),
-             "object": (predicted[..., 17:20] - actual[..., 17:20]).norm(dim=-1)}
-    error_still = (still - actual[..., 17:20]).norm(dim=-1)
+    still = torch.stack([obs[t, OBJECT].expand(horizon, 3) for t in starts])
+    error = {"tip": (predicted[..., TIP] - actual[..., TIP]).norm(dim=-1),
+             "object": (predicted[..., OBJECT] - actual[..., OBJECT]).norm(dim=-1)}
+    error_still = (still - actual[..., OBJECT]).norm(dim=-1)
     after_steps = sorted({k for k in (1, 5, 10) if k < horizon} | {horizon})
     at = [k - 1 for k in after_steps]
     out = {"after_steps": after_steps, **{name: e.mean(0)[at].tolist() for name, e in error.items()}}
@@ -198,8 +203,7 @@ def episode(planner, seed: int, steps: int, threads: int) -> dict:
     if not torch.allclose(reward, td["next", "reward"].squeeze(-1), atol=1e-4):
         raise RuntimeError("the planner's objective differs from the env's reward")
     return {"return": td["next", "reward"].sum().item(), "zero_action": zero_td["next", "reward"].sum().item(),
-            **terms(after, td["action"]), "object_goal_start": (first[17:20] - first[20:23]).norm().item(),
-            "object_goal_end": (after[-1, 17:20] - after[-1, 20:23]).norm().item(),
+            **terms(after, td["action"]), "object_goal_start": object_goal(first), "object_goal_end": object_goal(after[-1]),
             "ms_per_action": planner.timings.mean_ms}
 
 
