@@ -24,6 +24,9 @@ same terms and distances for each run's training episodes of ``--window`` (trial
 default), read from its checkpoint's replay buffer, and ``open_loop``: :func:`open_loop`'s
 errors of its last f^D on its last episode. About 2.5 s per action on 2 threads here: 4-5 minutes an episode.
 
+``--save DIR`` writes each planned episode's transitions to ``DIR/episode_<seed>.pt`` (plain
+tensors, ``torch.load(path, weights_only=True)``), data rich in pushes to fit a model on.
+
 ``--smoke`` (CI): one 5-step episode at horizon 3, population 16, 1 iteration, 1 thread.
 """
 from __future__ import annotations
@@ -49,7 +52,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
 from checkpoint_file import load_checkpoint  # noqa: E402  (the recipes' checkpoint format)
 from utils_cady_mbrl import make_world_models  # noqa: E402  (how the recipe builds its models)
 
-__all__ = ["RECIPE_PLANNER", "SimulatorModel", "main", "open_loop", "run_terms"]
+__all__ = ["RECIPE_PLANNER", "SimulatorModel", "main", "open_loop", "open_loop_errors", "run_terms"]
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 TIP, OBJECT, GOAL = slice(14, 17), slice(17, 20), slice(20, 23)  # in the observation (torchrl_cady.envs.pusher)
@@ -152,12 +155,7 @@ def open_loop(run_dir: Path, *, horizon: int = 25, every: int = 3, moved: float 
     """How well a Pusher run's last f^D predicts its last episode, open loop, as the planner uses it.
 
     The checkpoint's f^D (fitted before the last trial, which it then planned: that episode is not
-    in its fit) rolls the episode's recorded actions out on its predictive mean for ``horizon``
-    steps from every ``every``-th step. Returned: the mean distance between predicted and actual
-    fingertip (``tip``) and object (``object``) positions after ``after_steps`` steps (1, 5, 10
-    and ``horizon``, those within it); ``windows``, the number of rollouts; and over the rollouts in which the object moved more than
-    ``moved`` metres, ``moving``, their number, ``object_moving``, f^D's object error there, and
-    ``object_still``, the error of predicting that the object stays where it is.
+    in its fit) on that episode: :func:`open_loop_errors`.
     """
     ckpt = load_checkpoint(run_dir / "checkpoint.pt")
     cfg = OmegaConf.create(ckpt["config"])
@@ -165,9 +163,23 @@ def open_loop(run_dir: Path, *, horizon: int = 25, every: int = 3, moved: float 
     f_d.load_state_dict(ckpt["f_d"])
     data, steps = ckpt["buffer"]["data"], cfg.task.max_steps
     obs, action, after = (x[-steps:] for x in (data["observation"], data["action"], data["next"]["observation"]))
-    starts = range(0, steps - horizon + 1, every)
+    return open_loop_errors(f_d, obs, action, after, horizon=horizon, every=every, moved=moved)
+
+
+def open_loop_errors(model, obs: torch.Tensor, action: torch.Tensor, after: torch.Tensor, *, horizon: int = 25,
+                     every: int = 3, moved: float = 0.01) -> dict:
+    """``model`` rolls one episode's recorded actions out on its predictive mean for ``horizon``
+    steps from every ``every``-th step (``obs``, ``action``, ``after``: ``[T, 23]``, ``[T, 7]``,
+    ``[T, 23]``). Returned: the mean distance between predicted and actual fingertip (``tip``) and
+    object (``object``) positions after ``after_steps`` steps (1, 5, 10 and ``horizon``, those
+    within it); ``windows``, the number of rollouts; and over the rollouts in which the object
+    moved more than ``moved`` metres, ``moving``, their number, ``object_moving``, the model's
+    object error there, and ``object_still``, the error of predicting that the object stays where
+    it is.
+    """
+    starts = range(0, obs.shape[0] - horizon + 1, every)
     with torch.inference_mode():
-        predicted = torch.stack([f_d.rollout(obs[t][None], action[t:t + horizon, None], propagation="mean")[1:, 0]
+        predicted = torch.stack([model.rollout(obs[t][None], action[t:t + horizon, None], propagation="mean")[1:, 0]
                                  for t in starts])  # [windows, horizon, 23]
     actual = torch.stack([after[t:t + horizon] for t in starts])
     still = torch.stack([obs[t, OBJECT].expand(horizon, 3) for t in starts])
@@ -184,7 +196,7 @@ def open_loop(run_dir: Path, *, horizon: int = 25, every: int = 3, moved: float 
     return out
 
 
-def episode(planner, seed: int, steps: int, threads: int) -> dict:
+def episode(planner, seed: int, steps: int, threads: int, save: Path | None = None) -> dict:
     env = PUSHER_TASK.make_env(seed=seed)
     sim = env.base_env._env.unwrapped
     model = SimulatorModel(sim, threads=threads)
@@ -198,6 +210,11 @@ def episode(planner, seed: int, steps: int, threads: int) -> dict:
         model.close()
     if not torch.equal(td[0]["observation"], zero_td[0]["observation"]):
         raise RuntimeError(f"seed {seed}: the two rollouts did not start from the same state")
+    if save is not None:  # the transitions, as plain tensors: torch.load(path, weights_only=True)
+        save.mkdir(parents=True, exist_ok=True)
+        torch.save({"observation": td["observation"], "action": td["action"],
+                    "next": {"observation": td["next", "observation"], "reward": td["next", "reward"]}},
+                   save / f"episode_{seed}.pt")
     first, after = td[0]["observation"], td["next", "observation"]
     reward = pusher_reward(td["observation"], td["action"], after)
     if not torch.allclose(reward, td["next", "reward"].squeeze(-1), atol=1e-4):
@@ -215,6 +232,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     for name in ("horizon", "population", "iterations"):
         parser.add_argument(f"--{name}", type=int, default=RECIPE_PLANNER[name], help="the recipe's by default")
     parser.add_argument("--threads", type=int, default=2, help="MuJoCo rollout threads")
+    parser.add_argument("--save", type=Path, default=None, help="write each planned episode's transitions here")
     parser.add_argument("--runs", nargs="*", default=[], type=Path,
                         help="Pusher recipe run folders whose training episodes to show beside (their checkpoints)")
     parser.add_argument("--window", nargs=2, type=int, default=(11, 15), help="their trials, both ends included")
@@ -238,7 +256,7 @@ def main(argv=None) -> dict:
           f"{'end':>6} {'zero torques':>13} {'ms/action':>10}")
     for k in range(args.episodes):
         seed = args.seed + k
-        row = episode(planner, seed, args.steps, args.threads)
+        row = episode(planner, seed, args.steps, args.threads, args.save)
         rows.append(row)
         print(f"{seed:>8} {row['return']:>8.2f} {row['near']:>8.2f} {row['dist']:>8.2f} {row['control']:>8.2f} "
               f"{row['object_goal_start']:>15.3f} {row['object_goal_end']:>6.3f} {row['zero_action']:>13.2f} "

@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 MODEL_KEYS = ("params", "matmul_flops", "matmul_flops_reference", "matmul_flops_fused", "macs", "ops", "paper_rule")
@@ -55,6 +56,9 @@ def terms_add_up(result, out):
     for total, near, dist, control in zip(result["returns"], *(result["terms"][t] for t in ("near", "dist", "control"))):
         assert abs(total - (near + dist + control)) < 1e-3  # the env's reward is the three terms
     assert result["settings"]["population"] == 16
+    saved = torch.load(out / "episode_1000000.pt", weights_only=True)
+    assert saved["action"].shape == (5, 7) and saved["next"]["observation"].shape == (5, 23)
+    assert saved["next"]["reward"].sum().item() == pytest.approx(result["returns"][0], abs=1e-4)
 
 
 def pets_run_written(result, out):
@@ -90,7 +94,7 @@ SMOKES = {
                              None),
     "fitting.py": ([], ["threads", *(f"{m}.{k}" for m in ("cartpole_cady", "pusher_cady", "cartpole_pets_s")
                                      for k in ("fused_ms", "default_ms", "speedup"))], None),
-    "pusher_ceiling.py": ([], ["returns", "mean_return", "zero_action_returns", "terms.near", "terms.dist",
+    "pusher_ceiling.py": (["--save", "{out}"], ["returns", "mean_return", "zero_action_returns", "terms.near", "terms.dist",
                                "terms.control", "object_goal_start", "object_goal_end", "ms_per_action", "seconds"],
                           terms_add_up),
     "plot_runs.py": (["--out", "{out}/runs.png", "--target", "20"], ["returns_median_by_trial", "window_mean", "trial_s",
