@@ -22,7 +22,8 @@ it the return of zero torques from the same start. The last line is one JSON obj
 ``settings`` and ``seconds``; with ``--runs DIR ...`` (Pusher recipe run folders), ``runs``: the
 same terms and distances for each run's training episodes of ``--window`` (trials 11-15 by
 default), read from its checkpoint's replay buffer, and ``open_loop``: :func:`open_loop`'s
-errors of its last f^D on its last episode. About 2.5 s per action on 2 threads here: 4-5 minutes an episode.
+errors of its last f^D on its last episode; with ``--refit-with TRAIN TEST`` (two ``--save``
+files), ``refit``: :func:`refit_with`, whether the run's f^D learns pushes from one more episode. About 2.5 s per action on 2 threads here: 4-5 minutes an episode.
 
 ``--save DIR`` writes each planned episode's transitions to ``DIR/episode_<seed>.pt`` (plain
 tensors, ``torch.load(path, weights_only=True)``), data rich in pushes to fit a model on.
@@ -45,6 +46,9 @@ from torch import nn
 
 from omegaconf import OmegaConf
 
+from tensordict import TensorDict
+
+from torchrl_cady import fit_cady
 from torchrl_cady.envs import PUSHER_TASK, get_task, pusher_reward
 from torchrl_cady.planners import CEMPlanner
 
@@ -52,7 +56,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
 from checkpoint_file import load_checkpoint  # noqa: E402  (the recipes' checkpoint format)
 from utils_cady_mbrl import make_world_models  # noqa: E402  (how the recipe builds its models)
 
-__all__ = ["RECIPE_PLANNER", "SimulatorModel", "main", "open_loop", "open_loop_errors", "run_terms"]
+__all__ = ["RECIPE_PLANNER", "SimulatorModel", "main", "open_loop", "open_loop_errors", "refit_with", "run_terms"]
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 TIP, OBJECT, GOAL = slice(14, 17), slice(17, 20), slice(20, 23)  # in the observation (torchrl_cady.envs.pusher)
@@ -196,6 +200,39 @@ def open_loop_errors(model, obs: torch.Tensor, action: torch.Tensor, after: torc
     return out
 
 
+def refit_with(run_dir: Path, train: Path, test: Path, *, horizon: int = 25) -> dict:
+    """Does a run's f^D learn pushes when its data hold some? From the run's final f^C and f^D,
+    :func:`~torchrl_cady.fit_cady` with the run's fit and estimate settings refits both on (a) the
+    run's replay buffer and (b) the buffer plus the saved episode ``train`` (``--save``'s format);
+    :func:`open_loop_errors` of each refitted f^D on the saved episode ``test``, which neither fit
+    saw. Returns ``{"buffer": errors, "buffer + train": errors}``."""
+    ckpt = load_checkpoint(run_dir / "checkpoint.pt")
+    cfg = OmegaConf.create(ckpt["config"])
+    if cfg.model.name != "cady":
+        raise ValueError(f"{run_dir} is a {cfg.model.name!r} run; refit_with refits CADY runs")
+
+    def transitions(data):
+        return TensorDict({"observation": data["observation"], "action": data["action"],
+                           "next": {"observation": data["next"]["observation"]}}, batch_size=[data["action"].shape[0]])
+
+    buffer = transitions(ckpt["buffer"]["data"])
+    extra, held_out = (torch.load(path, weights_only=True) for path in (train, test))
+    fit = {key: cfg.fit[key] for key in ("epochs", "batch_size", "lr", "tol", "patience", "weight_decay")}
+    decay = cfg.fit.get("dynamics_weight_decay")
+    estimate = dict(steps=cfg.model.ig_steps, rho_min=cfg.model.rho_min, max_samples=cfg.model.ig_samples,
+                    estimator=cfg.model.get("estimator", "paper"))
+    out = {}
+    for name, data in (("buffer", buffer), ("buffer + train", torch.cat([buffer, transitions(extra)]))):
+        f_c, f_d = make_world_models(cfg, get_task(cfg.task.name))
+        f_c.load_state_dict(ckpt["f_c"])
+        f_d.load_state_dict(ckpt["f_d"])
+        fit_cady(f_c, f_d, data, fit=fit, dynamics_fit=None if decay is None else dict(weight_decay=decay),
+                 estimate=estimate, generator=torch.Generator().manual_seed(0))
+        out[name] = open_loop_errors(f_d, held_out["observation"], held_out["action"], held_out["next"]["observation"],
+                                     horizon=horizon)
+    return out
+
+
 def episode(planner, seed: int, steps: int, threads: int, save: Path | None = None) -> dict:
     env = PUSHER_TASK.make_env(seed=seed)
     sim = env.base_env._env.unwrapped
@@ -235,6 +272,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--save", type=Path, default=None, help="write each planned episode's transitions here")
     parser.add_argument("--runs", nargs="*", default=[], type=Path,
                         help="Pusher recipe run folders whose training episodes to show beside (their checkpoints)")
+    parser.add_argument("--refit-with", nargs=2, type=Path, default=None, metavar=("TRAIN", "TEST"),
+                        help="saved episodes: refit each of --runs with TRAIN added, score both fits on TEST")
     parser.add_argument("--window", nargs=2, type=int, default=(11, 15), help="their trials, both ends included")
     parser.add_argument("--smoke", action="store_true", help="CI check: one 5-step episode, tiny planner")
     return parser.parse_args(argv)
@@ -284,12 +323,19 @@ def main(argv=None) -> dict:
             print(f"{run:<40} {mean['return']:>8.2f} {mean['near']:>8.2f} {mean['dist']:>8.2f} "
                   f"{mean['control']:>8.2f} {mean['object_goal_start']:>15.3f} {mean['object_goal_end']:>6.3f}")
         steps = " / ".join(map(str, next(iter(result["open_loop"].values()))["after_steps"]))
-        print(f"\nopen loop on each run's last episode, f^D's mean, error in metres after {steps} steps:")
-        print(f"{'run':<40} {'fingertip':>26} {'object (object moving)':>26} {'object stays put':>26}")
-        for run, row in result["open_loop"].items():
+        shown = dict(result["open_loop"])
+        if args.refit_with is not None:
+            train, test = args.refit_with
+            result["refit"] = {str(run): refit_with(run, train, test, horizon=args.horizon) for run in args.runs}
+            for run, fits in result["refit"].items():
+                shown[f"{run} refitted on its buffer, on {test.name}"] = fits["buffer"]
+                shown[f"{run} refitted with {train.name}, on {test.name}"] = fits["buffer + train"]
+        print(f"\nopen loop (f^D's mean) on each run's last episode unless said; error in metres after {steps} steps:")
+        print(f"{'':<4}{'fingertip':>30} {'object (object moving)':>30} {'object stays put':>30}")
+        for run, row in shown.items():
             line = lambda v: "-" if v is None else " / ".join(f"{x:.3f}" for x in v)  # noqa: E731
-            print(f"{run:<40} {line(row['tip']):>26} {line(row['object_moving']):>26} {line(row['object_still']):>26}"
-                  f"   ({row['moving']} of {row['windows']} windows with the object moving)")
+            print(f"{run}  ({row['moving']} of {row['windows']} windows with the object moving)")
+            print(f"{'':<4}{line(row['tip']):>30} {line(row['object_moving']):>30} {line(row['object_still']):>30}")
     print(json.dumps(result))
     return result
 

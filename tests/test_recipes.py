@@ -138,7 +138,7 @@ def test_pusher_smoke(tmp_path, members):
     # benchmarks/pusher_ceiling.py --runs reads the training episodes back from the checkpoint
     sys.path.insert(0, str(RECIPES.parent / "benchmarks"))
     import utils_cady_mbrl as U
-    from pusher_ceiling import RECIPE_PLANNER, open_loop, run_terms
+    from pusher_ceiling import RECIPE_PLANNER, open_loop, refit_with, run_terms
     from torchrl_cady.envs import get_task
 
     planner = U.compose_recipe("pusher", []).planner
@@ -162,6 +162,17 @@ def test_pusher_smoke(tmp_path, members):
         _, loc, _ = f_d.predict(data["observation"][starts], data["action"][starts])
     tip = (loc[:, 14:17] - data["next"]["observation"][starts, 14:17]).norm(dim=-1).mean().item()
     assert errors["tip"][0] == pytest.approx(tip, rel=1e-5)
+    if members == 1:  # refit_with: one more (saved) episode in the refit, scored on another
+        episodes = {}
+        for name, part in (("train", slice(30, 55)), ("test", slice(55, 80))):
+            episodes[name] = tmp_path / f"{name}.pt"
+            torch.save({"observation": data["observation"][part], "action": data["action"][part],
+                        "next": {"observation": data["next"]["observation"][part]}}, episodes[name])
+        before = (tmp_path / "checkpoint.pt").read_bytes()
+        refits = refit_with(tmp_path, episodes["train"], episodes["test"], horizon=5)
+        assert set(refits) == {"buffer", "buffer + train"} and refits["buffer"]["windows"] == 7
+        assert refits["buffer"]["tip"] != refits["buffer + train"]["tip"]  # the second fit saw 25 more transitions
+        assert (tmp_path / "checkpoint.pt").read_bytes() == before  # the run folder is only read
 
 
 def test_cartpole_smoke_with_mppi(tmp_path):
