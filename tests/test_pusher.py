@@ -105,7 +105,6 @@ def test_reward_shape_errors():
         pusher_reward(obs, torch.zeros(4, 3), obs)
 
 
-
 def test_simulator_model_steps_as_the_env_does():
     """benchmarks/pusher_ceiling.py's perfect model: a rollout from the live state gives, step by
     step, the observations env.step then reports for the same actions (to float32 rounding)."""

@@ -135,7 +135,13 @@ def test_pusher_smoke(tmp_path, members):
     rows = json.loads((tmp_path / "metrics.json").read_text())
     assert all(r["train/return"] < 0 for r in rows)  # Pusher-v5's own (negative) reward
     assert "causal/auroc" not in rows[-1] and (tmp_path / "structure.png").exists()
-    # benchmarks/pusher_ceiling.py --runs reads the training episodes back from the checkpoint
+    if members == 1:
+        pusher_ceiling_reads(tmp_path, rows)
+
+
+def pusher_ceiling_reads(run_dir, rows):
+    """benchmarks/pusher_ceiling.py on a tiny Pusher run: the training episodes' terms, the last
+    f^D's open-loop errors and the refit with one more episode, all read from the run folder."""
     sys.path.insert(0, str(RECIPES.parent / "benchmarks"))
     import utils_cady_mbrl as U
     from pusher_ceiling import RECIPE_PLANNER, open_loop, refit_with, run_terms
@@ -144,17 +150,17 @@ def test_pusher_smoke(tmp_path, members):
     planner = U.compose_recipe("pusher", []).planner
     assert {key: planner[key] for key in RECIPE_PLANNER} == RECIPE_PLANNER  # the ceiling plans as the recipe
 
-    figures = run_terms(tmp_path, (1, 2))
+    figures = run_terms(run_dir, (1, 2))
     assert figures["return"] == pytest.approx([r["train/return"] for r in rows[1:]], abs=1e-4)
     assert figures["return"] == pytest.approx([sum(t) for t in zip(*(figures[k] for k in ("near", "dist", "control")))])
     with pytest.raises(ValueError, match=r"planner trial 3 is not in its replay buffer \(80 steps: trials 1-2\)"):
-        run_terms(tmp_path, (2, 3))
+        run_terms(run_dir, (2, 3))
     # ... and replays the last episode through the last f^D: its one-step error is predict's
-    errors = open_loop(tmp_path, horizon=5, every=3)
+    errors = open_loop(run_dir, horizon=5, every=3)
     assert errors["windows"] == len(range(0, 25 - 5 + 1, 3)) and errors["after_steps"] == [1, 5]
     assert len(errors["tip"]) == len(errors["object"]) == 2
-    ckpt = RF.load_checkpoint(tmp_path / "checkpoint.pt")
-    _, f_d = U.make_world_models(config(tmp_path, name="pusher"), get_task("pusher"))
+    ckpt = RF.load_checkpoint(run_dir / "checkpoint.pt")
+    _, f_d = U.make_world_models(config(run_dir, name="pusher"), get_task("pusher"))
     f_d.load_state_dict(ckpt["f_d"])
     data = ckpt["buffer"]["data"]
     starts = list(range(55, 75, 3))  # the last episode: steps 55-79 (30 random, then 25 per trial)
@@ -162,17 +168,17 @@ def test_pusher_smoke(tmp_path, members):
         _, loc, _ = f_d.predict(data["observation"][starts], data["action"][starts])
     tip = (loc[:, 14:17] - data["next"]["observation"][starts, 14:17]).norm(dim=-1).mean().item()
     assert errors["tip"][0] == pytest.approx(tip, rel=1e-5)
-    if members == 1:  # refit_with: one more (saved) episode in the refit, scored on another
-        episodes = {}
-        for name, part in (("train", slice(30, 55)), ("test", slice(55, 80))):
-            episodes[name] = tmp_path / f"{name}.pt"
-            torch.save({"observation": data["observation"][part], "action": data["action"][part],
-                        "next": {"observation": data["next"]["observation"][part]}}, episodes[name])
-        before = (tmp_path / "checkpoint.pt").read_bytes()
-        refits = refit_with(tmp_path, episodes["train"], episodes["test"], horizon=5)
-        assert set(refits) == {"buffer", "buffer + train"} and refits["buffer"]["windows"] == 7
-        assert refits["buffer"]["tip"] != refits["buffer + train"]["tip"]  # the second fit saw 25 more transitions
-        assert (tmp_path / "checkpoint.pt").read_bytes() == before  # the run folder is only read
+    # refit_with: one more (saved) episode in the refit, scored on another
+    episodes = {}
+    for name, part in (("train", slice(30, 55)), ("test", slice(55, 80))):
+        episodes[name] = run_dir / f"{name}.pt"
+        torch.save({"observation": data["observation"][part], "action": data["action"][part],
+                    "next": {"observation": data["next"]["observation"][part]}}, episodes[name])
+    before = (run_dir / "checkpoint.pt").read_bytes()
+    refits = refit_with(run_dir, episodes["train"], episodes["test"], horizon=5)
+    assert set(refits) == {"buffer", "buffer + train"} and refits["buffer"]["windows"] == 7
+    assert refits["buffer"]["tip"] != refits["buffer + train"]["tip"]  # the second fit saw 25 more transitions
+    assert (run_dir / "checkpoint.pt").read_bytes() == before  # the run folder is only read
 
 
 def test_cartpole_smoke_with_mppi(tmp_path):
