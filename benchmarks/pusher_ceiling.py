@@ -49,6 +49,7 @@ from omegaconf import OmegaConf
 from tensordict import TensorDict
 
 from torchrl_cady import fit_cady
+from torchrl_cady.checks import check_number
 from torchrl_cady.envs import PUSHER_TASK, get_task, pusher_reward
 from torchrl_cady.planners import CEMPlanner
 
@@ -276,7 +277,11 @@ def parse_args(argv=None) -> argparse.Namespace:
                         help="saved episodes: refit each of --runs with TRAIN added, score both fits on TEST")
     parser.add_argument("--window", nargs=2, type=int, default=(11, 15), help="their trials, both ends included")
     parser.add_argument("--smoke", action="store_true", help="CI check: one 5-step episode, tiny planner")
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    for name, low in (("episodes", 0), ("steps", 1), ("horizon", 1), ("population", 2), ("iterations", 1),
+                      ("threads", 1)):
+        check_number(f"--{name}", getattr(args, name), low=low, integer=True)
+    return args
 
 
 def main(argv=None) -> dict:

@@ -129,3 +129,12 @@ def test_simulator_model_steps_as_the_env_does():
             model.rollout(start, actions)  # the env has moved on: the start is stale
     finally:
         model.close()
+
+
+@pytest.mark.parametrize("argv", [["--threads", "0"], ["--episodes", "-1"], ["--population", "1"], ["--steps", "0"]])
+def test_pusher_ceiling_refuses_bad_counts(argv):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from pusher_ceiling import parse_args
+
+    with pytest.raises(ValueError, match=f"^{argv[0]} must be an integer in"):
+        parse_args(argv)
