@@ -50,12 +50,12 @@ from tensordict import TensorDict
 
 from torchrl_cady import fit_cady
 from torchrl_cady.checks import check_number
-from torchrl_cady.envs import PUSHER_TASK, get_task, pusher_reward
+from torchrl_cady.envs import PUSHER_TASK, pusher_reward
 from torchrl_cady.planners import CEMPlanner
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
 from checkpoint_file import load_checkpoint  # noqa: E402  (the recipes' checkpoint format)
-from utils_cady_mbrl import make_world_models  # noqa: E402  (how the recipe builds its models)
+from utils_cady_mbrl import estimate_kwargs, fit_kwargs, make_world_models, resolve_task  # noqa: E402  (the recipe's)
 
 __all__ = ["RECIPE_PLANNER", "SimulatorModel", "main", "open_loop", "open_loop_errors", "refit_with", "run_terms"]
 
@@ -164,7 +164,7 @@ def open_loop(run_dir: Path, *, horizon: int = 25, every: int = 3, moved: float 
     """
     ckpt = load_checkpoint(run_dir / "checkpoint.pt")
     cfg = OmegaConf.create(ckpt["config"])
-    _, f_d = make_world_models(cfg, get_task(cfg.task.name))
+    _, f_d = make_world_models(cfg, resolve_task(cfg))
     f_d.load_state_dict(ckpt["f_d"])
     data, steps = ckpt["buffer"]["data"], cfg.task.max_steps
     obs, action, after = (x[-steps:] for x in (data["observation"], data["action"], data["next"]["observation"]))
@@ -212,23 +212,20 @@ def refit_with(run_dir: Path, train: Path, test: Path, *, horizon: int = 25) -> 
     if cfg.model.name != "cady":
         raise ValueError(f"{run_dir} is a {cfg.model.name!r} run; refit_with refits CADY runs")
 
-    def transitions(data):
-        return TensorDict({"observation": data["observation"], "action": data["action"],
-                           "next": {"observation": data["next"]["observation"]}}, batch_size=[data["action"].shape[0]])
+    def transitions(data):  # what a fit reads, of a buffer's or a saved episode's transitions
+        return TensorDict(data, batch_size=[data["action"].shape[0]]).select("observation", "action",
+                                                                            ("next", "observation"))
 
     buffer = transitions(ckpt["buffer"]["data"])
     extra, held_out = (torch.load(path, weights_only=True) for path in (train, test))
-    fit = {key: cfg.fit[key] for key in ("epochs", "batch_size", "lr", "tol", "patience", "weight_decay")}
-    decay = cfg.fit.get("dynamics_weight_decay")
-    estimate = dict(steps=cfg.model.ig_steps, rho_min=cfg.model.rho_min, max_samples=cfg.model.ig_samples,
-                    estimator=cfg.model.get("estimator", "paper"))
+    fit, dynamics_fit = fit_kwargs(cfg)  # the recipe's own settings
     out = {}
     for name, data in (("buffer", buffer), ("buffer + train", torch.cat([buffer, transitions(extra)]))):
-        f_c, f_d = make_world_models(cfg, get_task(cfg.task.name))
+        f_c, f_d = make_world_models(cfg, resolve_task(cfg))
         f_c.load_state_dict(ckpt["f_c"])
         f_d.load_state_dict(ckpt["f_d"])
-        fit_cady(f_c, f_d, data, fit=fit, dynamics_fit=None if decay is None else dict(weight_decay=decay),
-                 estimate=estimate, generator=torch.Generator().manual_seed(0))
+        fit_cady(f_c, f_d, data, fit=fit, dynamics_fit=dynamics_fit, estimate=estimate_kwargs(cfg),
+                 generator=torch.Generator().manual_seed(0))
         out[name] = open_loop_errors(f_d, held_out["observation"], held_out["action"], held_out["next"]["observation"],
                                      horizon=horizon)
     return out
@@ -238,7 +235,7 @@ def episode(planner, seed: int, steps: int, threads: int, save: Path | None = No
     env = PUSHER_TASK.make_env(seed=seed)
     sim = env.base_env._env.unwrapped
     model = SimulatorModel(sim, threads=threads)
-    planner = planner(model)
+    planner = planner(model, env.action_spec)
     try:
         zero = PUSHER_TASK.make_env(seed=seed)
         zero_td = zero.rollout(steps, lambda td: td.set("action", torch.zeros(7)), break_when_any_done=False)
@@ -292,8 +289,8 @@ def main(argv=None) -> dict:
     torch.manual_seed(0)
     started = time.perf_counter()
 
-    def planner(model):
-        return CEMPlanner(model, pusher_reward, None, PUSHER_TASK.make_env().action_spec, **settings)
+    def planner(model, action_spec):
+        return CEMPlanner(model, pusher_reward, None, action_spec, **settings)
 
     rows = []
     print(f"{'seed':>8} {'return':>8} {'near':>8} {'dist':>8} {'control':>8} {'obj-goal start':>15} "

@@ -87,20 +87,15 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
     def refit(generator):
         """Refit the models on the whole buffer (warm-started); CADY: f^C, its structure, then f^D.
         Returns f^D's fit and f^C's epochs (None for PETS)."""
-        fit_kw = dict(epochs=cfg.fit.epochs, batch_size=cfg.fit.batch_size, lr=cfg.fit.lr, tol=cfg.fit.tol,
-                      patience=cfg.fit.patience, weight_decay=cfg.fit.weight_decay)
+        fit_kw, dynamics_fit = U.fit_kwargs(cfg)
         if f_c is None:
             fit_d = fit_world_model(f_d, buffer, optimizer=fits["d"], generator=generator, progress=False, **fit_kw)
             fits["d"] = fit_d.optimizer
             return fit_d, None
         # CADY: fit f^C, estimate p from its attributions, then fit f^D
-        estimate = dict(steps=cfg.model.ig_steps, rho_min=cfg.model.rho_min, max_samples=cfg.model.ig_samples,
-                        estimator=setting(cfg, "model.estimator"))
-        dynamics_decay = setting(cfg, "fit.dynamics_weight_decay")  # null: f^C's
-        dynamics_fit = None if dynamics_decay is None else dict(weight_decay=dynamics_decay)
         # model.ig_data=random: attribute trial 0's random-action transitions only
         attribute = buffer[: cfg.task.random_steps] if setting(cfg, "model.ig_data") == "random" else None
-        result = fit_cady(f_c, f_d, buffer, fit=fit_kw, dynamics_fit=dynamics_fit, estimate=estimate,
+        result = fit_cady(f_c, f_d, buffer, fit=fit_kw, dynamics_fit=dynamics_fit, estimate=U.estimate_kwargs(cfg),
                           attribute=attribute, optimizers=(fits["c"], fits["d"]), generator=generator)
         fits["c"], fits["d"] = result.contribution.optimizer, result.dynamics.optimizer
         return result.dynamics, result.contribution.epochs

@@ -212,9 +212,22 @@ def structure_to_score(task: TaskSpec, f_c, f_d, buffer, cfg, seed: int) -> Caus
     keep = task.truth_holds(data["observation"], data["action"], data["next", "observation"]).reshape(-1)
     if not keep.any():
         return f_d.structure
-    return estimate_causal_structure(f_c, data[keep], steps=cfg.model.ig_steps, rho_min=cfg.model.rho_min,
-                                     estimator=setting(cfg, "model.estimator"),
-                                     max_samples=cfg.model.ig_samples, generator=torch.Generator().manual_seed(seed))
+    return estimate_causal_structure(f_c, data[keep], **estimate_kwargs(cfg), generator=torch.Generator().manual_seed(seed))
+
+
+def fit_kwargs(cfg) -> tuple[dict, dict | None]:
+    """``(fit, dynamics_fit)``: the keyword arguments of every refit (``fit_world_model``'s, and
+    ``fit_cady``'s ``fit``) and those of f^D's fit that differ (``None``: none), from ``cfg.fit``."""
+    fit = dict(epochs=cfg.fit.epochs, batch_size=cfg.fit.batch_size, lr=cfg.fit.lr, tol=cfg.fit.tol,
+               patience=cfg.fit.patience, weight_decay=cfg.fit.weight_decay)
+    dynamics_decay = setting(cfg, "fit.dynamics_weight_decay")  # null: f^C's
+    return fit, None if dynamics_decay is None else dict(weight_decay=dynamics_decay)
+
+
+def estimate_kwargs(cfg) -> dict:
+    """The keyword arguments of CADY's structure estimate (``fit_cady``'s ``estimate``), from ``cfg.model``."""
+    return dict(steps=cfg.model.ig_steps, rho_min=cfg.model.rho_min, max_samples=cfg.model.ig_samples,
+                estimator=setting(cfg, "model.estimator"))
 
 
 def seed_everything(seed: int) -> None:
