@@ -266,6 +266,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--steps", type=int, default=100, help="steps per episode (Pusher-v5's 100)")
     for name in ("horizon", "population", "iterations"):
         parser.add_argument(f"--{name}", type=int, default=RECIPE_PLANNER[name], help="the recipe's by default")
+    parser.add_argument("--noise-correlation", type=float, default=0.0,
+                        help="the planner's noise_correlation (the recipe's default 0: independent steps)")
     parser.add_argument("--threads", type=int, default=2, help="MuJoCo rollout threads")
     parser.add_argument("--save", type=Path, default=None, help="write each planned episode's transitions here")
     parser.add_argument("--runs", nargs="*", default=[], type=Path,
@@ -278,6 +280,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     for name, low in (("episodes", 0), ("steps", 1), ("horizon", 1), ("population", 2), ("iterations", 1),
                       ("threads", 1)):
         check_number(f"--{name}", getattr(args, name), low=low, integer=True)
+    check_number("--noise-correlation", args.noise_correlation, low=0.0, high=1.0, high_open=True)
     return args
 
 
@@ -285,7 +288,8 @@ def main(argv=None) -> dict:
     args = parse_args(argv)
     if args.smoke:
         args.episodes, args.steps, args.horizon, args.population, args.iterations, args.threads = 1, 5, 3, 16, 1, 1
-    settings = {**RECIPE_PLANNER, "horizon": args.horizon, "population": args.population, "iterations": args.iterations}
+    settings = {**RECIPE_PLANNER, "horizon": args.horizon, "population": args.population, "iterations": args.iterations,
+                "noise_correlation": args.noise_correlation}
     torch.manual_seed(0)
     started = time.perf_counter()
 

@@ -108,6 +108,7 @@ COMMON: dict[str, Rule] = {
     "planner.name": choice("cem", "mppi"), "planner.population": integer(2), "planner.horizon": integer(1),
     "planner.iterations": integer(1), "planner.particles": integer(1), "planner.objective": text,
     "planner.propagation": choice(*PROPAGATION_MODES),
+    "planner.noise_correlation": real(0.0, 1.0, high_open=True),  # absent: either planner's own default
     "fit.epochs": integer(1), "fit.batch_size": integer(1), "fit.lr": real(0.0, low_open=True),
     "fit.tol": real(0.0), "fit.weight_decay": real(0.0), "fit.dynamics_weight_decay": real(0.0, optional=True),
     "fit.every_steps": integer(1, optional=True),
@@ -118,8 +119,7 @@ COMMON: dict[str, Rule] = {
 PLANNER: dict[str, dict[str, Rule]] = {
     "cem": {"planner.elite_ratio": real(0.0, 1.0, low_open=True), "planner.alpha": real(0.0, 1.0, high_open=True),
             "planner.min_std": real(0.0)},
-    "mppi": {"planner.inverse_temperature": real(0.0, low_open=True), "planner.noise_std": real(0.0, low_open=True),
-             "planner.noise_correlation": real(0.0, 1.0, high_open=True)},
+    "mppi": {"planner.inverse_temperature": real(0.0, low_open=True), "planner.noise_std": real(0.0, low_open=True)},
 }
 MODEL: dict[str, dict[str, Rule]] = {
     "cady": {"model.activation": choice(*ACTIVATIONS),

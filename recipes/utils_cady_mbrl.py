@@ -77,7 +77,7 @@ def make_world_models(cfg, task: TaskSpec):
     return task.wrap_model(f_c).to(cfg.device), task.wrap_model(f_d).to(cfg.device)
 
 
-MPPI_KEYS = ("inverse_temperature", "noise_std", "noise_correlation")  # the planner's own defaults otherwise
+MPPI_KEYS = ("inverse_temperature", "noise_std")  # the planner's own defaults otherwise
 
 
 def make_planner(cfg, model, task: TaskSpec, action_spec):
@@ -85,6 +85,8 @@ def make_planner(cfg, model, task: TaskSpec, action_spec):
     reward_fn = task.objective(setting(cfg, "planner.objective"))  # "reward": the env's own
     common = dict(horizon=p.horizon, population=p.population, iterations=p.iterations, particles=p.particles,
                   propagation=setting(cfg, "planner.propagation"))
+    if "noise_correlation" in p:  # either planner's own default otherwise (CEM 0, MPPI 0.4)
+        common["noise_correlation"] = p.noise_correlation
     if p.name == "cem":
         return CEMPlanner(model, reward_fn, task.termination_fn, action_spec,
                           elite_ratio=p.elite_ratio, alpha=p.alpha, min_std=p.min_std, **common)

@@ -138,3 +138,13 @@ def test_pusher_ceiling_refuses_bad_counts(argv):
 
     with pytest.raises(ValueError, match=f"^{argv[0]} must be an integer in"):
         parse_args(argv)
+
+
+@pytest.mark.parametrize("value", ["1.0", "-0.1", "nan"])
+def test_pusher_ceiling_refuses_a_noise_correlation_outside_0_1(value):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from pusher_ceiling import parse_args
+
+    with pytest.raises(ValueError, match=r"^--noise-correlation must be"):
+        parse_args(["--noise-correlation", value])
+    assert parse_args(["--noise-correlation", "0.8"]).noise_correlation == 0.8

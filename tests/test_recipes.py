@@ -269,6 +269,21 @@ def test_the_planner_propagates_what_the_config_says(tmp_path):
         assert planner.propagation == expected
 
 
+def test_the_planner_correlates_its_noise_as_the_config_says(tmp_path):
+    """``planner.noise_correlation`` reaches either planner; absent, each keeps its own default."""
+    import config_check
+    import utils_cady_mbrl as U
+
+    for overrides, expected in [((), 0.0), (("+planner.noise_correlation=0.8",), 0.8),
+                                (("planner.name=mppi",), 0.4), (("planner.name=mppi", "+planner.noise_correlation=0.6"), 0.6)]:
+        cfg = config(tmp_path, *overrides)
+        task = U.resolve_task(cfg)
+        planner = U.make_planner(cfg, U.make_world_models(cfg, task)[1], task, task.make_env(seed=0).action_spec)
+        assert planner.noise_correlation == expected
+    with pytest.raises(config_check.ConfigError, match=r"planner.noise_correlation: must be a finite number in \[0.0, 1.0\)"):
+        config_check.check_config(config(tmp_path, "+planner.noise_correlation=1.0"))
+
+
 def test_shadow_estimator_fits_f_c_with_shadow_inputs_at_f_d_s_widths(tmp_path):
     """``model.estimator=shadow``: f^C reads the real inputs and 3 shadow copies of each variable
     at f^D's widths (the preset), f^D and the logged structure only the real ones; on a task that

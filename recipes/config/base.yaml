@@ -25,6 +25,8 @@ planner:
   particles: 1         # model rollouts per candidate, scored by their mean return
   propagation: sample  # what an imagined step moves to: sample (the model's sampled next state) | mean (its mean)
   min_std: 0.0
+  # noise_correlation (optional, +planner.noise_correlation=c): the sampling noise's lag-one correlation in
+  # [0, 1); absent, each planner's own default (CEM 0, MPPI 0.4). Pusher with CEM at 0.8: docs/recipes.md, session 19
   objective: reward    # what the planner scores: reward (the env's own) | a task's named objective (cartpole.yaml
                        # plans on upright: docs/cartpole_ablation.md, session 10); returns logged are the env's
 
