@@ -8,8 +8,10 @@
     python benchmarks/structure_quality.py strength --systems cartpole diff_drive linear4 trig8 product12 --seeds 4
 
 Systems: the synthetic systems of ``tests/synthetic_systems.py`` (known sparse graphs, i.i.d.
-uniform transitions) and the registry's tasks with a true graph (cartpole, diff_drive) on
-random-action transitions. Every model of one system and seed sees the same training and
+uniform transitions), the registry's tasks with a true graph (cartpole, diff_drive) on
+random-action transitions, and ``cartpole_box``: Cartpole's true dynamics on states drawn
+uniformly from a box (:data:`CARTPOLE_BOX`) with uniform random actions, one step from each (no
+episodes, so the velocities are not collinear as a push makes them in an episode). Every model of one system and seed sees the same training and
 held-out transitions and the same fitting budget (fixed epochs, no early stop unless ``--tol``).
 
 ``gap``: held-out one-step error of f^C (fully wired) and of f^D with the TRUE graph as a fixed
@@ -71,6 +73,9 @@ from torchrl_cady.world_models import CADY_PRESETS, CADYWorldModel, fit_world_mo
 from torchrl_cady.world_models.common import Normalizer  # noqa: E402
 
 ENV_TASKS = ("cartpole", "diff_drive")
+#: ``cartpole_box``'s states: uniform in +- these (x, x_dot, theta, theta_dot); theta within the
+#: env's termination angle (0.21 rad), x within its track.
+CARTPOLE_BOX = (2.4, 2.0, 0.2, 2.0)
 # f^C's architecture per env task, as in benchmarks/causal_discovery.py (diff_drive reads all five
 # inputs, not its position-dropping preset, so that x and y have rows to reject).
 ENV_MODELS = {"cartpole": CADY_PRESETS["cartpole"], "diff_drive": dict(hidden_sizes=(20, 20))}
@@ -97,12 +102,14 @@ class System:
             self.truth, self.weak, self.model, self.delta = None, (), {}, None
             self._sample = lambda count, seed: _random_env_transitions(GymEnv(name), count, seed)
         else:
-            task = get_task(name)
+            env_name = "cartpole" if name == "cartpole_box" else name
+            task = get_task(env_name)
             self.states, self.actions = task.state_names, task.action_names
             self.truth, self.weak = task.true_graph(), task.weak_edges
-            self._sample = lambda count, seed: _random_env_transitions(task, count, seed)
-            self.model = ENV_MODELS[name]
-            self.delta = lambda obs, action, step=ENV_DYNAMICS[name]: step(obs, action) - obs
+            self._sample = (_cartpole_box_transitions if name == "cartpole_box"
+                            else lambda count, seed: _random_env_transitions(task, count, seed))
+            self.model = ENV_MODELS[env_name]
+            self.delta = lambda obs, action, step=ENV_DYNAMICS[env_name]: step(obs, action) - obs
 
     def data(self, count: int, seed: int) -> TensorDict:
         return self._sample(count, seed)
@@ -123,6 +130,16 @@ def _random_env_transitions(task, count: int, seed: int) -> TensorDict:
     td = env.rollout(count, break_when_any_done=False)
     return TensorDict({"observation": td["observation"], "action": td["action"],
                        ("next", "observation"): td["next", "observation"]}, [count])
+
+
+def _cartpole_box_transitions(count: int, seed: int) -> TensorDict:
+    """``count`` one-step transitions of Cartpole's true dynamics from states uniform in
+    :data:`CARTPOLE_BOX`, with uniform random actions in [-1, 1]."""
+    g = torch.Generator().manual_seed(seed)
+    obs = (torch.rand(count, 4, generator=g) * 2 - 1) * torch.tensor(CARTPOLE_BOX)
+    action = torch.rand(count, 1, generator=g) * 2 - 1
+    return TensorDict({"observation": obs, "action": action, ("next", "observation"): cartpole_dynamics(obs, action)},
+                      [count])
 
 
 def normalised_mse(model, data: TensorDict) -> float:
@@ -346,7 +363,8 @@ def f_c_hidden(model) -> list[int]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("part", choices=["gap", "calibration", "both", "stopping", "agreement", "strength"])
-    parser.add_argument("--systems", nargs="+", default=[*SYSTEMS, *ENV_TASKS])
+    parser.add_argument("--systems", nargs="+", default=[*SYSTEMS, *ENV_TASKS],
+                        help="synthetic systems, registry tasks with a true graph, cartpole_box, or (stopping) a gymnasium id")
     parser.add_argument("--seeds", type=int, default=2)
     parser.add_argument("--seed-offset", type=int, default=0)
     parser.add_argument("--transitions", type=int, default=2000)

@@ -214,3 +214,29 @@ def test_plot_runs_summarises_labelled_runs_per_group(tmp_path):
     assert result["window_mean"] == {"a": {"seed0": 3.0, "seed1": 6.0}, "b": {"seed0": 1.0}}
     assert result["plan_ms_median"] == {"a": {"seed0": 5.0, "seed1": 6.0}, "b": {"seed0": 5.0}}
     assert (tmp_path / "p.png").stat().st_size > 0
+
+
+def test_cartpole_box_is_cartpole_on_uncorrelated_states():
+    """``structure_quality.py``'s ``cartpole_box``: Cartpole's graph and dynamics exactly, on states
+    inside the box whose velocities, unlike an episode's, are uncorrelated; its weak edge
+    theta -> d x_dot is stronger there than on the env's random-action episodes."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import structure_quality as sq
+    from torchrl_cady.envs.cartpole import cartpole_dynamics
+
+    box, episodes = sq.System("cartpole_box"), sq.System("cartpole")
+    assert torch.equal(box.truth, episodes.truth) and box.weak == episodes.weak and box.names == episodes.names
+    data = box.data(2000, 0)
+    obs, action = data["observation"], data["action"]
+    assert torch.equal(data["next", "observation"], cartpole_dynamics(obs, action))
+    assert bool((obs.abs() <= torch.tensor(sq.CARTPOLE_BOX)).all()) and bool((action.abs() <= 1).all())
+    assert torch.equal(box.data(2000, 0)["observation"], obs)  # seeded
+    assert abs(torch.corrcoef(obs[:, [1, 3]].T)[0, 1]) < 0.1
+    assert torch.corrcoef(episodes.data(2000, 0)["observation"][:, [1, 3]].T)[0, 1] < -0.8
+
+    class Args:
+        transitions = 2000
+
+    strength = {name: next(e["relative"] for e in sq.run_strength(system, 0, Args)[0]["edges"]
+                           if e["edge"] == "theta -> d x_dot") for name, system in (("box", box), ("episodes", episodes))}
+    assert strength["episodes"] < strength["box"] < 0.05  # 0.0093 and 0.0137 on seed 0: weak in both
