@@ -11,8 +11,9 @@ Systems: the synthetic systems of ``tests/synthetic_systems.py`` (known sparse g
 uniform transitions), the registry's tasks with a true graph (cartpole, diff_drive) on
 random-action transitions, and ``cartpole_box``: Cartpole's true dynamics on states drawn
 uniformly from a box (:data:`CARTPOLE_BOX`) with uniform random actions, one step from each (no
-episodes, so the velocities are not collinear as a push makes them in an episode). Every model of one system and seed sees the same training and
-held-out transitions and the same fitting budget (fixed epochs, no early stop unless ``--tol``).
+episodes, so the velocities are not collinear as a push makes them in an episode). Every model
+of one system and seed sees the same training and held-out transitions and the same fitting
+budget (fixed epochs, no early stop unless ``--tol``).
 
 ``gap``: held-out one-step error of f^C (fully wired) and of f^D with the TRUE graph as a fixed
 mask (``mask_mode="most_likely"`` on ``CausalStructure.from_adjacency(truth)``), per encoder and
