@@ -23,7 +23,9 @@ it the return of zero torques from the same start. The last line is one JSON obj
 same terms and distances for each run's training episodes of ``--window`` (trials 11-15 by
 default), read from its checkpoint's replay buffer, and ``open_loop``: :func:`open_loop`'s
 errors of its last f^D on its last episode; with ``--refit-with TRAIN TEST`` (two ``--save``
-files), ``refit``: :func:`refit_with`, whether the run's f^D learns pushes from one more episode. About 2.5 s per action on 2 threads here: 4-5 minutes an episode.
+files), ``refit``: :func:`refit_with`, whether the run's f^D learns pushes from one more episode,
+and with ``--plan-seeds SEED ...`` too, the episodes each refitted f^D plans from those seeds.
+About 2.5 s per action on 2 threads here: 4-5 minutes an episode.
 
 ``--save DIR`` writes each planned episode's transitions to ``DIR/episode_<seed>.pt`` (plain
 tensors, ``torch.load(path, weights_only=True)``), data rich in pushes to fit a model on.
@@ -55,7 +57,7 @@ from torchrl_cady.planners import CEMPlanner
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
 from checkpoint_file import load_checkpoint  # noqa: E402  (the recipes' checkpoint format)
-from utils_cady_mbrl import estimate_kwargs, fit_kwargs, make_world_models, resolve_task  # noqa: E402  (the recipe's)
+from utils_cady_mbrl import estimate_kwargs, fit_kwargs, make_planner, make_world_models, resolve_task  # noqa: E402  (the recipe's)
 
 __all__ = ["RECIPE_PLANNER", "SimulatorModel", "main", "open_loop", "open_loop_errors", "refit_with", "run_terms"]
 
@@ -201,12 +203,16 @@ def open_loop_errors(model, obs: torch.Tensor, action: torch.Tensor, after: torc
     return out
 
 
-def refit_with(run_dir: Path, train: Path, test: Path, *, horizon: int = 25) -> dict:
+def refit_with(run_dir: Path, train: Path, test: Path, *, horizon: int = 25, plan_seeds=(),
+               steps: int | None = None) -> dict:
     """Does a run's f^D learn pushes when its data hold some? From the run's final f^C and f^D,
     :func:`~torchrl_cady.fit_cady` with the run's fit and estimate settings refits both on (a) the
     run's replay buffer and (b) the buffer plus the saved episode ``train`` (``--save``'s format);
     :func:`open_loop_errors` of each refitted f^D on the saved episode ``test``, which neither fit
-    saw. Returns ``{"buffer": errors, "buffer + train": errors}``."""
+    saw. Returns ``{"buffer": errors, "buffer + train": errors}``; with ``plan_seeds``, each
+    errors dict also holds ``"planned"``: :func:`episode` rows of the recipe's planner (the run's
+    settings) on that refitted f^D, one episode of ``steps`` (the run's episode length) from each
+    env seed."""
     ckpt = load_checkpoint(run_dir / "checkpoint.pt")
     cfg = OmegaConf.create(ckpt["config"])
     if cfg.model.name != "cady":
@@ -228,21 +234,30 @@ def refit_with(run_dir: Path, train: Path, test: Path, *, horizon: int = 25) -> 
                  generator=torch.Generator().manual_seed(0))
         out[name] = open_loop_errors(f_d, held_out["observation"], held_out["action"], held_out["next"]["observation"],
                                      horizon=horizon)
+        if plan_seeds:
+            def learned(env, f_d=f_d):
+                return make_planner(cfg, f_d, resolve_task(cfg), env.action_spec), lambda: None
+
+            out[name]["planned"] = []
+            for seed in plan_seeds:
+                torch.manual_seed(seed)
+                out[name]["planned"].append(episode(learned, seed, steps or cfg.task.max_steps))
     return out
 
 
-def episode(planner, seed: int, steps: int, threads: int, save: Path | None = None) -> dict:
+def episode(planner_for, seed: int, steps: int, save: Path | None = None) -> dict:
+    """One planned episode from env seed ``seed``: ``planner_for(env)`` returns the planner for
+    that env and a function to call when the episode is over. Its return, terms, object-goal
+    distances, zero torques' return from the same start and the planner's ms per action."""
     env = PUSHER_TASK.make_env(seed=seed)
-    sim = env.base_env._env.unwrapped
-    model = SimulatorModel(sim, threads=threads)
-    planner = planner(model, env.action_spec)
+    planner, close = planner_for(env)
     try:
         zero = PUSHER_TASK.make_env(seed=seed)
         zero_td = zero.rollout(steps, lambda td: td.set("action", torch.zeros(7)), break_when_any_done=False)
         env.append_transform(planner.make_tensordict_primer())
         td = env.rollout(steps, planner, break_when_any_done=False)
     finally:
-        model.close()
+        close()
     if not torch.equal(td[0]["observation"], zero_td[0]["observation"]):
         raise RuntimeError(f"seed {seed}: the two rollouts did not start from the same state")
     if save is not None:  # the transitions, as plain tensors: torch.load(path, weights_only=True)
@@ -274,6 +289,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                         help="Pusher recipe run folders whose training episodes to show beside (their checkpoints)")
     parser.add_argument("--refit-with", nargs=2, type=Path, default=None, metavar=("TRAIN", "TEST"),
                         help="saved episodes: refit each of --runs with TRAIN added, score both fits on TEST")
+    parser.add_argument("--plan-seeds", nargs="+", type=int, default=[], metavar="SEED",
+                        help="with --refit-with: each refitted f^D plans one episode from each of these env seeds")
     parser.add_argument("--window", nargs=2, type=int, default=(11, 15), help="their trials, both ends included")
     parser.add_argument("--smoke", action="store_true", help="CI check: one 5-step episode, tiny planner")
     args = parser.parse_args(argv)
@@ -281,6 +298,10 @@ def parse_args(argv=None) -> argparse.Namespace:
                       ("threads", 1)):
         check_number(f"--{name}", getattr(args, name), low=low, integer=True)
     check_number("--noise-correlation", args.noise_correlation, low=0.0, high=1.0, high_open=True)
+    if args.plan_seeds and args.refit_with is None:
+        raise ValueError("--plan-seeds plans with the refitted models of --refit-with: give --refit-with TRAIN TEST too")
+    for seed in args.plan_seeds:
+        check_number("--plan-seeds", seed, low=0, integer=True)
     return args
 
 
@@ -293,15 +314,16 @@ def main(argv=None) -> dict:
     torch.manual_seed(0)
     started = time.perf_counter()
 
-    def planner(model, action_spec):
-        return CEMPlanner(model, pusher_reward, None, action_spec, **settings)
+    def simulator(env):  # the recipe's planner on the env's own simulator
+        model = SimulatorModel(env.base_env._env.unwrapped, threads=args.threads)
+        return CEMPlanner(model, pusher_reward, None, env.action_spec, **settings), model.close
 
     rows = []
     print(f"{'seed':>8} {'return':>8} {'near':>8} {'dist':>8} {'control':>8} {'obj-goal start':>15} "
           f"{'end':>6} {'zero torques':>13} {'ms/action':>10}")
     for k in range(args.episodes):
         seed = args.seed + k
-        row = episode(planner, seed, args.steps, args.threads, args.save)
+        row = episode(simulator, seed, args.steps, args.save)
         rows.append(row)
         print(f"{seed:>8} {row['return']:>8.2f} {row['near']:>8.2f} {row['dist']:>8.2f} {row['control']:>8.2f} "
               f"{row['object_goal_start']:>15.3f} {row['object_goal_end']:>6.3f} {row['zero_action']:>13.2f} "
@@ -332,7 +354,8 @@ def main(argv=None) -> dict:
         shown = dict(result["open_loop"])
         if args.refit_with is not None:
             train, test = args.refit_with
-            result["refit"] = {str(run): refit_with(run, train, test, horizon=args.horizon) for run in args.runs}
+            result["refit"] = {str(run): refit_with(run, train, test, horizon=args.horizon, plan_seeds=args.plan_seeds)
+                               for run in args.runs}
             for run, fits in result["refit"].items():
                 shown[f"{run} refitted on its buffer, on {test.name}"] = fits["buffer"]
                 shown[f"{run} refitted with {train.name}, on {test.name}"] = fits["buffer + train"]
@@ -342,6 +365,15 @@ def main(argv=None) -> dict:
             line = lambda v: "-" if v is None else " / ".join(f"{x:.3f}" for x in v)  # noqa: E731
             print(f"{run}  ({row['moving']} of {row['windows']} windows with the object moving)")
             print(f"{'':<4}{line(row['tip']):>30} {line(row['object_moving']):>30} {line(row['object_still']):>30}")
+        if args.plan_seeds:
+            print(f"\nepisodes planned by each refitted f^D (the recipe's planner), env seeds {args.plan_seeds}:")
+            for run, fits in result["refit"].items():
+                for fit, row in fits.items():
+                    planned = row["planned"]
+                    print(f"{run} refitted on {'its buffer' if fit == 'buffer' else 'it + ' + train.name}: returns "
+                          + ", ".join(f"{r['return']:.2f}" for r in planned)
+                          + f" (mean {np.mean([r['return'] for r in planned]):.2f}); object-goal "
+                          + ", ".join(f"{r['object_goal_start']:.3f} -> {r['object_goal_end']:.3f}" for r in planned))
     print(json.dumps(result))
     return result
 

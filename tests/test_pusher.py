@@ -148,3 +148,14 @@ def test_pusher_ceiling_refuses_a_noise_correlation_outside_0_1(value):
     with pytest.raises(ValueError, match=r"^--noise-correlation must be"):
         parse_args(["--noise-correlation", value])
     assert parse_args(["--noise-correlation", "0.8"]).noise_correlation == 0.8
+
+
+def test_pusher_ceiling_plans_refits_only_with_refit_with():
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from pusher_ceiling import parse_args
+
+    with pytest.raises(ValueError, match=r"^--plan-seeds plans with the refitted models of --refit-with"):
+        parse_args(["--plan-seeds", "1000002"])
+    with pytest.raises(ValueError, match=r"^--plan-seeds must be an integer in"):
+        parse_args(["--refit-with", "a.pt", "b.pt", "--plan-seeds", "-1"])
+    assert parse_args(["--refit-with", "a.pt", "b.pt", "--plan-seeds", "3", "4"]).plan_seeds == [3, 4]

@@ -175,10 +175,19 @@ def pusher_ceiling_reads(run_dir, rows):
         torch.save({"observation": data["observation"][part], "action": data["action"][part],
                     "next": {"observation": data["next"]["observation"][part]}}, episodes[name])
     before = (run_dir / "checkpoint.pt").read_bytes()
-    refits = refit_with(run_dir, episodes["train"], episodes["test"], horizon=5)
+    refits = refit_with(run_dir, episodes["train"], episodes["test"], horizon=5, plan_seeds=(7, 8), steps=6)
     assert set(refits) == {"buffer", "buffer + train"} and refits["buffer"]["windows"] == 7
     assert refits["buffer"]["tip"] != refits["buffer + train"]["tip"]  # the second fit saw 25 more transitions
     assert (run_dir / "checkpoint.pt").read_bytes() == before  # the run folder is only read
+    # ... and each refitted f^D plans with the run's planner: the episodes' rewards are the objective's
+    for fit in refits.values():
+        assert len(fit["planned"]) == 2
+        for row in fit["planned"]:
+            assert row["return"] == pytest.approx(row["near"] + row["dist"] + row["control"], abs=1e-4)
+            assert row["object_goal_start"] > 0 and row["return"] != row["zero_action"]
+    starts = [row["object_goal_start"] for row in refits["buffer"]["planned"]]
+    assert starts == [row["object_goal_start"] for row in refits["buffer + train"]["planned"]]  # the same seeds
+    assert starts[0] != starts[1]
 
 
 def test_cartpole_smoke_with_mppi(tmp_path):
