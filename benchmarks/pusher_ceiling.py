@@ -225,9 +225,10 @@ def refit_with(run_dir: Path, train: Path, test: Path, *, horizon: int = 25, pla
     buffer = transitions(ckpt["buffer"]["data"])
     extra, held_out = (torch.load(path, weights_only=True) for path in (train, test))
     fit, dynamics_fit = fit_kwargs(cfg)  # the recipe's own settings
+    task = resolve_task(cfg)
     out = {}
     for name, data in (("buffer", buffer), ("buffer + train", torch.cat([buffer, transitions(extra)]))):
-        f_c, f_d = make_world_models(cfg, resolve_task(cfg))
+        f_c, f_d = make_world_models(cfg, task)
         f_c.load_state_dict(ckpt["f_c"])
         f_d.load_state_dict(ckpt["f_d"])
         fit_cady(f_c, f_d, data, fit=fit, dynamics_fit=dynamics_fit, estimate=estimate_kwargs(cfg),
@@ -236,7 +237,7 @@ def refit_with(run_dir: Path, train: Path, test: Path, *, horizon: int = 25, pla
                                      horizon=horizon)
         if plan_seeds:
             def learned(env, f_d=f_d):
-                return make_planner(cfg, f_d, resolve_task(cfg), env.action_spec), lambda: None
+                return make_planner(cfg, f_d, task, env.action_spec), lambda: None
 
             out[name]["planned"] = []
             for seed in plan_seeds:
