@@ -299,6 +299,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                       ("threads", 1)):
         check_number(f"--{name}", getattr(args, name), low=low, integer=True)
     check_number("--noise-correlation", args.noise_correlation, low=0.0, high=1.0, high_open=True)
+    if args.refit_with is not None and not args.runs:
+        raise ValueError("--refit-with refits the models of --runs: give --runs DIR ... too")
     if args.plan_seeds and args.refit_with is None:
         raise ValueError("--plan-seeds plans with the refitted models of --refit-with: give --refit-with TRAIN TEST too")
     for seed in args.plan_seeds:

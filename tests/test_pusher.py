@@ -156,6 +156,8 @@ def test_pusher_ceiling_plans_refits_only_with_refit_with():
 
     with pytest.raises(ValueError, match=r"^--plan-seeds plans with the refitted models of --refit-with"):
         parse_args(["--plan-seeds", "1000002"])
+    with pytest.raises(ValueError, match=r"^--refit-with refits the models of --runs"):
+        parse_args(["--refit-with", "a.pt", "b.pt"])  # nothing to refit: refused, not ignored
     with pytest.raises(ValueError, match=r"^--plan-seeds must be an integer in"):
-        parse_args(["--refit-with", "a.pt", "b.pt", "--plan-seeds", "-1"])
-    assert parse_args(["--refit-with", "a.pt", "b.pt", "--plan-seeds", "3", "4"]).plan_seeds == [3, 4]
+        parse_args(["--runs", "r", "--refit-with", "a.pt", "b.pt", "--plan-seeds", "-1"])
+    assert parse_args(["--runs", "r", "--refit-with", "a.pt", "b.pt", "--plan-seeds", "3", "4"]).plan_seeds == [3, 4]
