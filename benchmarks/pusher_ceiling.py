@@ -53,13 +53,14 @@ from tensordict import TensorDict
 from torchrl_cady import fit_cady
 from torchrl_cady.checks import check_number
 from torchrl_cady.envs import PUSHER_TASK, pusher_reward
-from torchrl_cady.planners import CEMPlanner
+from torchrl_cady.planners import CEMPlanner, PlannerTimings
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
 from checkpoint_file import load_checkpoint  # noqa: E402  (the recipes' checkpoint format)
 from utils_cady_mbrl import estimate_kwargs, fit_kwargs, make_planner, make_world_models, resolve_task  # noqa: E402  (the recipe's)
 
-__all__ = ["RECIPE_PLANNER", "SimulatorModel", "main", "open_loop", "open_loop_errors", "refit_with", "run_terms"]
+__all__ = ["RECIPE_PLANNER", "Handover", "SimulatorModel", "handover", "main", "open_loop", "open_loop_errors",
+           "refit_with", "run_terms"]
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 TIP, OBJECT, GOAL = slice(14, 17), slice(17, 20), slice(20, 23)  # in the observation (torchrl_cady.envs.pusher)
@@ -120,6 +121,27 @@ class SimulatorModel(nn.Module):
                               np.broadcast_to(now[GOAL], (*states.shape[:2], 3))], -1)
         obs = torch.as_tensor(obs, dtype=start.dtype).permute(1, 0, 2)
         return torch.cat([start[None], obs], 0)
+
+
+class Handover:
+    """A policy that plans with ``first`` for an episode's first ``at`` actions and with ``second``
+    after, ``first``'s warm-start plan passed on (both planners must share horizon and action
+    bounds): which phase of an episode does a model lose? ``timings`` holds every call's."""
+
+    def __init__(self, first, second, at: int) -> None:
+        self.first, self.second, self.at = first, second, at
+        self.steps, self.timings = 0, PlannerTimings()
+
+    def make_tensordict_primer(self):
+        return self.first.make_tensordict_primer()
+
+    def __call__(self, tensordict):
+        planner = self.first if self.steps < self.at else self.second
+        self.steps += 1
+        started = time.perf_counter()
+        out = planner(tensordict)
+        self.timings.add(1000.0 * (time.perf_counter() - started))
+        return out
 
 
 def terms(obs: torch.Tensor, action: torch.Tensor) -> dict[str, float]:
@@ -246,10 +268,41 @@ def refit_with(run_dir: Path, train: Path, test: Path, *, horizon: int = 25, pla
     return out
 
 
+def handover(run_dir: Path, seeds, at, *, steps: int | None = None, threads: int = 1) -> list[dict]:
+    """Where in an episode does a run's final f^D lose against the simulator? From each env seed:
+    one episode planned by f^D alone (``order`` "learned"), then for each ``T`` in ``at`` one with
+    f^D planning the first ``T`` actions and the simulator the rest ("learned -> simulator") and
+    one the other way round ("simulator -> learned"), every planner the recipe's
+    (:func:`make_planner` with the run's settings) and the plan handed over warm
+    (:class:`Handover`). Rows: :func:`episode`'s, plus ``seed``, ``order`` and ``at``."""
+    ckpt = load_checkpoint(run_dir / "checkpoint.pt")
+    cfg = OmegaConf.create(ckpt["config"])
+    task = resolve_task(cfg)
+    _, f_d = make_world_models(cfg, task)
+    f_d.load_state_dict(ckpt["f_d"])
+    rows = []
+    for seed in seeds:
+        for order, T in [("learned", None)] + [(o, T) for T in at for o in ("learned -> simulator", "simulator -> learned")]:
+            def planner_for(env, order=order, T=T):
+                learned = make_planner(cfg, f_d, task, env.action_spec)
+                if T is None:
+                    return learned, lambda: None
+                model = SimulatorModel(env.base_env._env.unwrapped, threads=threads)
+                sim = make_planner(cfg, model, task, env.action_spec)
+                first, second = (learned, sim) if order == "learned -> simulator" else (sim, learned)
+                return Handover(first, second, T), model.close
+
+            torch.manual_seed(seed)
+            rows.append({"seed": seed, "order": order, "at": T,
+                         **episode(planner_for, seed, steps or cfg.task.max_steps)})
+    return rows
+
+
 def episode(planner_for, seed: int, steps: int, save: Path | None = None) -> dict:
     """One planned episode from env seed ``seed``: ``planner_for(env)`` returns the planner for
     that env and a function to call when the episode is over. Its return, terms, object-goal
-    distances, zero torques' return from the same start and the planner's ms per action."""
+    distances (``tip_object``, ``object_goal``: after every step), zero torques' return from the
+    same start and the planner's ms per action."""
     env = PUSHER_TASK.make_env(seed=seed)
     planner, close = planner_for(env)
     try:
@@ -272,6 +325,8 @@ def episode(planner_for, seed: int, steps: int, save: Path | None = None) -> dic
         raise RuntimeError("the planner's objective differs from the env's reward")
     return {"return": td["next", "reward"].sum().item(), "zero_action": zero_td["next", "reward"].sum().item(),
             **terms(after, td["action"]), "object_goal_start": object_goal(first), "object_goal_end": object_goal(after[-1]),
+            "tip_object": [round(d, 4) for d in (after[:, TIP] - after[:, OBJECT]).norm(dim=-1).tolist()],
+            "object_goal": [round(d, 4) for d in (after[:, OBJECT] - after[:, GOAL]).norm(dim=-1).tolist()],
             "ms_per_action": planner.timings.mean_ms}
 
 
@@ -291,7 +346,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--refit-with", nargs=2, type=Path, default=None, metavar=("TRAIN", "TEST"),
                         help="saved episodes: refit each of --runs with TRAIN added, score both fits on TEST")
     parser.add_argument("--plan-seeds", nargs="+", type=int, default=[], metavar="SEED",
-                        help="with --refit-with: each refitted f^D plans one episode from each of these env seeds")
+                        help="with --refit-with: each refitted f^D plans one episode from each of these env seeds; "
+                             "with --handover: the episodes' env seeds")
+    parser.add_argument("--handover", nargs="+", type=int, default=[], metavar="T",
+                        help="with --runs and --plan-seeds: each run's f^D plans alone, then the first T actions "
+                             "with the simulator after, and the other way round")
     parser.add_argument("--window", nargs=2, type=int, default=(11, 15), help="their trials, both ends included")
     parser.add_argument("--smoke", action="store_true", help="CI check: one 5-step episode, tiny planner")
     args = parser.parse_args(argv)
@@ -301,10 +360,16 @@ def parse_args(argv=None) -> argparse.Namespace:
     check_number("--noise-correlation", args.noise_correlation, low=0.0, high=1.0, high_open=True)
     if args.refit_with is not None and not args.runs:
         raise ValueError("--refit-with refits the models of --runs: give --runs DIR ... too")
-    if args.plan_seeds and args.refit_with is None:
-        raise ValueError("--plan-seeds plans with the refitted models of --refit-with: give --refit-with TRAIN TEST too")
+    if args.plan_seeds and args.refit_with is None and not args.handover:
+        raise ValueError("--plan-seeds plans with the refitted models of --refit-with or in --handover episodes: "
+                         "give --refit-with TRAIN TEST or --handover T ... too")
+    if args.handover and not (args.runs and args.plan_seeds):
+        raise ValueError("--handover hands episodes between the f^D of --runs and the simulator, from the env seeds "
+                         "of --plan-seeds: give --runs DIR ... and --plan-seeds SEED ... too")
     for seed in args.plan_seeds:
         check_number("--plan-seeds", seed, low=0, integer=True)
+    for at in args.handover:
+        check_number("--handover", at, low=0, integer=True)
     return args
 
 
@@ -368,7 +433,7 @@ def main(argv=None) -> dict:
             line = lambda v: "-" if v is None else " / ".join(f"{x:.3f}" for x in v)  # noqa: E731
             print(f"{run}  ({row['moving']} of {row['windows']} windows with the object moving)")
             print(f"{'':<4}{line(row['tip']):>30} {line(row['object_moving']):>30} {line(row['object_still']):>30}")
-        if args.plan_seeds:
+        if args.plan_seeds and args.refit_with is not None:
             print(f"\nepisodes planned by each refitted f^D (the recipe's planner), env seeds {args.plan_seeds}:")
             for run, fits in result["refit"].items():
                 for fit, row in fits.items():
@@ -377,6 +442,19 @@ def main(argv=None) -> dict:
                           + ", ".join(f"{r['return']:.2f}" for r in planned)
                           + f" (mean {np.mean([r['return'] for r in planned]):.2f}); object-goal "
                           + ", ".join(f"{r['object_goal_start']:.3f} -> {r['object_goal_end']:.3f}" for r in planned))
+        if args.handover:
+            result["handover"] = {str(run): handover(run, args.plan_seeds, args.handover, threads=args.threads)
+                                  for run in args.runs}
+            print("\nepisodes handed between each run's f^D and the simulator at step T (tip-object distance "
+                  "after steps 10, 20, ..., m):")
+            print(f"{'run':<40} {'seed':>8} {'order':>22} {'T':>4} {'return':>8} {'near':>8} {'dist':>8} "
+                  f"{'obj-goal end':>13}  tip-object")
+            for run, rows in result["handover"].items():
+                for row in rows:
+                    tips = " ".join(f"{d:.2f}" for d in row["tip_object"][9::10])
+                    print(f"{run:<40} {row['seed']:>8} {row['order']:>22} {'-' if row['at'] is None else row['at']:>4} "
+                          f"{row['return']:>8.2f} {row['near']:>8.2f} {row['dist']:>8.2f} "
+                          f"{row['object_goal_end']:>13.3f}  {tips}", flush=True)
     print(json.dumps(result))
     return result
 

@@ -154,8 +154,13 @@ def test_pusher_ceiling_plans_refits_only_with_refit_with():
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
     from pusher_ceiling import parse_args
 
-    with pytest.raises(ValueError, match=r"^--plan-seeds plans with the refitted models of --refit-with"):
+    with pytest.raises(ValueError, match=r"^--plan-seeds plans with the refitted models of --refit-with or in --handover"):
         parse_args(["--plan-seeds", "1000002"])
+    with pytest.raises(ValueError, match=r"^--handover hands episodes between the f\^D of --runs"):
+        parse_args(["--runs", "r", "--handover", "30"])  # no seeds to start from
+    with pytest.raises(ValueError, match=r"^--handover must be an integer in"):
+        parse_args(["--runs", "r", "--plan-seeds", "3", "--handover", "-1"])
+    assert parse_args(["--runs", "r", "--plan-seeds", "3", "--handover", "30", "60"]).handover == [30, 60]
     with pytest.raises(ValueError, match=r"^--refit-with refits the models of --runs"):
         parse_args(["--refit-with", "a.pt", "b.pt"])  # nothing to refit: refused, not ignored
     with pytest.raises(ValueError, match=r"^--plan-seeds must be an integer in"):

@@ -144,7 +144,7 @@ def pusher_ceiling_reads(run_dir, rows):
     f^D's open-loop errors and the refit with one more episode, all read from the run folder."""
     sys.path.insert(0, str(RECIPES.parent / "benchmarks"))
     import utils_cady_mbrl as U
-    from pusher_ceiling import RECIPE_PLANNER, open_loop, refit_with, run_terms
+    from pusher_ceiling import RECIPE_PLANNER, handover, open_loop, refit_with, run_terms
     from torchrl_cady.envs import get_task
 
     planner = U.compose_recipe("pusher", []).planner
@@ -188,6 +188,18 @@ def pusher_ceiling_reads(run_dir, rows):
     starts = [row["object_goal_start"] for row in refits["buffer"]["planned"]]
     assert starts == [row["object_goal_start"] for row in refits["buffer + train"]["planned"]]  # the same seeds
     assert starts[0] != starts[1]
+    # handover: f^D alone, then handed to the simulator at step T and the other way round
+    rows = {(row["order"], row["at"]): row for row in handover(run_dir, (7,), (0, 3), steps=6)}
+    assert list(rows) == [("learned", None), ("learned -> simulator", 0), ("simulator -> learned", 0),
+                          ("learned -> simulator", 3), ("simulator -> learned", 3)]
+    alone, simulator = rows["learned", None], rows["learned -> simulator", 0]
+    assert rows["simulator -> learned", 0]["tip_object"] == alone["tip_object"]  # handed over before the first step
+    for first, handed in ((alone, rows["learned -> simulator", 3]), (simulator, rows["simulator -> learned", 3])):
+        assert handed["tip_object"][:3] == first["tip_object"][:3]  # the first planner's steps, to the digit
+        assert handed["tip_object"][3:] != first["tip_object"][3:]  # ... then the other's
+    assert alone["tip_object"] != simulator["tip_object"] and len(alone["object_goal"]) == 6
+    for row in rows.values():
+        assert row["return"] == pytest.approx(row["near"] + row["dist"] + row["control"], abs=1e-4)
 
 
 def test_cartpole_smoke_with_mppi(tmp_path):
