@@ -126,21 +126,24 @@ class SimulatorModel(nn.Module):
 class Handover:
     """A policy that plans with ``first`` for an episode's first ``at`` actions and with ``second``
     after, ``first``'s warm-start plan passed on (both planners must share horizon and action
-    bounds): which phase of an episode does a model lose? ``timings`` holds every call's."""
+    bounds): which phase of an episode does a model lose? ``timings`` holds every call's;
+    ``after(step, planner, tensordict)``, if given, is called after each step's plan."""
 
-    def __init__(self, first, second, at: int) -> None:
-        self.first, self.second, self.at = first, second, at
+    def __init__(self, first, second, at: int, after=None) -> None:
+        self.first, self.second, self.at, self.after = first, second, at, after
         self.steps, self.timings = 0, PlannerTimings()
 
     def make_tensordict_primer(self):
         return self.first.make_tensordict_primer()
 
     def __call__(self, tensordict):
-        planner = self.first if self.steps < self.at else self.second
-        self.steps += 1
+        step, self.steps = self.steps, self.steps + 1
+        planner = self.first if step < self.at else self.second
         started = time.perf_counter()
         out = planner(tensordict)
         self.timings.add(1000.0 * (time.perf_counter() - started))
+        if self.after is not None:
+            self.after(step, planner, out)
         return out
 
 
@@ -152,9 +155,14 @@ def terms(obs: torch.Tensor, action: torch.Tensor) -> dict[str, float]:
             .sum().item() for name, (near, dist, control) in weights.items()}
 
 
+def object_goal_distance(obs: torch.Tensor) -> torch.Tensor:
+    """The object's distance from the goal in observations ``[..., 23]``."""
+    return (obs[..., OBJECT] - obs[..., GOAL]).norm(dim=-1)
+
+
 def object_goal(obs: torch.Tensor) -> float:
     """The object's distance from the goal in one observation ``[23]``."""
-    return (obs[OBJECT] - obs[GOAL]).norm().item()
+    return object_goal_distance(obs).item()
 
 
 def run_terms(run_dir: Path, window: tuple[int, int]) -> dict:
@@ -268,13 +276,20 @@ def refit_with(run_dir: Path, train: Path, test: Path, *, horizon: int = 25, pla
     return out
 
 
-def handover(run_dir: Path, seeds, at, *, steps: int | None = None, threads: int = 1) -> list[dict]:
+def handover(run_dir: Path, seeds, at, *, steps: int | None = None, threads: int = 1,
+             values_every: int | None = 10, samples: int = 16) -> list[dict]:
     """Where in an episode does a run's final f^D lose against the simulator? From each env seed:
     one episode planned by f^D alone (``order`` "learned"), then for each ``T`` in ``at`` one with
     f^D planning the first ``T`` actions and the simulator the rest ("learned -> simulator") and
     one the other way round ("simulator -> learned"), every planner the recipe's
     (:func:`make_planner` with the run's settings) and the plan handed over warm
-    (:class:`Handover`). Rows: :func:`episode`'s, plus ``seed``, ``order`` and ``at``."""
+    (:class:`Handover`). Rows: :func:`episode`'s, plus ``seed``, ``order``, ``at`` and
+    ``values``: every ``values_every`` steps (none with ``None``), the plan just chosen (its last step the box's
+    middle, as the warm start leaves it) judged by both models: its return over the horizon by
+    f^D (``model``, the mean of ``samples`` sampled scores) and by the simulator
+    (``simulator``), and the object-goal distance at its end by each (``object_goal_end_model``,
+    f^D's mean over ``samples`` rollouts, and ``object_goal_end_simulator``). The judging draws
+    its own random numbers and restores torch's, so the episodes are those without it."""
     ckpt = load_checkpoint(run_dir / "checkpoint.pt")
     cfg = OmegaConf.create(ckpt["config"])
     task = resolve_task(cfg)
@@ -283,18 +298,36 @@ def handover(run_dir: Path, seeds, at, *, steps: int | None = None, threads: int
     rows = []
     for seed in seeds:
         for order, T in [("learned", None)] + [(o, T) for T in at for o in ("learned -> simulator", "simulator -> learned")]:
-            def planner_for(env, order=order, T=T):
-                learned = make_planner(cfg, f_d, task, env.action_spec)
-                if T is None:
-                    return learned, lambda: None
+            values = []
+
+            def planner_for(env, order=order, T=T, values=values):
                 model = SimulatorModel(env.base_env._env.unwrapped, threads=threads)
-                sim = make_planner(cfg, model, task, env.action_spec)
-                first, second = (learned, sim) if order == "learned -> simulator" else (sim, learned)
-                return Handover(first, second, T), model.close
+                learned, sim = make_planner(cfg, f_d, task, env.action_spec), make_planner(cfg, model, task, env.action_spec)
+
+                def judge(step, planner, td):
+                    if values_every is None or step % values_every:
+                        return
+                    obs, action = td["observation"], td["action"]
+                    rest = planner.action_mid + planner.action_scale * td["next", planner.plan_key][:-1]
+                    plan = torch.cat([action[None].to(rest.dtype), rest])  # [H, p]
+                    state = torch.get_rng_state()
+                    with torch.inference_mode():
+                        value = torch.stack([learned.score(obs, plan[None]) for _ in range(samples)]).mean()
+                        start = obs.to(torch.float32).expand(samples, -1)
+                        imagined = learned.predictor.rollout(start, plan[:, None].expand(-1, samples, -1).float())
+                        real = model.rollout(start[:1], plan[:, None].float())
+                    torch.set_rng_state(state)
+                    values.append({"step": step, "planner": "learned" if planner is learned else "simulator",
+                                   "model": value.item(), "simulator": sim.score(obs, plan[None]).item(),
+                                   "object_goal_end_model": object_goal_distance(imagined[-1]).mean().item(),
+                                   "object_goal_end_simulator": object_goal_distance(real[-1]).item()})
+
+                first, second = (sim, learned) if order == "simulator -> learned" else (learned, sim)
+                return Handover(first, second, (steps or cfg.task.max_steps) if T is None else T, judge), model.close
 
             torch.manual_seed(seed)
-            rows.append({"seed": seed, "order": order, "at": T,
-                         **episode(planner_for, seed, steps or cfg.task.max_steps)})
+            row = episode(planner_for, seed, steps or cfg.task.max_steps)
+            rows.append({"seed": seed, "order": order, "at": T, **row, "values": values})
     return rows
 
 
@@ -326,7 +359,7 @@ def episode(planner_for, seed: int, steps: int, save: Path | None = None) -> dic
     return {"return": td["next", "reward"].sum().item(), "zero_action": zero_td["next", "reward"].sum().item(),
             **terms(after, td["action"]), "object_goal_start": object_goal(first), "object_goal_end": object_goal(after[-1]),
             "tip_object": [round(d, 4) for d in (after[:, TIP] - after[:, OBJECT]).norm(dim=-1).tolist()],
-            "object_goal": [round(d, 4) for d in (after[:, OBJECT] - after[:, GOAL]).norm(dim=-1).tolist()],
+            "object_goal": [round(d, 4) for d in object_goal_distance(after).tolist()],
             "ms_per_action": planner.timings.mean_ms}
 
 
@@ -455,6 +488,20 @@ def main(argv=None) -> dict:
                     print(f"{run:<40} {row['seed']:>8} {row['order']:>22} {'-' if row['at'] is None else row['at']:>4} "
                           f"{row['return']:>8.2f} {row['near']:>8.2f} {row['dist']:>8.2f} "
                           f"{row['object_goal_end']:>13.3f}  {tips}", flush=True)
+            print("\nthe plans judged every 10 steps, per planner: mean of f^D's return minus the simulator's "
+                  "(> 0: f^D promises more than the plan gives), and of the object-goal distance at the plan's end, "
+                  "f^D's and the simulator's (m):")
+            for run, rows in result["handover"].items():
+                for row in rows:
+                    parts = []
+                    for who in ("learned", "simulator"):
+                        mine = [v for v in row["values"] if v["planner"] == who]
+                        if mine:
+                            gap = np.mean([v["model"] - v["simulator"] for v in mine])
+                            ends = [np.mean([v[f"object_goal_end_{k}"] for v in mine]) for k in ("model", "simulator")]
+                            parts.append(f"{who}'s plans ({len(mine)}): {gap:+.2f}, ends {ends[0]:.3f} / {ends[1]:.3f}")
+                    at = "" if row["at"] is None else f" at {row['at']}"
+                    print(f"{run} {row['seed']} {row['order']}{at}: " + "; ".join(parts))
     print(json.dumps(result))
     return result
 
