@@ -2,6 +2,7 @@
 
     python benchmarks/pusher_ceiling.py [--episodes 5] [--seed 1000000] [--horizon 25]
                                         [--population 500] [--iterations 5] [--threads 2] [--smoke]
+    python benchmarks/pusher_ceiling.py --episodes 0 --runs RUN ... --plan-seeds SEED ... --handover T ...
 
 What return does the recipe's planner reach on Pusher when the model is not the limit? The world
 model here is the simulator itself (:class:`SimulatorModel`): every candidate sequence is rolled
@@ -24,7 +25,11 @@ same terms and distances for each run's training episodes of ``--window`` (trial
 default), read from its checkpoint's replay buffer, and ``open_loop``: :func:`open_loop`'s
 errors of its last f^D on its last episode; with ``--refit-with TRAIN TEST`` (two ``--save``
 files), ``refit``: :func:`refit_with`, whether the run's f^D learns pushes from one more episode,
-and with ``--plan-seeds SEED ...`` too, the episodes each refitted f^D plans from those seeds.
+and with ``--plan-seeds SEED ...`` too, the episodes each refitted f^D plans from those seeds;
+with ``--handover T ...`` and ``--plan-seeds``, ``handover``: :func:`handover`, episodes from those
+seeds that each run's f^D plans alone, or for the first ``T`` actions with the simulator after,
+or the other way round, the chosen plans judged by both models every 10 steps (where in an
+episode, reaching or pushing, the learned model loses, and whether it promises more than it gets).
 About 2.5 s per action on 2 threads here: 4-5 minutes an episode.
 
 ``--save DIR`` writes each planned episode's transitions to ``DIR/episode_<seed>.pt`` (plain
