@@ -288,26 +288,30 @@ def handover(run_dir: Path, seeds, at, *, steps: int | None = None, threads: int
     f^D planning the first ``T`` actions and the simulator the rest ("learned -> simulator") and
     one the other way round ("simulator -> learned"), every planner the recipe's
     (:func:`make_planner` with the run's settings) and the plan handed over warm
-    (:class:`Handover`). Rows: :func:`episode`'s, plus ``seed``, ``order``, ``at`` and
-    ``values``: every ``values_every`` steps (none with ``None``), the plan just chosen (its last step the box's
-    middle, as the warm start leaves it) judged by both models: its return over the horizon by
-    f^D (``model``, the mean of ``samples`` sampled scores) and by the simulator
+    (:class:`Handover`), each episode ``steps`` long (the run's episode length by default).
+
+    Rows: :func:`episode`'s, plus ``seed``, ``order``, ``at`` and ``values``: every
+    ``values_every`` steps (never with ``None``), the plan just chosen (its last step the middle
+    of the action box, as the warm start leaves it) judged by both models: its return over the
+    horizon by f^D (``model``, the mean of ``samples`` sampled scores) and by the simulator
     (``simulator``), and the object-goal distance at its end by each (``object_goal_end_model``,
-    f^D's mean over ``samples`` rollouts, and ``object_goal_end_simulator``). The judging draws
-    its own random numbers and restores torch's, so the episodes are those without it."""
+    f^D's mean over ``samples`` rollouts; ``object_goal_end_simulator``). The judging restores
+    torch's random state after its draws, so the episodes are those planned without it."""
     ckpt = load_checkpoint(run_dir / "checkpoint.pt")
     cfg = OmegaConf.create(ckpt["config"])
     task = resolve_task(cfg)
     _, f_d = make_world_models(cfg, task)
     f_d.load_state_dict(ckpt["f_d"])
-    rows = []
+    length, rows = steps or cfg.task.max_steps, []
     for seed in seeds:
-        for order, T in [("learned", None)] + [(o, T) for T in at for o in ("learned -> simulator", "simulator -> learned")]:
+        handed = [(order, T) for T in at for order in ("learned -> simulator", "simulator -> learned")]
+        for order, T in [("learned", None), *handed]:
             values = []
 
             def planner_for(env, order=order, T=T, values=values):
                 model = SimulatorModel(env.base_env._env.unwrapped, threads=threads)
-                learned, sim = make_planner(cfg, f_d, task, env.action_spec), make_planner(cfg, model, task, env.action_spec)
+                learned = make_planner(cfg, f_d, task, env.action_spec)
+                sim = make_planner(cfg, model, task, env.action_spec)
 
                 def judge(step, planner, td):
                     if values_every is None or step % values_every:
@@ -328,10 +332,10 @@ def handover(run_dir: Path, seeds, at, *, steps: int | None = None, threads: int
                                    "object_goal_end_simulator": object_goal_distance(real[-1]).item()})
 
                 first, second = (sim, learned) if order == "simulator -> learned" else (learned, sim)
-                return Handover(first, second, (steps or cfg.task.max_steps) if T is None else T, judge), model.close
+                return Handover(first, second, length if T is None else T, judge), model.close
 
             torch.manual_seed(seed)
-            row = episode(planner_for, seed, steps or cfg.task.max_steps)
+            row = episode(planner_for, seed, length)
             rows.append({"seed": seed, "order": order, "at": T, **row, "values": values})
     return rows
 

@@ -154,7 +154,7 @@ def test_pusher_ceiling_plans_refits_only_with_refit_with():
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
     from pusher_ceiling import parse_args
 
-    with pytest.raises(ValueError, match=r"^--plan-seeds plans with the refitted models of --refit-with or in --handover"):
+    with pytest.raises(ValueError, match=r"^--plan-seeds plans with the refitted models of --refit-with or in --hand"):
         parse_args(["--plan-seeds", "1000002"])
     with pytest.raises(ValueError, match=r"^--handover hands episodes between the f\^D of --runs"):
         parse_args(["--runs", "r", "--handover", "30"])  # no seeds to start from

@@ -189,7 +189,8 @@ def pusher_ceiling_reads(run_dir, rows):
     assert starts == [row["object_goal_start"] for row in refits["buffer + train"]["planned"]]  # the same seeds
     assert starts[0] != starts[1]
     # handover: f^D alone, then handed to the simulator at step T and the other way round
-    rows = {(row["order"], row["at"]): row for row in handover(run_dir, (7,), (0, 3), steps=6, values_every=2, samples=3)}
+    judged = handover(run_dir, (7,), (0, 3), steps=6, values_every=2, samples=3)
+    rows = {(row["order"], row["at"]): row for row in judged}
     assert list(rows) == [("learned", None), ("learned -> simulator", 0), ("simulator -> learned", 0),
                           ("learned -> simulator", 3), ("simulator -> learned", 3)]
     alone, simulator = rows["learned", None], rows["learned -> simulator", 0]
@@ -203,7 +204,7 @@ def pusher_ceiling_reads(run_dir, rows):
     # ... every second step's plan judged by both models, by whichever planner chose it
     assert [(v["step"], v["planner"]) for v in rows["learned -> simulator", 3]["values"]] == [
         (0, "learned"), (2, "learned"), (4, "simulator")]
-    assert all(math.isfinite(v[k]) for row in rows.values() for v in row["values"] for k in v if k not in ("step", "planner"))
+    assert all(math.isfinite(v[key]) for row in judged for v in row["values"] for key in v if key not in ("step", "planner"))
     unjudged = handover(run_dir, (7,), (0, 3), steps=6, values_every=None)  # the judging leaves the episodes alone
     assert [row["tip_object"] for row in unjudged] == [row["tip_object"] for row in rows.values()]
     assert all(row["values"] == [] for row in unjudged)
