@@ -294,8 +294,9 @@ def handover(run_dir: Path, seeds, at, *, steps: int | None = None, threads: int
     ``values_every`` steps (never with ``None``), the plan just chosen (its last step the middle
     of the action box, as the warm start leaves it) judged by both models: its return over the
     horizon by f^D (``model``, the mean of ``samples`` sampled scores) and by the simulator
-    (``simulator``), and the object-goal distance at its end by each (``object_goal_end_model``,
-    f^D's mean over ``samples`` rollouts; ``object_goal_end_simulator``). The judging restores
+    (``simulator``), and the object-goal distance now (``object_goal_now``) and at its end by each
+    (``object_goal_end_model``, f^D's mean over ``samples`` rollouts; ``object_goal_end_simulator``).
+    The judging restores
     torch's random state after its draws, so the episodes are those planned without it."""
     ckpt = load_checkpoint(run_dir / "checkpoint.pt")
     cfg = OmegaConf.create(ckpt["config"])
@@ -328,6 +329,7 @@ def handover(run_dir: Path, seeds, at, *, steps: int | None = None, threads: int
                     torch.set_rng_state(state)
                     values.append({"step": step, "planner": "learned" if planner is learned else "simulator",
                                    "model": value.item(), "simulator": sim.score(obs, plan[None]).item(),
+                                   "object_goal_now": object_goal(obs),
                                    "object_goal_end_model": object_goal_distance(imagined[-1]).mean().item(),
                                    "object_goal_end_simulator": object_goal_distance(real[-1]).item()})
 
@@ -498,8 +500,8 @@ def main(argv=None) -> dict:
                           f"{row['return']:>8.2f} {row['near']:>8.2f} {row['dist']:>8.2f} "
                           f"{row['object_goal_end']:>13.3f}  {tips}", flush=True)
             print("\nthe plans judged every 10 steps, per planner: mean of f^D's return minus the simulator's "
-                  "(> 0: f^D promises more than the plan gives), and of the object-goal distance at the plan's end, "
-                  "f^D's and the simulator's (m):")
+                  "(> 0: f^D promises more than the plan gives), and of the object's motion over the plan (its "
+                  "goal distance at the end minus now, m; < 0: toward the goal), f^D's and the simulator's:")
             for run, rows in result["handover"].items():
                 for row in rows:
                     parts = []
@@ -507,8 +509,10 @@ def main(argv=None) -> dict:
                         mine = [v for v in row["values"] if v["planner"] == who]
                         if mine:
                             gap = np.mean([v["model"] - v["simulator"] for v in mine])
-                            ends = [np.mean([v[f"object_goal_end_{k}"] for v in mine]) for k in ("model", "simulator")]
-                            parts.append(f"{who}'s plans ({len(mine)}): {gap:+.2f}, ends {ends[0]:.3f} / {ends[1]:.3f}")
+                            moved = [np.mean([v[f"object_goal_end_{k}"] - v["object_goal_now"] for v in mine])
+                                     for k in ("model", "simulator")]
+                            parts.append(f"{who}'s plans ({len(mine)}): {gap:+.2f}, object {moved[0]:+.3f} / "
+                                         f"{moved[1]:+.3f}")
                     at = "" if row["at"] is None else f" at {row['at']}"
                     print(f"{run} {row['seed']} {row['order']}{at}: " + "; ".join(parts))
     print(json.dumps(result))

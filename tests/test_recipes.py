@@ -205,6 +205,9 @@ def pusher_ceiling_reads(run_dir, rows):
     assert [(v["step"], v["planner"]) for v in rows["learned -> simulator", 3]["values"]] == [
         (0, "learned"), (2, "learned"), (4, "simulator")]
     assert all(math.isfinite(v[key]) for row in judged for v in row["values"] for key in v if key not in ("step", "planner"))
+    for v in rows["learned", None]["values"]:  # the object-goal distance now: the episode's before that step
+        assert v["object_goal_now"] == pytest.approx((alone["object_goal"][v["step"] - 1] if v["step"] else
+                                                      alone["object_goal_start"]), abs=1e-4)
     unjudged = handover(run_dir, (7,), (0, 3), steps=6, values_every=None)  # the judging leaves the episodes alone
     assert [row["tip_object"] for row in unjudged] == [row["tip_object"] for row in rows.values()]
     assert all(row["values"] == [] for row in unjudged)
