@@ -63,6 +63,7 @@ from torchrl_cady.planners import CEMPlanner, PlannerTimings
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
 from checkpoint_file import load_checkpoint  # noqa: E402  (the recipes' checkpoint format)
 from utils_cady_mbrl import estimate_kwargs, fit_kwargs, make_planner, make_world_models, resolve_task  # noqa: E402  (the recipe's)
+from utils_robustness import load_trained  # noqa: E402  (a finished run's config, task and f^D)
 
 __all__ = ["RECIPE_PLANNER", "Handover", "SimulatorModel", "handover", "main", "open_loop", "open_loop_errors",
            "refit_with", "run_terms"]
@@ -298,11 +299,7 @@ def handover(run_dir: Path, seeds, at, *, steps: int | None = None, threads: int
     (``object_goal_end_model``, f^D's mean over ``samples`` rollouts; ``object_goal_end_simulator``).
     The judging restores
     torch's random state after its draws, so the episodes are those planned without it."""
-    ckpt = load_checkpoint(run_dir / "checkpoint.pt")
-    cfg = OmegaConf.create(ckpt["config"])
-    task = resolve_task(cfg)
-    _, f_d = make_world_models(cfg, task)
-    f_d.load_state_dict(ckpt["f_d"])
+    cfg, task, f_d = load_trained(run_dir, torch.device("cpu"))
     length, rows = steps or cfg.task.max_steps, []
     for seed in seeds:
         handed = [(order, T) for T in at for order in ("learned -> simulator", "simulator -> learned")]
