@@ -19,7 +19,8 @@ from collections.abc import Mapping
 from typing import Any, Callable
 
 from torchrl_cady.causal import ESTIMATORS
-from torchrl_cady.world_models import CADY_MASK_MODES
+from torchrl_cady.planners import PARTICLE_REDUCTIONS
+from torchrl_cady.world_models import CADY_MASK_MODES, MEMBER_PROPAGATIONS
 from torchrl_cady.world_models import CADY_PRESETS, PETS_PRESETS, PROPAGATION_MODES, PROPAGATIONS
 from torchrl_cady.world_models.common import ACTIVATIONS
 
@@ -108,6 +109,7 @@ COMMON: dict[str, Rule] = {
     "planner.name": choice("cem", "mppi"), "planner.population": integer(2), "planner.horizon": integer(1),
     "planner.iterations": integer(1), "planner.particles": integer(1), "planner.objective": text,
     "planner.propagation": choice(*PROPAGATION_MODES),
+    "planner.particle_reduction": choice(*PARTICLE_REDUCTIONS),
     "planner.noise_correlation": real(0.0, 1.0, high_open=True),  # absent: either planner's own default
     "fit.epochs": integer(1), "fit.batch_size": integer(1), "fit.lr": real(0.0, low_open=True),
     "fit.tol": real(0.0), "fit.weight_decay": real(0.0), "fit.dynamics_weight_decay": real(0.0, optional=True),
@@ -124,6 +126,7 @@ PLANNER: dict[str, dict[str, Rule]] = {
 MODEL: dict[str, dict[str, Rule]] = {
     "cady": {"model.activation": choice(*ACTIVATIONS),
              "model.encoder": choice("dense", "per_feature"), "model.contribution_members": integer(1),
+             "model.members": integer(1), "model.member_propagation": choice(*MEMBER_PROPAGATIONS),
              "model.contribution_encoder": choice("dense", "per_feature", None),
              "model.rho_min": real(0.0, 0.5, low_open=True, high_open=True), "model.ig_steps": integer(1),
              "model.ig_samples": integer(1, optional=True), "task.preset": choice(*CADY_PRESETS, None),
@@ -140,6 +143,7 @@ KEYS_ADDED_LATER: dict[str, Any] = {
     "model.mask_mode": "sample", "model.estimator": "paper", "model.ig_data": "all",
     "planner.objective": "reward", "planner.propagation": "sample",
     "fit.dynamics_weight_decay": None, "fit.every_steps": None,  # f^D with f^C's decay; one refit per trial
+    "model.members": 1, "model.member_propagation": "moment", "planner.particle_reduction": "mean",
 }
 OPTIONAL = {"stop_after_trial", "planner.inverse_temperature", "planner.noise_std", "planner.noise_correlation",
             "eval.episodes", "eval.seed", "eval.render", "model.hidden_sizes", *KEYS_ADDED_LATER}  # keys a config may lack: configs written before them

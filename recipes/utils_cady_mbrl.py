@@ -73,7 +73,8 @@ def make_world_models(cfg, task: TaskSpec):
     f_c = make(*f_c_names.values(), structure=CausalStructure.full(**f_c_names), members=members,
                encoder=f_c_encoder, **f_c_kwargs)
     mask_mode = setting(cfg, "model.mask_mode")
-    f_d = make(*names.values(), mask_mode=mask_mode, encoder=cfg.model.encoder, **kwargs)
+    f_d = make(*names.values(), mask_mode=mask_mode, encoder=cfg.model.encoder, members=setting(cfg, "model.members"),
+               member_propagation=setting(cfg, "model.member_propagation"), **kwargs)
     return task.wrap_model(f_c).to(cfg.device), task.wrap_model(f_d).to(cfg.device)
 
 
@@ -84,6 +85,7 @@ def make_planner(cfg, model, task: TaskSpec, action_spec):
     p = cfg.planner
     reward_fn = task.objective(setting(cfg, "planner.objective"))  # "reward": the env's own
     common = dict(horizon=p.horizon, population=p.population, iterations=p.iterations, particles=p.particles,
+                  particle_reduction=setting(cfg, "planner.particle_reduction"),
                   propagation=setting(cfg, "planner.propagation"))
     if "noise_correlation" in p:  # either planner's own default otherwise (CEM 0, MPPI 0.4)
         common["noise_correlation"] = p.noise_correlation

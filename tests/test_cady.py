@@ -194,6 +194,50 @@ def test_members_are_independent_copies_trained_side_by_side(encoder):
     torch.testing.assert_close(scale.square(), mixture_variance, rtol=1e-4, atol=1e-6)
 
 
+@pytest.mark.parametrize("encoder", ["dense", "per_feature"])
+def test_tsinf_members_predict_their_own_rows(encoder):
+    """Under member_propagation="tsinf" row i is member i % K's prediction alone, in predict and in
+    rollout (whose per-member fused path gives predict's numbers); member(m) is that member."""
+    torch.manual_seed(0)
+    k, states, actions = 3, *PUSHER_LIKE
+    ensemble = CADYWorldModel(states, actions, hidden_sizes=(6, 6), encoder=encoder, members=k,
+                              member_propagation="tsinf")
+    obs, act = torch.randn(200, 20), torch.randn(200, 7)
+    ensemble.fit_normalizers(obs, act, obs + 0.1 * torch.randn(200, 20))
+    ensemble.structure.probs.copy_(torch.rand(27, 20))
+    singles = [ensemble.member(m) for m in range(k)]
+    assert all(s.members == 1 and s.num_parameters() * k == ensemble.num_parameters() for s in singles)
+    with torch.no_grad():
+        _, loc, scale = ensemble.predict(obs[:10], act[:10])
+        for i in range(10):
+            _, ref_loc, ref_scale = singles[i % k].predict(obs[i:i + 1], act[i:i + 1])
+            torch.testing.assert_close(loc[i:i + 1], ref_loc)
+            torch.testing.assert_close(scale[i:i + 1], ref_scale)
+        plan = torch.randn(5, 10, 7)
+        fast = ensemble.rollout(obs[:10], plan, propagation="mean")
+    slow = ensemble.rollout(obs[:10], plan, propagation="mean").detach()  # autograd on: the predict loop
+    torch.testing.assert_close(fast, slow, rtol=1e-5, atol=1e-5)
+    ensemble.member_propagation = "moment"
+    with torch.no_grad():
+        assert not torch.allclose(ensemble.rollout(obs[:10], plan, propagation="mean"), fast, atol=1e-3)
+        ensemble.member_propagation = "tsinf"
+        ensemble.weights[-1].add_(0.5)  # the members apart are rebuilt after a weight change
+        changed = ensemble.rollout(obs[:10], plan, propagation="mean")
+    torch.testing.assert_close(changed, ensemble.rollout(obs[:10], plan, propagation="mean").detach(),
+                               rtol=1e-5, atol=1e-5)
+    with torch.no_grad():
+        ensemble.weights[0].mul_(0.5)
+    reference = ensemble.rollout(obs[:10], plan, propagation="mean").detach()
+    with torch.inference_mode():  # as a planner calls it: the members apart are built there, and work
+        for _ in range(2):
+            torch.testing.assert_close(ensemble.rollout(obs[:10], plan, propagation="mean"), reference,
+                                       rtol=1e-5, atol=1e-5)
+    with pytest.raises(IndexError, match="member index must lie in"):
+        ensemble.member(3)
+    with pytest.raises(ValueError, match="member_propagation must be one of"):
+        ensemble.member_propagation = "ts1"
+
+
 def test_members_must_be_a_positive_integer():
     for bad in (0, -1, 1.5, True):
         with pytest.raises(ValueError, match="members must be a positive integer"):

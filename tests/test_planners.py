@@ -158,6 +158,27 @@ def test_particles_are_independent_rollouts_scored_by_their_mean():
     assert model.calls == [(3 * 4 * 500, 1)] * (2 * 3)
 
 
+def test_particle_reduction_max_scores_the_best_particle():
+    # particle j of every candidate steps by j (rows are [candidate, particle], particles innermost):
+    # over horizon 2, x2 = 2 (a + j); mean over 4 particles: 2a + 3, max: 2a + 6
+    class ByParticle(Integrator):
+        def predict(self, obs, action, mask=None):
+            offset = (torch.arange(obs.shape[0]) % 4).to(obs.dtype).unsqueeze(-1)
+            nxt = obs + action + offset
+            return nxt, nxt, torch.zeros_like(nxt)
+
+    actions = torch.tensor([0.5, -0.25]).reshape(2, 1, 1).expand(2, 2, 1).clone()
+    scores = {}
+    for reduction in ("mean", "max"):
+        planner = CEMPlanner(ByParticle(1), lambda o, a, n: n[..., 0], None, box([-1.0], [1.0]), population=2,
+                             horizon=2, iterations=1, particles=4, elite_ratio=0.5, particle_reduction=reduction)
+        # rewards x1 + x2 = (a + j) + 2 (a + j) = 3 (a + j)
+        scores[reduction] = planner.score(torch.zeros(1), actions).tolist()
+    assert scores == {"mean": [3 * (0.5 + 1.5), 3 * (-0.25 + 1.5)], "max": [3 * (0.5 + 3), 3 * (-0.25 + 3)]}
+    with pytest.raises(ValueError, match="particle_reduction must be one of"):
+        CEMPlanner(ByParticle(1), lambda o, a, n: n[..., 0], None, box([-1.0], [1.0]), particle_reduction="median")
+
+
 # --- warm start -----------------------------------------------------------------------------------
 @pytest.mark.parametrize("kind", PLANNERS)
 def test_warm_start_is_the_shifted_plan_and_is_init_resets_it(kind):

@@ -128,10 +128,15 @@ def test_refits_within_a_trial_add_every_step_to_the_buffer_once(tmp_path):
 
 @pytest.mark.parametrize("members", [1, 2])
 def test_pusher_smoke(tmp_path, members):
-    """The partial-state model with a single and a two-member f^C."""
+    """The partial-state model with a single and a two-member f^C (and then a two-member f^D,
+    planned optimistically over its members)."""
+    optimistic = [] if members == 1 else ["model.members=2", "model.member_propagation=tsinf", "planner.particles=2",
+                                          "planner.particle_reduction=max"]
     results = cady_mbrl.train(config(tmp_path, "logger.backend=none", "task.random_steps=30",
-                                     f"model.contribution_members={members}", name="pusher"))
+                                     f"model.contribution_members={members}", *optimistic, name="pusher"))
     assert len(results["returns"]) == 3
+    saved = RF.load_checkpoint(tmp_path / "checkpoint.pt")
+    assert saved["f_d"]["world_model._extra_state"]["settings"]["members"] == members
     rows = json.loads((tmp_path / "metrics.json").read_text())
     assert all(r["train/return"] < 0 for r in rows)  # Pusher-v5's own (negative) reward
     assert "causal/auroc" not in rows[-1] and (tmp_path / "structure.png").exists()

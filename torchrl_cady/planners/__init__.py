@@ -1,9 +1,9 @@
 """MPC planners on world models: CEM and MPPI sharing one sampling / rollout / scoring loop."""
-from .base import MPCPlanner, PlannerTimings, TieCounter, action_bounds
+from .base import PARTICLE_REDUCTIONS, MPCPlanner, PlannerTimings, TieCounter, action_bounds
 from .cem import CEMPlanner
 from .mppi import MPPIPlanner
 
-__all__ = ["MPCPlanner", "CEMPlanner", "MPPIPlanner", "PlannerTimings", "TieCounter", "action_bounds"]
+__all__ = ["MPCPlanner", "CEMPlanner", "MPPIPlanner", "PARTICLE_REDUCTIONS", "PlannerTimings", "TieCounter", "action_bounds"]
 
 
 def __getattr__(name: str):

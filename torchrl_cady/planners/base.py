@@ -13,7 +13,8 @@ Conventions, said once:
   with ``mid = (high + low) / 2`` and ``half = (high - low) / 2``, so the bounds are ``[-1, 1]``
   and ``u = 0`` is the middle of the box. The stored plan uses these coordinates, which is why
   an all-zero plan (what the TensorDict primer writes at reset) means "no warm start".
-- Returns are undiscounted sums of ``reward_fn`` over the horizon, averaged over particles.
+- Returns are undiscounted sums of ``reward_fn`` over the horizon, averaged over particles
+  (or their maximum, ``particle_reduction="max"``).
   The step on which ``termination_fn`` first fires keeps the reward ``reward_fn`` gives it (for
   the cartpole that is ``0``, as in the env); every later step counts zero. A return that is
   NaN (or a reward that is NaN before termination) ranks last: it is treated as ``-inf``.
@@ -46,7 +47,10 @@ from torch import nn
 from ..checks import as_dtype, check_finite, check_number
 from ..world_models.rollout import as_world_model, check_propagation
 
-__all__ = ["MPCPlanner", "PlannerTimings", "TieCounter", "action_bounds"]
+__all__ = ["MPCPlanner", "PARTICLE_REDUCTIONS", "PlannerTimings", "TieCounter", "action_bounds"]
+
+#: How a candidate's particle returns make its score (``MPCPlanner(particle_reduction=...)``).
+PARTICLE_REDUCTIONS = ("mean", "max")
 
 RewardFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -208,6 +212,11 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         population: candidates per iteration (>= 2). Default 500 (the PETS tutorial's).
         iterations: refits of the sampling distribution per action. Default 5.
         particles: model rollouts per candidate, scored by their mean return. Default 1.
+        particle_reduction: how a candidate's particle returns make its score: ``"mean"`` (the
+            default) or ``"max"`` (the best particle's, optimism: with an ensemble whose particles
+            keep their member, PETS's ``"tsinf"`` or CADY's ``member_propagation="tsinf"`` with
+            ``particles`` a multiple of the members, the candidate is scored by its most
+            optimistic member, so plans the members disagree on are tried).
         initial_std: std of the sampling Gaussian at the start of a call, in normalised units
             (fraction of the half-range), shape ``[p]`` or scalar.
         noise_correlation: ``c`` above, in ``[0, 1)``; ``0`` gives independent steps.
@@ -249,6 +258,7 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         population: int = 500,
         iterations: int = 5,
         particles: int = 1,
+        particle_reduction: str = "mean",
         initial_std: float | torch.Tensor = 0.5,
         noise_correlation: float = 0.0,
         propagation: str = "sample",
@@ -263,6 +273,9 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         self.population = _positive_int("population", population, 2)
         self.iterations = _positive_int("iterations", iterations)
         self.particles = _positive_int("particles", particles)
+        if particle_reduction not in PARTICLE_REDUCTIONS:
+            raise ValueError(f"particle_reduction must be one of {PARTICLE_REDUCTIONS}, got {particle_reduction!r}")
+        self.particle_reduction = particle_reduction
         if not callable(reward_fn):
             raise TypeError(
                 f"reward_fn must be callable (obs, action, next_obs) -> reward, got {type(reward_fn).__name__}"
@@ -479,7 +492,7 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         return noise.mul_(std.unsqueeze(1)).add_(mean.unsqueeze(1)).clamp_(-1.0, 1.0)
 
     def _evaluate(self, actions: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
-        """Mean return over particles ``[N, K]`` of normalised candidates ``[N, K, H, p]``.
+        """Return over particles ``[N, K]`` (their mean or max) of normalised candidates ``[N, K, H, p]``.
 
         ``start`` ``[N * K * particles, n]`` holds the start state of every rollout.
         """
@@ -498,7 +511,8 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
             alive = torch.ones_like(done)
             alive[1:] = (~done[:-1]).cummin(0).values
             rewards = torch.where(alive, rewards, torch.zeros((), dtype=rewards.dtype, device=rewards.device))
-        returns = rewards.sum(0).view(n_envs, population, self.particles).mean(-1)
+        returns = rewards.sum(0).view(n_envs, population, self.particles)
+        returns = returns.mean(-1) if self.particle_reduction == "mean" else returns.amax(-1)
         return torch.nan_to_num(returns, nan=-math.inf, posinf=torch.finfo(returns.dtype).max)
 
     @staticmethod
@@ -514,7 +528,7 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
     def extra_repr(self) -> str:
         return (
             f"horizon={self.horizon}, population={self.population}, iterations={self.iterations}, "
-            f"particles={self.particles}, action_dim={self.action_dim}, plan_key={self.plan_key!r}"
+            f"particles={self.particles}, particle_reduction={self.particle_reduction!r}, action_dim={self.action_dim}, plan_key={self.plan_key!r}"
         )
 
 

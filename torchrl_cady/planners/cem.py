@@ -18,7 +18,7 @@ class CEMPlanner(MPCPlanner):
     of the box at an episode start) and the initial variance ``(high - low)^2 / 16`` (std a
     quarter of the range), as mbrl-lib does. Each iteration samples ``population`` sequences
     from the normal truncated at 2 std and clamped into the bounds, keeps the
-    ``int(elite_ratio * population)`` best by mean return over ``particles`` rollouts, and blends
+    ``int(elite_ratio * population)`` best by return over ``particles`` rollouts, and blends
     ``mean = alpha * mean + (1 - alpha) * elite_mean`` and
     ``var = alpha * var + (1 - alpha) * elite_var`` (elite variance with ``1 / E``, so a single
     elite is allowed), with ``std >= min_std``. The first action of the final mean is executed.
@@ -31,8 +31,8 @@ class CEMPlanner(MPCPlanner):
     every episode start.
 
     The arguments (world model, objective, action spec) and the shared keyword arguments
-    (``horizon``, ``population``, ``iterations``, ``particles``, ``noise_correlation``,
-    ``propagation``, keys, ``num_threads``) are :class:`~torchrl_cady.planners.MPCPlanner`'s.
+    (``horizon``, ``population``, ``iterations``, ``particles``, ``particle_reduction``,
+    ``noise_correlation``, ``propagation``, keys, ``num_threads``) are :class:`~torchrl_cady.planners.MPCPlanner`'s.
 
     Keyword Args:
         elite_ratio: fraction kept as elites; ``int(elite_ratio * population)`` must be >= 1.

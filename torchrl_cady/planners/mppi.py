@@ -41,7 +41,7 @@ class MPPIPlanner(MPCPlanner):
     :class:`~torchrl_cady.planners.CEMPlanner` for use with a collector.
 
     The arguments (world model, objective, action spec) and the shared keyword arguments
-    (``horizon``, ``population``, ``iterations``, ``particles``, ``propagation``, keys,
+    (``horizon``, ``population``, ``iterations``, ``particles``, ``particle_reduction``, ``propagation``, keys,
     ``num_threads``) are :class:`~torchrl_cady.planners.MPCPlanner`'s.
 
     Keyword Args:

@@ -181,15 +181,21 @@ class GaussianWorldModel(WorldModelBase):
         """:meth:`predict` without its casts and value checks (shapes are still checked): the step
         that rollouts and imagined envs take, where a diverging state is not an error."""
         mean, logvar = self.normalized_forward(self.inputs(obs, action), mask)
-        if mean.dim() > obs.dim():  # side-by-side members: their mixture's moment-matched Gaussian
-            var = logvar.exp() + mean.square()
-            mean = mean.mean(-2)
-            logvar = (var.mean(-2) - mean.square()).clamp_min(torch.finfo(var.dtype).tiny).log()
+        if mean.dim() > obs.dim():  # side-by-side members [..., members, n]
+            mean, logvar = self.combine_members(mean, logvar)
         out = self.output_normalizer
         loc = torch.addcmul(obs + out.mean, mean, out.std)  # obs + denormalised delta
         scale = torch.exp(0.5 * logvar).mul_(out.std)
         noise = torch.randn(mean.shape, device=mean.device, dtype=mean.dtype, generator=generator)
         return torch.addcmul(loc, scale, noise), loc, scale
+
+    @staticmethod
+    def combine_members(mean: torch.Tensor, logvar: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One Gaussian ``[..., n]`` from side-by-side members' ``[..., members, n]``: their mixture's
+        moment-matched mean and log-variance (a model with another rule overrides this)."""
+        var = logvar.exp() + mean.square()
+        mean = mean.mean(-2)
+        return mean, (var.mean(-2) - mean.square()).clamp_min(torch.finfo(var.dtype).tiny).log()
 
     def num_parameters(self) -> int:
         """Trainable parameters (buffers such as normalisers and fixed bounds do not count)."""

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import contextlib
+import copy
 import math
 from typing import Sequence
 
@@ -20,6 +21,12 @@ __all__ = ["CADYWorldModel", "CADY_PRESETS", "CADY_MASK_MODES", "default_hidden_
 #: and ``"dropout"``, which draws as ``"sample"`` while the model is in training mode (fitting) and
 #: uses the fixed ``"most_likely"`` graph otherwise (prediction, attribution, planning).
 CADY_MASK_MODES = (*MASK_MODES, "dropout")
+
+#: How side-by-side members (``members > 1``) make one prediction: ``"moment"`` (their mixture's
+#: moment-matched Gaussian, for every row) or ``"tsinf"`` (row ``i`` of a batch is predicted by
+#: member ``i % members`` alone, PETS's TS-infinity: a planner's particle ``k`` keeps member
+#: ``k % members`` over the whole rollout when ``particles`` is a multiple of ``members``).
+MEMBER_PROPAGATIONS = ("moment", "tsinf")
 
 #: Architectures of the paper's experiments. Dimensions and names come from the env, not from here.
 CADY_PRESETS: dict[str, dict] = {
@@ -117,10 +124,17 @@ class CADYWorldModel(GaussianWorldModel):
             held side by side and trained together, one batched product per layer for all of
             them; default 1, the paper's single model. With ``members > 1``,
             :meth:`normalized_forward` returns ``[..., members, n]`` (every member sees the same
-            mask), the loss averages the members' losses, and :meth:`predict` returns their
-            moment-matched Gaussian. :func:`~torchrl_cady.causal.estimate_causal_structure`
+            mask), the loss averages the members' losses, and :meth:`predict` combines them as
+            ``member_propagation`` says. :func:`~torchrl_cady.causal.estimate_causal_structure`
             attributes the members' mean prediction, which averages out the attributions any one
             fit picks up from its SGD noise.
+        member_propagation: how :meth:`predict` and :meth:`rollout` combine the members, one of
+            :data:`MEMBER_PROPAGATIONS`: ``"moment"`` (the default: the mixture's moment-matched
+            Gaussian for every row) or ``"tsinf"`` (row ``i`` by member ``i % members`` alone;
+            with a planner's ``particles`` a multiple of ``members`` each particle keeps its
+            member, so the particles' returns are the members' and a planner's
+            ``particle_reduction="max"`` plans on the most optimistic member). Settable later;
+            not a weight setting, so it is not saved with them. Ignored with one member.
         **kwargs: keys and the normaliser's ``std_floor``, see :class:`GaussianWorldModel`.
 
     Example:
@@ -135,6 +149,7 @@ class CADYWorldModel(GaussianWorldModel):
     """
 
     mask_mode = Choice(CADY_MASK_MODES, "How masks are drawn when none is given (see the class docstring).")
+    member_propagation = Choice(MEMBER_PROPAGATIONS, "How side-by-side members make one prediction (see the class docstring).")
 
     def __init__(
         self,
@@ -151,6 +166,7 @@ class CADYWorldModel(GaussianWorldModel):
         mask_mode: str = "expected",
         mask_key="causal_mask",
         members: int = 1,
+        member_propagation: str = "moment",
         **kwargs,
     ) -> None:
         state_names, action_names = _as_names(state_names, "s"), _as_names(action_names, "a")
@@ -176,6 +192,7 @@ class CADYWorldModel(GaussianWorldModel):
             raise ValueError(f"min_logvar ({min_logvar}) must be below max_logvar ({max_logvar})")
         self.structure = structure
         self.mask_mode = mask_mode
+        self.member_propagation = member_propagation
         self.encoder_kind, self.activation_name, self.members = encoder, activation, int(members)
         self.hidden_sizes, self.logvar_bounds = hidden_sizes, (min_logvar, max_logvar)
         names = state_names + action_names
@@ -317,6 +334,68 @@ class CADYWorldModel(GaussianWorldModel):
         mean, raw = h.unbind(-1)
         return mean, soft_clamp_logvar(raw, self.min_logvar, self.max_logvar)
 
+    def combine_members(self, mean: torch.Tensor, logvar: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One Gaussian ``[..., n]`` from the members' ``[..., members, n]``, as :attr:`member_propagation`
+        says: the moment-matched mixture, or (``"tsinf"``) member ``i % members`` for row ``i`` of the
+        flattened batch."""
+        if self.member_propagation == "moment":
+            return super().combine_members(mean, logvar)
+        batch, (members, n) = mean.shape[:-2], mean.shape[-2:]
+        rows = math.prod(batch)
+        pick = (torch.arange(rows, device=mean.device) % members).view(rows, 1, 1).expand(rows, 1, n)
+        chosen = [t.reshape(rows, members, n).gather(1, pick).view(*batch, n) for t in (mean, logvar)]
+        return chosen[0], chosen[1]
+
+    def member(self, index: int) -> "CADYWorldModel":
+        """Member ``index`` of side-by-side members as a model of its own (``members=1``): a copy with
+        that member's encoder rows and decoders, the same structure probabilities, normalisers,
+        bounds and mask mode. Its predictions are the member's own (what ``"tsinf"`` gives its rows).
+
+        Example:
+            >>> torch.manual_seed(0)  # doctest: +ELLIPSIS
+            <torch._C.Generator object at ...>
+            >>> model = CADYWorldModel(3, 1, members=4, member_propagation="tsinf")
+            >>> x = torch.randn(8, 4)
+            >>> one = model.member(2)
+            >>> one.members, torch.allclose(one.normalized_forward(x)[0], model.normalized_forward(x)[0][:, 2])
+            (1, True)
+        """
+        if isinstance(index, bool) or int(index) != index or not 0 <= index < self.members:
+            raise IndexError(f"member index must lie in [0, {self.members}), got {index!r}")
+        d, n = self.encoder_index.numel(), self.state_dim
+        latents, decoders = slice(index * d, (index + 1) * d), slice(index * n, (index + 1) * n)
+        caches = {k: self.__dict__.pop(k) for k in ("_fused", "_blocks", "_apart") if k in self.__dict__}
+        # normal tensors even when called under inference mode (a planner's): the member's own fused
+        # step reads their version counters
+        with torch.inference_mode(False), torch.no_grad():
+            try:  # the caches are not copied: the member builds its own
+                one = copy.deepcopy(self)
+            finally:
+                self.__dict__.update(caches)
+            if self.encoder_kind == "dense":
+                one.encoder.weight = nn.Parameter(self.encoder.weight[latents].clone())
+                one.encoder.bias = nn.Parameter(self.encoder.bias[latents].clone())
+                one.encoder.out_features = d
+            else:
+                one.encoder_weight = nn.Parameter(self.encoder_weight[latents].clone())
+                one.encoder_bias = nn.Parameter(self.encoder_bias[latents].clone())
+            for k in range(len(self.weights)):
+                one.weights[k] = nn.Parameter(self.weights[k][decoders].clone())
+                one.biases[k] = nn.Parameter(self.biases[k][decoders].clone())
+        one.members = 1
+        return one
+
+    def _members_apart(self) -> "list[CADYWorldModel]":
+        """:meth:`member` of every member, cached until a parameter or buffer changes (as the fused step)."""
+        tensors = (*self.parameters(), *self.buffers())
+        key = tuple((t._version, t.data_ptr(), t.device, t.dtype) for t in tensors)
+        cached = self.__dict__.get("_apart")
+        if cached is None or cached[0] != key:
+            self.__dict__["_apart"] = cached = (key, [self.member(m) for m in range(self.members)])
+        for one in cached[1]:  # settable attributes follow the model's
+            one.mask_mode = self.mask_mode
+        return cached[1]
+
     def attributed_mean(self, x: torch.Tensor) -> torch.Tensor:
         """What Integrated Gradients attributes: the normalised mean delta ``[B, n]`` from normalised
         inputs ``[B, n + p]`` with every edge present (side-by-side members: their mean)."""
@@ -332,7 +411,9 @@ class CADYWorldModel(GaussianWorldModel):
         noise for ``propagation="sample"``; the steps run through :meth:`rollout_step` where it
         pays, else through :meth:`predict`. ``propagation`` only says what a step moves to (the
         sample or the mean): it never changes which masks are drawn. With autograd on, the steps
-        go through :meth:`predict`, so gradients flow through the imagined states.
+        go through :meth:`predict`, so gradients flow through the imagined states. With members
+        under ``member_propagation="tsinf"``, each member rolls out its own rows (``i % members``)
+        as a model of its own (:meth:`member`), so a row costs one member's step.
 
         The fused steps run feature-major: states, actions, noise and masks are held with the
         rows (rollouts) as the contiguous axis (masks drawn in ``layout="rows"``, or beyond
@@ -353,6 +434,14 @@ class CADYWorldModel(GaussianWorldModel):
         check_rollout_shapes(obs, actions)
         self._warn_if_unfitted()
         horizon, rows = actions.shape[:2]
+        if self.members > 1 and self.member_propagation == "tsinf" and not torch.is_grad_enabled():
+            # Each member rolls out its own rows (i % members) on its own fused step: one member's
+            # cost per row, the numbers of predict's "tsinf".
+            states = obs.new_empty(horizon + 1, *obs.shape)
+            for m, one in enumerate(self._members_apart()):
+                states[:, m::self.members] = one.rollout(obs[m::self.members], actions[:, m::self.members],
+                                                         propagation=propagation)
+            return states
         fused = None if torch.is_grad_enabled() else self._fused_step(rows)  # the fused step has no autograd
         # Batched layout: one step's masks at a time, at 8 bits an edge, into the step's own gate
         # buffer, which stays in cache (see _FusedStep.sampled_gates); few: the horizon's in one call.

@@ -8,6 +8,10 @@ mask_mode: expected  # how f^D draws its masks (fitting and planning): expected 
                      # | full (all ones: f^D is then f^C's fully wired architecture, benchmarks/tasks.py's 'full')
 hidden_sizes: null   # f^D's and f^C's decoder widths; null: the task's preset
 contribution_hidden_sizes: null  # f^C's decoder widths; null: f^D's (the paper's f^C is a copy of f^D)
+members: 1           # f^D's side-by-side members (the paper's single model); see member_propagation
+member_propagation: moment  # how f^D's members predict: moment (their mixture) | tsinf (particle k keeps member
+                     # k % members: with planner.particles=members and planner.particle_reduction=max the
+                     # planner is optimistic over the members; Pusher: docs/recipes.md, session 21)
 contribution_members: 1  # the paper's single f^C; K > 1 fits K copies side by side, p from their mean
                          # (5 helps the 64-epoch estimate on random data, not this recipe: docs/recipes.md)
 rho_min: 0.02        # the paper's clip bound of the edge probabilities
