@@ -32,7 +32,9 @@ and run only with ``--device cpu`` (the default).
 Run:  python benchmarks/planning.py   (about a minute). The last line is one JSON object:
 ``ours_cem_ms``, ``torchrl_cem_ms``, ``speedup`` (wall), ``ours_mppi_ms``, ``batch32_ms_per_env``,
 ``ours_cem_cpu_ms``, ``pusher_ours_cpu_ms``, ``pusher_torchrl_cpu_ms``, ``pusher_speedup`` (CPU),
-``pusher_floor_ms``, ``pusher_activation_floor_ms``, ``device`` and ``batched_envs``
+``pusher_floor_ms``, ``pusher_activation_floor_ms``, ``pusher_particles_cpu_ms`` (one member, 5
+particles), ``pusher_members_cpu_ms`` (5 members under ``member_propagation="tsinf"``, 5 particles,
+``particle_reduction="max"``) and their ratio ``pusher_members_ratio``, ``device`` and ``batched_envs``
 (``{B: {"ms_per_call", "actions_per_s_per_env", "actions_per_s"}}``); with another device the torchrl and floor keys are absent and
 ``pusher_ours_ms`` is wall time. ``--smoke`` (CI) runs the same code at population 50, horizon 4,
 2 iterations, batches 1 and 4, in seconds.
@@ -237,6 +239,9 @@ def _cpu_seconds(call) -> float:
     return time.thread_time() - start
 
 
+PARTICLES = 5  # the members' comparison: particles per candidate, and f^D's members
+
+
 def pusher(smoke: bool, rounds: int, repeats: int, device: torch.device = torch.device("cpu")) -> dict:
     """Our CEMPlanner and torchrl's on the Pusher model, CPU ms per action, and the floor (on
     another device: ours only, wall ms)."""
@@ -256,6 +261,18 @@ def pusher(smoke: bool, rounds: int, repeats: int, device: torch.device = torch.
     start = env.reset().select("observation").to(device)
     calls = {"ours": warm_started(cem, start.clone())}
     if on_cpu:
+        # Five f^D members under TS-infinity, five particles each bound to a member, scored by the best
+        # (the optimistic planner of docs/recipes.md, session 21), beside one member with five particles:
+        # each member rolls out its own rows, so the two should cost about the same.
+        ensemble = task.wrap_model(CADYWorldModel.from_preset("pusher", task.state_names, task.action_names,
+                                                              mask_mode="sample", members=PARTICLES,
+                                                              member_propagation="tsinf"))
+        ensemble.fit_normalizers(data["observation"], data["action"], data["next", "observation"])
+        ensemble.eval()
+        for name, world_model, reduction in (("one member", model, "mean"), ("members", ensemble, "max")):
+            planner = CEMPlanner(world_model, task.reward_fn, task.termination_fn, env.action_spec, elite_ratio=0.1,
+                                 particles=PARTICLES, particle_reduction=reduction, **settings)
+            calls[name] = warm_started(planner, start.clone())
         theirs = TorchRLCEMPlanner(
             ModelEnv(model, env, task.reward_fn, task.termination_fn), planning_horizon=settings["horizon"],
             optim_steps=settings["iterations"], num_candidates=settings["population"], top_k=cem.num_elites,
@@ -268,7 +285,7 @@ def pusher(smoke: bool, rounds: int, repeats: int, device: torch.device = torch.
         calls["torchrl"] = torchrl_call
     for call in calls.values():
         call()
-    wall, cpu = interleaved_ms(calls, {"ours": repeats, "torchrl": 1}, rounds, device)
+    wall, cpu = interleaved_ms(calls, {"ours": repeats, "torchrl": 1, "one member": 1, "members": 1}, rounds, device)
     inner = model.world_model
     print(f"\nCADY pusher preset ({model.num_parameters()} parameters, 20 outputs), "
           f"population {settings['population']}, horizon {settings['horizon']}, {settings['iterations']} iterations, "
@@ -292,9 +309,15 @@ def pusher(smoke: bool, rounds: int, repeats: int, device: torch.device = torch.
           f"{inner.activation_name} at {ns:.2f} ns each, measured here)")
     print(f"speedup of ours over torchrl's CEM: {cpu['torchrl'] / cpu['ours']:.1f}x CPU; ours over the floor with "
           f"activations: {cpu['ours'] / (floor + activations):.2f}x")
+    ratio = cpu["members"] / cpu["one member"]
+    print(f"\n{PARTICLES} particles per candidate, ours:\n{'planner':34s} {'CPU ms / action':>20s}")
+    print(f"{'one member, mean of the particles':34s} {cpu['one member']:20.1f}")
+    print(f"{f'{PARTICLES} members (tsinf), the best one':34s} {cpu['members']:20.1f}   ({ratio:.2f}x)")
     return {"pusher_ours_cpu_ms": round(cpu["ours"], 2), "pusher_torchrl_cpu_ms": round(cpu["torchrl"], 2),
             "pusher_speedup": round(cpu["torchrl"] / cpu["ours"], 2), "pusher_floor_ms": round(floor, 2),
-            "pusher_activation_floor_ms": round(floor + activations, 2)}
+            "pusher_activation_floor_ms": round(floor + activations, 2),
+            "pusher_particles_cpu_ms": round(cpu["one member"], 2), "pusher_members_cpu_ms": round(cpu["members"], 2),
+            "pusher_members_ratio": round(ratio, 3)}
 
 
 if __name__ == "__main__":
