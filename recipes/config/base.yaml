@@ -23,7 +23,8 @@ planner:
   elite_ratio: 0.1     # the paper
   alpha: 0.1           # the paper (weight of the old mean/variance in the blend)
   particles: 1         # model rollouts per candidate, scored by their mean return
-  particle_reduction: mean  # a candidate's score from its particles' returns: mean | max (optimism; see model.member_propagation)
+  particle_reduction: mean  # a candidate's score from its particles' returns: mean | max (optimism: see
+                            # model.member_propagation)
   propagation: sample  # what an imagined step moves to: sample (the model's sampled next state) | mean (its mean)
   min_std: 0.0
   # noise_correlation (optional, +planner.noise_correlation=c): the sampling noise's lag-one correlation in

@@ -3,7 +3,8 @@ from .base import PARTICLE_REDUCTIONS, MPCPlanner, PlannerTimings, TieCounter, a
 from .cem import CEMPlanner
 from .mppi import MPPIPlanner
 
-__all__ = ["MPCPlanner", "CEMPlanner", "MPPIPlanner", "PARTICLE_REDUCTIONS", "PlannerTimings", "TieCounter", "action_bounds"]
+__all__ = ["MPCPlanner", "CEMPlanner", "MPPIPlanner", "PARTICLE_REDUCTIONS", "PlannerTimings", "TieCounter",
+           "action_bounds"]
 
 
 def __getattr__(name: str):

@@ -528,7 +528,8 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
     def extra_repr(self) -> str:
         return (
             f"horizon={self.horizon}, population={self.population}, iterations={self.iterations}, "
-            f"particles={self.particles}, particle_reduction={self.particle_reduction!r}, action_dim={self.action_dim}, plan_key={self.plan_key!r}"
+            f"particles={self.particles}, particle_reduction={self.particle_reduction!r}, "
+            f"action_dim={self.action_dim}, plan_key={self.plan_key!r}"
         )
 
 

@@ -41,8 +41,8 @@ class MPPIPlanner(MPCPlanner):
     :class:`~torchrl_cady.planners.CEMPlanner` for use with a collector.
 
     The arguments (world model, objective, action spec) and the shared keyword arguments
-    (``horizon``, ``population``, ``iterations``, ``particles``, ``particle_reduction``, ``propagation``, keys,
-    ``num_threads``) are :class:`~torchrl_cady.planners.MPCPlanner`'s.
+    (``horizon``, ``population``, ``iterations``, ``particles``, ``particle_reduction``,
+    ``propagation``, keys, ``num_threads``) are :class:`~torchrl_cady.planners.MPCPlanner`'s.
 
     Keyword Args:
         inverse_temperature: gamma above, > 0. Default 0.9 (the paper).

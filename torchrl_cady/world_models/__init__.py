@@ -9,7 +9,8 @@ from .training import PATIENCE, FitResult, GaussianNLLLoss, as_transitions, fit_
 
 __all__ = [
     "GaussianWorldModel", "WorldModelBase", "RolloutMixin", "TensorDictPredictor", "as_world_model",
-    "PROPAGATION_MODES", "CADYWorldModel", "CADY_PRESETS", "CADY_MASK_MODES", "MEMBER_PROPAGATIONS", "default_hidden_sizes",
+    "PROPAGATION_MODES", "CADYWorldModel", "CADY_PRESETS", "CADY_MASK_MODES", "MEMBER_PROPAGATIONS",
+    "default_hidden_sizes",
     "PETSWorldModel", "PartialStateModel", "PETS_PRESETS",
     "PROPAGATIONS", "FitResult", "GaussianNLLLoss", "as_transitions", "fit_world_model",
     "make_optimizer", "UnfittedModelWarning", "PATIENCE",

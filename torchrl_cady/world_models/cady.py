@@ -15,7 +15,7 @@ from .base import GaussianWorldModel
 from .common import ACTIVATIONS, Choice, check_number, soft_clamp_logvar
 from .rollout import check_propagation, check_rollout_shapes
 
-__all__ = ["CADYWorldModel", "CADY_PRESETS", "CADY_MASK_MODES", "default_hidden_sizes"]
+__all__ = ["CADYWorldModel", "CADY_PRESETS", "CADY_MASK_MODES", "MEMBER_PROPAGATIONS", "default_hidden_sizes"]
 
 #: :class:`CADYWorldModel`'s mask modes: the structure's :data:`~torchrl_cady.causal.MASK_MODES`
 #: and ``"dropout"``, which draws as ``"sample"`` while the model is in training mode (fitting) and
@@ -149,7 +149,8 @@ class CADYWorldModel(GaussianWorldModel):
     """
 
     mask_mode = Choice(CADY_MASK_MODES, "How masks are drawn when none is given (see the class docstring).")
-    member_propagation = Choice(MEMBER_PROPAGATIONS, "How side-by-side members make one prediction (see the class docstring).")
+    member_propagation = Choice(MEMBER_PROPAGATIONS,
+                                "How side-by-side members make one prediction (see the class docstring).")
 
     def __init__(
         self,
@@ -394,6 +395,7 @@ class CADYWorldModel(GaussianWorldModel):
             self.__dict__["_apart"] = cached = (key, [self.member(m) for m in range(self.members)])
         for one in cached[1]:  # settable attributes follow the model's
             one.mask_mode = self.mask_mode
+            one.train(self.training)
         return cached[1]
 
     def attributed_mean(self, x: torch.Tensor) -> torch.Tensor:
