@@ -344,8 +344,8 @@ class CADYWorldModel(GaussianWorldModel):
         batch, (members, n) = mean.shape[:-2], mean.shape[-2:]
         rows = math.prod(batch)
         pick = (torch.arange(rows, device=mean.device) % members).view(rows, 1, 1).expand(rows, 1, n)
-        chosen = [t.reshape(rows, members, n).gather(1, pick).view(*batch, n) for t in (mean, logvar)]
-        return chosen[0], chosen[1]
+        mean, logvar = (t.reshape(rows, members, n).gather(1, pick).view(*batch, n) for t in (mean, logvar))
+        return mean, logvar
 
     def member(self, index: int) -> "CADYWorldModel":
         """Member ``index`` of side-by-side members as a model of its own (``members=1``): a copy with
@@ -388,8 +388,7 @@ class CADYWorldModel(GaussianWorldModel):
 
     def _members_apart(self) -> "list[CADYWorldModel]":
         """:meth:`member` of every member, cached until a parameter or buffer changes (as the fused step)."""
-        tensors = (*self.parameters(), *self.buffers())
-        key = tuple((t._version, t.data_ptr(), t.device, t.dtype) for t in tensors)
+        key = self._state_key()
         cached = self.__dict__.get("_apart")
         if cached is None or cached[0] != key:
             self.__dict__["_apart"] = cached = (key, [self.member(m) for m in range(self.members)])
@@ -527,13 +526,17 @@ class CADYWorldModel(GaussianWorldModel):
 
         return step
 
+    def _state_key(self) -> tuple:
+        """What the inference caches (fused step, members apart) are keyed on: every parameter's and
+        buffer's version counter, storage, device and dtype, so any change rebuilds them."""
+        return tuple((t._version, t.data_ptr(), t.device, t.dtype) for t in (*self.parameters(), *self.buffers()))
+
     def _fused_step(self, rows: int | None = None) -> "_FusedStep | None":
         """The fused step in the decoder layout for ``rows`` rows on this device (see
         :meth:`_block_diagonal`), cached per layout until a parameter or buffer changes."""
         if self.members > 1:
             return None
-        tensors = (*self.parameters(), *self.buffers())
-        key = tuple((t._version, t.data_ptr(), t.device, t.dtype) for t in tensors)
+        key = self._state_key()
         cached = self.__dict__.get("_fused")
         if cached is None or cached[0] != key:
             self.__dict__["_fused"] = cached = (key, {})
