@@ -47,8 +47,10 @@ def train(cfg: DictConfig) -> dict:
     """Run (or resume) the recipe in ``cfg.run_dir``: the config checked before anything is
     written, the folder locked for the run's life (a second run there refuses)."""
     check_config(cfg)
-    # an unknown task or planning objective fails here too, before the folder exists
-    U.resolve_task(cfg).objective(setting(cfg, "planner.objective"))
+    # an unknown task, planning objective or exploration variable fails here too, before the folder exists
+    task = U.resolve_task(cfg)
+    task.objective(setting(cfg, "planner.objective"))
+    U.exploration_dims(setting(cfg, "planner.exploration_variables"), task)
     with RF.RunFolder(cfg.run_dir) as folder:
         return _train(cfg, folder)
 

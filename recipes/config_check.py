@@ -87,6 +87,13 @@ def widths(v) -> str | None:
     return f"must be null or a list of positive integers, {_got(v)}"
 
 
+def names(v) -> str | None:
+    """Variable names: null (every variable) or a non-empty list of distinct non-empty strings."""
+    if v is None or (type(v) in (list, tuple) and v and all(type(s) is str and s for s in v) and len(set(v)) == len(v)):
+        return None
+    return f"must be null or a non-empty list of distinct variable names, {_got(v)}"
+
+
 def device(v) -> str | None:
     import torch
 
@@ -110,6 +117,7 @@ COMMON: dict[str, Rule] = {
     "planner.iterations": integer(1), "planner.particles": integer(1), "planner.objective": text,
     "planner.propagation": choice(*PROPAGATION_MODES),
     "planner.particle_reduction": choice(*PARTICLE_REDUCTIONS),
+    "planner.exploration_weight": real(0.0), "planner.exploration_variables": names,
     "planner.noise_correlation": real(0.0, 1.0, high_open=True),  # absent: either planner's own default
     "fit.epochs": integer(1), "fit.batch_size": integer(1), "fit.lr": real(0.0, low_open=True),
     "fit.tol": real(0.0), "fit.weight_decay": real(0.0), "fit.dynamics_weight_decay": real(0.0, optional=True),
@@ -144,6 +152,7 @@ KEYS_ADDED_LATER: dict[str, Any] = {
     "planner.objective": "reward", "planner.propagation": "sample",
     "fit.dynamics_weight_decay": None, "fit.every_steps": None,  # f^D with f^C's decay; one refit per trial
     "model.members": 1, "model.member_propagation": "moment", "planner.particle_reduction": "mean",
+    "planner.exploration_weight": 0.0, "planner.exploration_variables": None,
 }
 OPTIONAL = {"stop_after_trial", "planner.inverse_temperature", "planner.noise_std", "planner.noise_correlation",
             "eval.episodes", "eval.seed", "eval.render", "model.hidden_sizes", *KEYS_ADDED_LATER}  # keys a config may lack: configs written before them

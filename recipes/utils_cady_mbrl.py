@@ -81,11 +81,25 @@ def make_world_models(cfg, task: TaskSpec):
 MPPI_KEYS = ("inverse_temperature", "noise_std")  # the planner's own defaults otherwise
 
 
+def exploration_dims(names, task: TaskSpec) -> list[int] | None:
+    """The observation entries of ``planner.exploration_variables`` (names; null: every entry)."""
+    if names is None:
+        return None
+    known = task.all_observation_names
+    unknown = [name for name in names if name not in known]
+    if unknown:
+        raise ValueError(f"planner.exploration_variables: {unknown} are not variables of task {task.name!r}; "
+                         f"it has {list(known)}")
+    return [known.index(name) for name in names]
+
+
 def make_planner(cfg, model, task: TaskSpec, action_spec):
     p = cfg.planner
     reward_fn = task.objective(setting(cfg, "planner.objective"))  # "reward": the env's own
     common = dict(horizon=p.horizon, population=p.population, iterations=p.iterations, particles=p.particles,
                   particle_reduction=setting(cfg, "planner.particle_reduction"),
+                  exploration_weight=setting(cfg, "planner.exploration_weight"),
+                  exploration_dims=exploration_dims(setting(cfg, "planner.exploration_variables"), task),
                   propagation=setting(cfg, "planner.propagation"))
     if "noise_correlation" in p:  # either planner's own default otherwise (CEM 0, MPPI 0.4)
         common["noise_correlation"] = p.noise_correlation

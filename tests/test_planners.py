@@ -179,6 +179,59 @@ def test_particle_reduction_max_scores_the_best_particle():
         CEMPlanner(ByParticle(1), lambda o, a, n: n[..., 0], None, box([-1.0], [1.0]), particle_reduction="median")
 
 
+def test_exploration_bonus_is_the_particles_spread_on_the_chosen_entries():
+    # Two state entries; particle j of 2 moves entry 0 by a * (1 + j) and entry 1 by j (rows are
+    # [candidate, particle]). After steps 1, 2 the particles' entry-0 values are (a, 2a), (2a, 4a):
+    # spread sqrt(var) = a / 2 and a; entry 1: 0, 1 and 0, 2, spread 1/2 and 1.
+    class Apart(nn.Module):
+        state_dim, action_dim = 2, 1
+
+        def predict(self, obs, action, mask=None):
+            j = (torch.arange(obs.shape[0]) % 2).to(obs.dtype)
+            nxt = obs + torch.stack([action[:, 0] * (1 + j), j], -1)
+            return nxt, nxt, torch.zeros_like(nxt)
+
+    actions = torch.tensor([1.0, 0.5]).reshape(2, 1, 1).expand(2, 2, 1).clone()
+    reward = lambda o, a, n: torch.zeros(n.shape[:-1])  # noqa: E731: the score is the bonus alone
+
+    def score(**kwargs):
+        planner = CEMPlanner(Apart(), reward, None, box([-1.0], [1.0]), population=2, horizon=2, iterations=1,
+                             particles=2, elite_ratio=0.5, **kwargs)
+        return planner.score(torch.zeros(2), actions).tolist()
+
+    assert score() == [0.0, 0.0]  # no bonus by default
+    assert score(exploration_weight=2.0, exploration_dims=[0]) == pytest.approx([2 * 1.5 * 1.0, 2 * 1.5 * 0.5])
+    assert score(exploration_weight=1.0, exploration_dims=[1]) == pytest.approx([1.5, 1.5])
+    both = [(a * a / 4 + 1 / 4) ** 0.5 + (a * a + 1) ** 0.5 for a in (1.0, 0.5)]  # sqrt of summed variances
+    assert score(exploration_weight=1.0) == pytest.approx(both)
+
+
+def test_exploration_bonus_stops_when_a_particle_terminates():
+    class Apart(Integrator):  # particle 1 steps by 1, particle 0 stays; termination once x > 1.5
+        def predict(self, obs, action, mask=None):
+            nxt = obs + (torch.arange(obs.shape[0]) % 2).to(obs.dtype).unsqueeze(-1)
+            return nxt, nxt, torch.zeros_like(nxt)
+
+    planner = CEMPlanner(Apart(1), lambda o, a, n: torch.zeros(n.shape[:-1]), lambda o, a, n: n[..., 0] > 1.5,
+                         box([-1.0], [1.0]), population=2, horizon=4, iterations=1, particles=2, elite_ratio=0.5,
+                         exploration_weight=1.0)
+    # particle 1 at 1, 2 (terminates at step 2: that step still counts), 3, 4: spreads 0.5 + 1.0
+    assert planner.score(torch.zeros(1), torch.zeros(2, 4, 1)).tolist() == pytest.approx([1.5, 1.5])
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(exploration_weight=1.0), "needs particles >= 2"),
+    (dict(exploration_weight=-0.1, particles=2), "exploration_weight must be a finite number in"),
+    (dict(exploration_weight=float("nan"), particles=2), "exploration_weight must be a finite number in"),
+    (dict(exploration_weight=1.0, particles=2, exploration_dims=[1]), "index past the state's 1 entries"),
+    (dict(exploration_weight=1.0, particles=2, exploration_dims=[0, 0]), "distinct state indices"),
+    (dict(exploration_weight=1.0, particles=2, exploration_dims=[]), "distinct state indices"),
+])
+def test_exploration_bonus_refuses_bad_settings(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        CEMPlanner(Integrator(1), lambda o, a, n: n[..., 0], None, box([-1.0], [1.0]), **kwargs)
+
+
 # --- warm start -----------------------------------------------------------------------------------
 @pytest.mark.parametrize("kind", PLANNERS)
 def test_warm_start_is_the_shifted_plan_and_is_init_resets_it(kind):

@@ -129,9 +129,10 @@ def test_refits_within_a_trial_add_every_step_to_the_buffer_once(tmp_path):
 @pytest.mark.parametrize("members", [1, 2])
 def test_pusher_smoke(tmp_path, members):
     """The partial-state model with a single and a two-member f^C (and then a two-member f^D,
-    planned optimistically over its members)."""
+    planned optimistically over its members, with a bonus where they disagree on the object)."""
     optimistic = [] if members == 1 else ["model.members=2", "model.member_propagation=tsinf", "planner.particles=2",
-                                          "planner.particle_reduction=max"]
+                                          "planner.particle_reduction=max", "planner.exploration_weight=1.0",
+                                          "planner.exploration_variables=[obj_x,obj_y]"]
     results = cady_mbrl.train(config(tmp_path, "logger.backend=none", "task.random_steps=30",
                                      f"model.contribution_members={members}", *optimistic, name="pusher"))
     assert len(results["returns"]) == 3
@@ -319,6 +320,23 @@ def test_the_planner_correlates_its_noise_as_the_config_says(tmp_path):
         assert planner.noise_correlation == expected
     with pytest.raises(config_check.ConfigError, match=r"planner.noise_correlation: must be a finite number in \[0.0, 1.0\)"):
         config_check.check_config(config(tmp_path, "+planner.noise_correlation=1.0"))
+
+
+def test_the_planner_explores_the_variables_the_config_names(tmp_path):
+    """``planner.exploration_variables`` are names of the task's observation (Pusher's object is at
+    entries 17, 18 of 23, goal included); an unknown one is refused before the run folder exists."""
+    import utils_cady_mbrl as U
+
+    cfg = U.compose_recipe("pusher", ["model.members=2", "model.member_propagation=tsinf", "planner.particles=2",
+                                      "planner.exploration_weight=1.5", "planner.exploration_variables=[obj_x,obj_y]"])
+    task = U.resolve_task(cfg)
+    planner = U.make_planner(cfg, U.make_world_models(cfg, task)[1], task, task.make_env(seed=0).action_spec)
+    assert (planner.exploration_weight, planner.exploration_dims) == (1.5, [17, 18])
+    cfg = config(tmp_path / "run", "planner.particles=2", "planner.exploration_weight=1.0",
+                 "planner.exploration_variables=[theta,omega]")
+    with pytest.raises(ValueError, match=r"\['omega'\] are not variables of task 'cartpole'"):
+        cady_mbrl.train(cfg)
+    assert not (tmp_path / "run").exists()
 
 
 def test_shadow_estimator_fits_f_c_with_shadow_inputs_at_f_d_s_widths(tmp_path):

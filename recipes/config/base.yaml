@@ -25,6 +25,9 @@ planner:
   particles: 1         # model rollouts per candidate, scored by their mean return
   particle_reduction: mean  # a candidate's score from its particles' returns: mean | max (optimism: see
                             # model.member_propagation)
+  exploration_weight: 0.0  # > 0: a bonus for the particles' disagreement on exploration_variables (needs
+                           # particles >= 2; with members under tsinf: where f^D's members disagree)
+  exploration_variables: null  # the observation's variable names the bonus measures (null: all of them)
   propagation: sample  # what an imagined step moves to: sample (the model's sampled next state) | mean (its mean)
   min_std: 0.0
   # noise_correlation (optional, +planner.noise_correlation=c): the sampling noise's lag-one correlation in

@@ -14,7 +14,8 @@ Conventions, said once:
   and ``u = 0`` is the middle of the box. The stored plan uses these coordinates, which is why
   an all-zero plan (what the TensorDict primer writes at reset) means "no warm start".
 - Returns are undiscounted sums of ``reward_fn`` over the horizon, averaged over particles
-  (or their maximum, ``particle_reduction="max"``).
+  (or their maximum, ``particle_reduction="max"``), plus, with ``exploration_weight > 0``, a
+  bonus for the particles' disagreement (``MPCPlanner``'s docstring).
   The step on which ``termination_fn`` first fires keeps the reward ``reward_fn`` gives it (for
   the cartpole that is ``0``, as in the env); every later step counts zero. A return that is
   NaN (or a reward that is NaN before termination) ranks last: it is treated as ``-inf``.
@@ -36,7 +37,7 @@ import math
 import time
 import warnings
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Sequence
 
 import torch
 from tensordict import TensorDictBase
@@ -217,6 +218,19 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
             keep their member, PETS's ``"tsinf"`` or CADY's ``member_propagation="tsinf"`` with
             ``particles`` a multiple of the members, the candidate is scored by its most
             optimistic member, so plans the members disagree on are tried).
+        exploration_weight: ``w >= 0``, the weight of a bonus for where the particles disagree
+            (default 0: none). A candidate's score gains ``w * sum_t spread_t``, where
+            ``spread_t = sqrt(sum_d var_j(s_{t,d}))`` is the root of the summed variance, over
+            its ``particles`` ``j``, of the imagined state entries ``d`` in
+            ``exploration_dims`` at steps ``t = 1..horizon`` (raw units: the particles' RMS
+            distance from their centre), counted while every particle is alive. Needs
+            ``particles >= 2``. What the spread measures is the model's: with an ensemble whose
+            particles keep their member (``tsinf``) and ``propagation="mean"``, the members'
+            disagreement alone (the epistemic part); with ``"sample"`` the sampled noise too.
+            Plans whose outcome the members do not agree on are then tried, rewarded in the
+            units of the entries chosen (pick entries the reward measures in the same units).
+        exploration_dims: the state entries ``d`` of the bonus (indices into the observation);
+            ``None`` (the default) takes them all.
         initial_std: std of the sampling Gaussian at the start of a call, in normalised units
             (fraction of the half-range), shape ``[p]`` or scalar.
         noise_correlation: ``c`` above, in ``[0, 1)``; ``0`` gives independent steps.
@@ -259,6 +273,8 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         iterations: int = 5,
         particles: int = 1,
         particle_reduction: str = "mean",
+        exploration_weight: float = 0.0,
+        exploration_dims: Sequence[int] | None = None,
         initial_std: float | torch.Tensor = 0.5,
         noise_correlation: float = 0.0,
         propagation: str = "sample",
@@ -276,6 +292,10 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         if particle_reduction not in PARTICLE_REDUCTIONS:
             raise ValueError(f"particle_reduction must be one of {PARTICLE_REDUCTIONS}, got {particle_reduction!r}")
         self.particle_reduction = particle_reduction
+        self.exploration_weight = float(check_number("exploration_weight", exploration_weight, low=0.0))
+        if self.exploration_weight > 0 and self.particles < 2:
+            raise ValueError(f"exploration_weight > 0 needs particles >= 2 (the bonus is the particles' spread), "
+                             f"got particles={self.particles}")
         if not callable(reward_fn):
             raise TypeError(
                 f"reward_fn must be callable (obs, action, next_obs) -> reward, got {type(reward_fn).__name__}"
@@ -303,6 +323,7 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
                 f"expects {model_action_dim}"
             )
         self.state_dim = getattr(self.predictor, "state_dim", None)
+        self.exploration_dims = self._exploration_dims(exploration_dims)
         self.action_dtype = getattr(action_spec, "dtype", None) or torch.float32
         self.register_buffer("action_low", low)
         self.register_buffer("action_high", high)
@@ -329,6 +350,17 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         self.out_keys = [action_key, ("next", *plan)]
         self.timings = PlannerTimings()
         self.ties = TieCounter()
+
+    def _exploration_dims(self, dims) -> list[int] | None:
+        if dims is None:
+            return None
+        dims = [check_number("exploration_dims entry", d, low=0, integer=True) for d in dims]
+        dims = [int(d) for d in dims]
+        if not dims or len(set(dims)) != len(dims):
+            raise ValueError(f"exploration_dims must be distinct state indices (at least one), got {dims}")
+        if self.state_dim is not None and max(dims) >= self.state_dim:
+            raise ValueError(f"exploration_dims {dims} index past the state's {self.state_dim} entries")
+        return dims
 
     # --- the part that differs between planners ---------------------------------------------
     @abc.abstractmethod
@@ -492,7 +524,8 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         return noise.mul_(std.unsqueeze(1)).add_(mean.unsqueeze(1)).clamp_(-1.0, 1.0)
 
     def _evaluate(self, actions: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
-        """Return over particles ``[N, K]`` (their mean or max) of normalised candidates ``[N, K, H, p]``.
+        """Score ``[N, K]`` of normalised candidates ``[N, K, H, p]``: the return over particles (their
+        mean or max), plus the exploration bonus when ``exploration_weight > 0``.
 
         ``start`` ``[N * K * particles, n]`` holds the start state of every rollout.
         """
@@ -505,6 +538,7 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         states = self.predictor.rollout(start, raw, propagation=self.propagation)  # [H + 1, rollouts, n]
         before, after = states[:-1], states[1:]
         rewards = self._as_steps("reward_fn", self.reward_fn(before, raw, after), horizon, rollouts)
+        alive = None
         if self.termination_fn is not None:
             done = self._as_steps("termination_fn", self.termination_fn(before, raw, after), horizon, rollouts).bool()
             # Alive before step t: no termination at any step < t. The terminating step keeps its reward.
@@ -513,7 +547,20 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
             rewards = torch.where(alive, rewards, torch.zeros((), dtype=rewards.dtype, device=rewards.device))
         returns = rewards.sum(0).view(n_envs, population, self.particles)
         returns = returns.mean(-1) if self.particle_reduction == "mean" else returns.amax(-1)
+        if self.exploration_weight > 0:
+            returns = returns + self.exploration_weight * self._spread(after, alive, n_envs, population)
         return torch.nan_to_num(returns, nan=-math.inf, posinf=torch.finfo(returns.dtype).max)
+
+    def _spread(self, after: torch.Tensor, alive: torch.Tensor | None, n_envs: int, population: int) -> torch.Tensor:
+        """``sum_t spread_t`` ``[N, K]`` of imagined states ``[H, rollouts, n]`` (``exploration_weight``)."""
+        horizon = after.shape[0]
+        chosen = after if self.exploration_dims is None else after[..., self.exploration_dims]
+        chosen = chosen.reshape(horizon, n_envs, population, self.particles, chosen.shape[-1])
+        spread = chosen.var(-2, correction=0).sum(-1).sqrt()  # [H, N, K]
+        if alive is not None:
+            every = alive.reshape(horizon, n_envs, population, self.particles).all(-1)
+            spread = torch.where(every, spread, torch.zeros((), dtype=spread.dtype, device=spread.device))
+        return spread.sum(0)
 
     @staticmethod
     def _as_steps(name: str, value: torch.Tensor, horizon: int, rollouts: int) -> torch.Tensor:
@@ -529,6 +576,7 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         return (
             f"horizon={self.horizon}, population={self.population}, iterations={self.iterations}, "
             f"particles={self.particles}, particle_reduction={self.particle_reduction!r}, "
+            f"exploration_weight={self.exploration_weight}, "
             f"action_dim={self.action_dim}, plan_key={self.plan_key!r}"
         )
 

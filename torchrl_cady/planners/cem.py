@@ -32,8 +32,8 @@ class CEMPlanner(MPCPlanner):
 
     The arguments (world model, objective, action spec) and the shared keyword arguments
     (``horizon``, ``population``, ``iterations``, ``particles``, ``particle_reduction``,
-    ``noise_correlation``, ``propagation``, keys, ``num_threads``) are
-    :class:`~torchrl_cady.planners.MPCPlanner`'s.
+    ``exploration_weight``, ``exploration_dims``, ``noise_correlation``, ``propagation``, keys,
+    ``num_threads``) are :class:`~torchrl_cady.planners.MPCPlanner`'s.
 
     Keyword Args:
         elite_ratio: fraction kept as elites; ``int(elite_ratio * population)`` must be >= 1.
