@@ -22,8 +22,9 @@ These three are the default (:data:`DEFAULT_MODELS`); on request (``--models cad
 ``sample`` (the paper's setting: masks ``M ~ Bernoulli(p)`` drawn per imagined step),
 ``noise_floor`` (the calibrated estimator), ``shadow`` (p against shadow inputs), ``dropout``
 (masks sampled while fitting, the most likely graph when planning), ``expected`` (p as soft gates, named: what ``cady`` was compared
-against before it became the default) and ``per_feature`` (f^D with the per-input encoder, f^C
-dense).
+against before it became the default), ``per_feature`` (f^D with the per-input encoder, f^C
+dense) and ``members`` (five f^D members, each particle kept on its member, ``tsinf``, five
+particles scored by their mean: about 5x the planning).
 
 The score of a trial is its evaluation return (``eval/return``: the mean of the recipe's
 fixed-seed evaluation episodes after that trial). Beside them: the mean return of random and of
@@ -64,6 +65,7 @@ MODELS: dict[str, tuple[str, ...]] = {
     "dropout": ("model.mask_mode=dropout",),
     "expected": ("model.mask_mode=expected",),
     "per_feature": ("model.encoder=per_feature", "model.contribution_encoder=dense"),  # f^D per_feature, f^C dense
+    "members": ("model.members=5", "model.member_propagation=tsinf", "planner.particles=5"),  # 5 f^D members, their mean
 }
 #: What a run without --models compares (and --smoke checks); the other entries on request.
 DEFAULT_MODELS = ("cady", "pets", "full")
