@@ -461,8 +461,9 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
     def score(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Returns ``[*B, K]`` of given action sequences ``[*B, K, horizon, p]`` (action units).
 
-        The planner's own scoring (``particles`` rollouts each, termination and NaN rules); the
-        actions are clamped into the bounds first, as the planner's candidates are.
+        The planner's own scoring (``particles`` rollouts each, termination and NaN rules, the
+        exploration bonus when ``exploration_weight > 0``); the actions are clamped into the
+        bounds first, as the planner's candidates are.
         """
         batch = obs.shape[:-1]
         if actions.shape[:-3] != batch or tuple(actions.shape[-2:]) != (self.horizon, self.action_dim):
