@@ -103,11 +103,12 @@ class System:
             self.truth, self.weak, self.model, self.delta = None, (), {}, None
             self._sample = lambda count, seed: _random_env_transitions(GymEnv(name), count, seed)
         else:
-            env_name = "cartpole" if name == "cartpole_box" else name
+            box = name == "cartpole_box"  # Cartpole's graph and dynamics, on uncorrelated states
+            env_name = "cartpole" if box else name
             task = get_task(env_name)
             self.states, self.actions = task.state_names, task.action_names
             self.truth, self.weak = task.true_graph(), task.weak_edges
-            self._sample = (_cartpole_box_transitions if name == "cartpole_box"
+            self._sample = (_cartpole_box_transitions if box
                             else lambda count, seed: _random_env_transitions(task, count, seed))
             self.model = ENV_MODELS[env_name]
             self.delta = lambda obs, action, step=ENV_DYNAMICS[env_name]: step(obs, action) - obs
