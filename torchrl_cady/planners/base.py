@@ -354,8 +354,7 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
     def _exploration_dims(self, dims) -> list[int] | None:
         if dims is None:
             return None
-        dims = [check_number("exploration_dims entry", d, low=0, integer=True) for d in dims]
-        dims = [int(d) for d in dims]
+        dims = [int(check_number("exploration_dims entry", d, low=0, integer=True)) for d in dims]
         if not dims or len(set(dims)) != len(dims):
             raise ValueError(f"exploration_dims must be distinct state indices (at least one), got {dims}")
         if self.state_dim is not None and max(dims) >= self.state_dim:

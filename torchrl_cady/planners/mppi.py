@@ -42,7 +42,8 @@ class MPPIPlanner(MPCPlanner):
 
     The arguments (world model, objective, action spec) and the shared keyword arguments
     (``horizon``, ``population``, ``iterations``, ``particles``, ``particle_reduction``,
-    ``exploration_weight``, ``exploration_dims``, ``propagation``, keys, ``num_threads``) are :class:`~torchrl_cady.planners.MPCPlanner`'s.
+    ``exploration_weight``, ``exploration_dims``, ``propagation``, keys, ``num_threads``) are
+    :class:`~torchrl_cady.planners.MPCPlanner`'s.
 
     Keyword Args:
         inverse_temperature: gamma above, > 0. Default 0.9 (the paper).
