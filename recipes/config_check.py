@@ -20,7 +20,7 @@ from typing import Any, Callable
 
 from torchrl_cady.causal import ESTIMATORS
 from torchrl_cady.planners import PARTICLE_REDUCTIONS
-from torchrl_cady.world_models import CADY_MASK_MODES, MEMBER_PROPAGATIONS
+from torchrl_cady.world_models import CADY_MASK_MODES, LR_SCHEDULES, MEMBER_PROPAGATIONS
 from torchrl_cady.world_models import CADY_PRESETS, PETS_PRESETS, PROPAGATION_MODES, PROPAGATIONS
 from torchrl_cady.world_models.common import ACTIVATIONS
 
@@ -120,6 +120,7 @@ COMMON: dict[str, Rule] = {
     "planner.exploration_weight": real(0.0), "planner.exploration_variables": names,
     "planner.noise_correlation": real(0.0, 1.0, high_open=True),  # absent: either planner's own default
     "fit.epochs": integer(1), "fit.batch_size": integer(1), "fit.lr": real(0.0, low_open=True),
+    "fit.lr_schedule": choice(*LR_SCHEDULES),
     "fit.tol": real(0.0), "fit.weight_decay": real(0.0), "fit.dynamics_weight_decay": real(0.0, optional=True),
     "fit.every_steps": integer(1, optional=True),
     "model.name": choice("cady", "pets"),
@@ -152,7 +153,7 @@ KEYS_ADDED_LATER: dict[str, Any] = {
     "planner.objective": "reward", "planner.propagation": "sample",
     "fit.dynamics_weight_decay": None, "fit.every_steps": None,  # f^D with f^C's decay; one refit per trial
     "model.members": 1, "model.member_propagation": "moment", "planner.particle_reduction": "mean",
-    "planner.exploration_weight": 0.0, "planner.exploration_variables": None,
+    "planner.exploration_weight": 0.0, "planner.exploration_variables": None, "fit.lr_schedule": "constant",
 }
 OPTIONAL = {"stop_after_trial", "planner.inverse_temperature", "planner.noise_std", "planner.noise_correlation",
             "eval.episodes", "eval.seed", "eval.render", "model.hidden_sizes", *KEYS_ADDED_LATER}  # keys a config may lack: configs written before them

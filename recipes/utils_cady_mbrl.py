@@ -236,8 +236,9 @@ def structure_to_score(task: TaskSpec, f_c, f_d, buffer, cfg, seed: int) -> Caus
 def fit_kwargs(cfg) -> tuple[dict, dict | None]:
     """``(fit, dynamics_fit)``: the keyword arguments of every refit (``fit_world_model``'s, and
     ``fit_cady``'s ``fit``) and those of f^D's fit that differ (``None``: none), from ``cfg.fit``."""
-    fit = dict(epochs=cfg.fit.epochs, batch_size=cfg.fit.batch_size, lr=cfg.fit.lr, tol=cfg.fit.tol,
-               patience=cfg.fit.patience, weight_decay=cfg.fit.weight_decay)
+    fit = dict(epochs=cfg.fit.epochs, batch_size=cfg.fit.batch_size, lr=cfg.fit.lr,
+               lr_schedule=setting(cfg, "fit.lr_schedule"), tol=cfg.fit.tol, patience=cfg.fit.patience,
+               weight_decay=cfg.fit.weight_decay)
     dynamics_decay = setting(cfg, "fit.dynamics_weight_decay")  # null: f^C's
     return fit, None if dynamics_decay is None else dict(weight_decay=dynamics_decay)
 

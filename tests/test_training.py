@@ -78,3 +78,65 @@ def test_bad_data():
         fit_world_model(CADYWorldModel(2, 1), linear_data(8), val_fraction=1.0, progress=False)
     with pytest.raises(ValueError, match="empty"):
         fit_world_model(CADYWorldModel(2, 1), TensorDictReplayBuffer(storage=LazyTensorStorage(4)), progress=False)
+
+
+def _recorded_lrs(optimizer) -> list:
+    """The learning rate of every optimiser step from now on (a step pre-hook)."""
+    lrs = []
+    optimizer.register_step_pre_hook(lambda opt, args, kwargs: lrs.append(opt.param_groups[0]["lr"]))
+    return lrs
+
+
+def test_cosine_schedule_decays_each_epoch_and_hands_the_rate_back():
+    import math
+    from torchrl_cady.world_models import make_optimizer
+    model = CADYWorldModel(2, 1, hidden_sizes=(8,))
+    optimizer = make_optimizer(model, lr=2e-3)
+    lrs = _recorded_lrs(optimizer)
+    epochs, steps = 4, 64 // 16
+    fit_world_model(model, linear_data(64), epochs=epochs, batch_size=16, tol=0.0, lr_schedule="cosine",
+                    optimizer=optimizer, progress=False)
+    expected = [2e-3 * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * e / epochs))) for e in range(epochs)]
+    assert lrs == pytest.approx([lr for lr in expected for _ in range(steps)], rel=1e-12)
+    assert optimizer.param_groups[0]["lr"] == 2e-3  # a warm-started refit decays from the same rate
+    fit_world_model(model, linear_data(64), epochs=2, batch_size=64, tol=0.0, optimizer=optimizer, progress=False)
+    assert lrs[-2:] == [2e-3, 2e-3]  # "constant": the optimiser's own rate throughout
+
+
+def test_cosine_schedule_restores_the_rate_when_the_fit_is_interrupted():
+    from torchrl_cady.world_models import make_optimizer
+    model = CADYWorldModel(2, 1, hidden_sizes=(8,))
+    optimizer = make_optimizer(model, lr=1e-3)
+    lrs = _recorded_lrs(optimizer)
+
+    def interrupt(opt, args, kwargs):
+        if len(lrs) == 6:  # in the second epoch, at a decayed rate
+            raise KeyboardInterrupt
+
+    optimizer.register_step_pre_hook(interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        fit_world_model(model, linear_data(64), epochs=3, batch_size=16, tol=0.0, lr_schedule="cosine",
+                        optimizer=optimizer, progress=False)
+    assert lrs[-1] < 1e-3 and optimizer.param_groups[0]["lr"] == 1e-3
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_cosine_schedule_settles_where_a_constant_rate_bounces(seed):
+    # an exact linear map, a step size at which Adam keeps jumping around the minimum: the same
+    # model, data, seed and budget fit at least twice closer once the rate decays
+    data, test = linear_data(800, seed=0), linear_data(400, seed=1)
+    errors = {}
+    for schedule in ("constant", "cosine"):
+        torch.manual_seed(seed)
+        model = CADYWorldModel(2, 1, hidden_sizes=(16, 16), structure=CausalStructure.full(state_names=2, action_names=1))
+        fit_world_model(model, data, epochs=24, batch_size=16, lr=1e-2, tol=0.0, lr_schedule=schedule,
+                        progress=False, generator=torch.Generator().manual_seed(seed))
+        with torch.no_grad():
+            loc = model.predict(test["observation"], test["action"])[1]
+        errors[schedule] = float((loc - test["next", "observation"]).square().mean())
+    assert errors["cosine"] < 0.5 * errors["constant"], errors
+
+
+def test_unknown_lr_schedule_is_refused():
+    with pytest.raises(ValueError, match="lr_schedule must be one of"):
+        fit_world_model(CADYWorldModel(2, 1), linear_data(8), epochs=1, lr_schedule="step", progress=False)

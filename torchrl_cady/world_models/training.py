@@ -1,6 +1,7 @@
 """Fitting a world model on transitions, and the Gaussian-NLL ``LossModule``."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import torch
@@ -13,12 +14,25 @@ from tqdm.auto import tqdm
 from .base import GaussianWorldModel
 from ..checks import check_finite, check_number, transition_fields
 
-__all__ = ["as_transitions", "fit_world_model", "make_optimizer", "FitResult", "GaussianNLLLoss", "PATIENCE"]
+__all__ = ["as_transitions", "fit_world_model", "make_optimizer", "FitResult", "GaussianNLLLoss", "PATIENCE",
+           "LR_SCHEDULES"]
 
 NEXT_OBS = ("next", "observation")
 
 #: Default ``patience`` of :func:`fit_world_model` (docs/structure_quality.md has the measurement).
 PATIENCE = 5
+
+#: ``lr_schedule`` options of :func:`fit_world_model`: ``"constant"`` (the paper's Adam) and
+#: ``"cosine"`` (a half cosine from the learning rate down to :data:`COSINE_FLOOR` of it).
+LR_SCHEDULES = ("constant", "cosine")
+COSINE_FLOOR = 0.01
+
+
+def _lr_factor(schedule: str, epoch: int, epochs: int) -> float:
+    """The learning rate of ``epoch`` (0-based) over the one the fit started with."""
+    if schedule == "constant":
+        return 1.0
+    return COSINE_FLOOR + (1.0 - COSINE_FLOOR) * 0.5 * (1.0 + math.cos(math.pi * epoch / epochs))
 
 
 def as_transitions(data: TensorDictBase | ReplayBuffer, *, obs_key="observation", action_key="action",
@@ -81,6 +95,7 @@ def fit_world_model(
     epochs: int = 64,
     batch_size: int = 8,
     lr: float = 3e-3,
+    lr_schedule: str = "constant",
     weight_decay: float = 0.0,
     tol: float = 1e-3,
     patience: int = PATIENCE,
@@ -106,6 +121,12 @@ def fit_world_model(
         epochs: maximum number of passes over the training split.
         batch_size: minibatch size.
         lr, weight_decay: Adam's settings (:func:`make_optimizer`; ignored when ``optimizer`` is given).
+        lr_schedule: ``"constant"`` (the paper's) or ``"cosine"``: epoch ``e`` of ``epochs`` runs at
+            the starting rate times ``0.01 + 0.99 (1 + cos(pi e / epochs)) / 2``, so the last epochs
+            take small steps and settle near a minimum instead of around it (an early stop ends
+            the fit wherever the decay is). The starting rate is ``lr``, or a given
+            ``optimizer``'s own, which it holds again when the fit returns, so warm-started refits
+            each decay from the same rate.
         tol: early-stopping threshold on the change of the epoch loss.
         patience: consecutive epochs of a change below ``tol`` that stop the fit (1: the
             paper's rule; default :data:`PATIENCE`, measured in docs/structure_quality.md).
@@ -130,6 +151,8 @@ def fit_world_model(
         check_number(name, value, low=0.0)
     if isinstance(patience, bool) or int(patience) != patience or patience < 1:
         raise ValueError(f"patience must be a positive integer (1: stop at the first small change), got {patience!r}")
+    if lr_schedule not in LR_SCHEDULES:
+        raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got {lr_schedule!r}")
     if not 0.0 <= val_fraction < 1.0:
         raise ValueError(f"val_fraction must lie in [0, 1), got {val_fraction}")
     device, dtype = model.input_normalizer.mean.device, model.input_normalizer.mean.dtype
@@ -145,27 +168,34 @@ def fit_world_model(
     if optimizer is None:
         optimizer = make_optimizer(model, lr=lr, weight_decay=weight_decay)
     result = FitResult(optimizer=optimizer)
+    start_lrs = [group["lr"] for group in optimizer.param_groups]
     model.train()
     bar = tqdm(range(epochs), desc=f"fit {type(model).__name__}", leave=False, disable=not progress)
     previous, calm = None, 0
-    for _ in bar:
-        order = train_idx[torch.randperm(train_idx.numel(), generator=generator).to(device)]
-        total = 0.0
-        for batch in order.split(batch_size):
-            loss = model.loss(obs[batch], action[batch], next_obs[batch])
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            total += loss.item() * batch.numel()
-        epoch_loss = total / order.numel()
-        if epoch_loss != epoch_loss:
-            raise FloatingPointError("the training loss became NaN; lower the learning rate or check the data")
-        result.train_losses.append(epoch_loss)
-        bar.set_postfix(loss=f"{epoch_loss:.4f}")
-        calm = calm + 1 if previous is not None and abs(previous - epoch_loss) < tol else 0
-        if calm >= patience:
-            break
-        previous = epoch_loss
+    try:
+        for epoch in bar:
+            for group, start in zip(optimizer.param_groups, start_lrs):
+                group["lr"] = start * _lr_factor(lr_schedule, epoch, epochs)
+            order = train_idx[torch.randperm(train_idx.numel(), generator=generator).to(device)]
+            total = 0.0
+            for batch in order.split(batch_size):
+                loss = model.loss(obs[batch], action[batch], next_obs[batch])
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+                total += loss.item() * batch.numel()
+            epoch_loss = total / order.numel()
+            if epoch_loss != epoch_loss:
+                raise FloatingPointError("the training loss became NaN; lower the learning rate or check the data")
+            result.train_losses.append(epoch_loss)
+            bar.set_postfix(loss=f"{epoch_loss:.4f}")
+            calm = calm + 1 if previous is not None and abs(previous - epoch_loss) < tol else 0
+            if calm >= patience:
+                break
+            previous = epoch_loss
+    finally:  # a warm-started optimiser keeps its own rate
+        for group, start in zip(optimizer.param_groups, start_lrs):
+            group["lr"] = start
     model.eval()
     if n_val:
         with torch.no_grad():

@@ -2,6 +2,7 @@
 epochs: 64
 batch_size: 8
 lr: 3.0e-3
+lr_schedule: constant
 tol: 1.0e-3
 patience: 1        # the paper's rule: the first epoch whose loss change is below tol stops
 weight_decay: 0.0
