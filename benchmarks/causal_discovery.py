@@ -5,7 +5,8 @@
 
 Per seed: collect random-policy transitions, fit the fully wired contribution model f^C (the
 task's architecture, the paper's training settings), estimate p from Integrated Gradients, and
-score p against the env's ground-truth graph. f^C has ``--members`` independently initialised
+score p against the env's ground-truth graph (``--patience 5 --lr-schedule cosine``: the
+library's fit defaults instead of the paper's). f^C has ``--members`` independently initialised
 copies fitted side by side (default 5; ``--members 1`` is the paper's single f^C), and p is
 estimated from their mean prediction. Cartpole uses the paper's 5-3-3-3-2 decoders; the
 wheeled robot reads all five inputs (x, y, theta, v, omega) through decoders 5-20-20-2, not the
@@ -31,7 +32,7 @@ from tqdm.auto import tqdm
 import torchrl_cady.envs as envs
 from torchrl_cady.causal import ESTIMATORS, CausalStructure, shadow_names
 from torchrl_cady.procedure import fit_cady
-from torchrl_cady.world_models import CADY_PRESETS, CADYWorldModel
+from torchrl_cady.world_models import CADY_PRESETS, LR_SCHEDULES, CADYWorldModel
 
 # model: keyword arguments of CADYWorldModel for f^C; weak: true edges too small to identify.
 TASKS = {
@@ -63,8 +64,8 @@ def run_seed(task: dict, seed: int, args) -> dict:
     torch.manual_seed(seed)
     f_c = CADYWorldModel(**names, structure=CausalStructure.full(**names), members=args.members, **task["model"])
     g = torch.Generator().manual_seed(seed)
-    result = fit_cady(f_c, None, data, fit=dict(epochs=args.epochs, batch_size=args.batch_size, patience=args.patience),
-                      estimate=dict(estimator=args.estimator), generator=g)
+    fit = dict(epochs=args.epochs, batch_size=args.batch_size, patience=args.patience, lr_schedule=args.lr_schedule)
+    result = fit_cady(f_c, None, data, fit=fit, estimate=dict(estimator=args.estimator), generator=g)
     p, fit = result.structure, result.contribution
     truth = task["truth"]()
     identifiable = torch.ones_like(truth)
@@ -90,6 +91,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--members", type=int, default=5, help="copies of f^C fitted side by side (1: the paper's)")
     parser.add_argument("--patience", type=int, default=1,
                         help="epochs in a row with a loss change under 1e-3 that stop f^C's fit (1: the paper's rule)")
+    parser.add_argument("--lr-schedule", default="constant", choices=LR_SCHEDULES,
+                        help="f^C's learning rate over its fit (constant: the paper's; cosine: the library's default)")
     parser.add_argument("--estimator", choices=ESTIMATORS, default="paper", help="attributions -> p (default: the paper's)")
     parser.add_argument("--out", default=None, help="heatmap folder (default benchmarks/out)")
     parser.add_argument("--smoke", action="store_true", help="CI check: tiny sizes, seconds")

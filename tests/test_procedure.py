@@ -41,8 +41,8 @@ def test_coupled_weight_decay_collapses_a_decoder_that_reads_nothing():
         f_d = CADYWorldModel(**NAMES, structure=CausalStructure(probs, **NAMES), hidden_sizes=(8,),
                              mask_mode="most_likely")
         before = f_d.weights[0][0].detach().clone()  # x's decoder, first layer
-        fit_world_model(f_d, _data(), epochs=8, batch_size=8, lr=3e-3, weight_decay=decay, tol=0.0, progress=False,
-                        generator=torch.Generator().manual_seed(0))
+        fit_world_model(f_d, _data(), epochs=8, batch_size=8, lr=3e-3, lr_schedule="constant", weight_decay=decay,
+                        tol=0.0, progress=False, generator=torch.Generator().manual_seed(0))
         weights[decay] = (before, f_d.weights[0][0].detach())
     before, after = weights[1e-3]
     assert after.abs().max() < 0.15 * before.abs().max()  # collapsing: 256 steps of about lr each (0.55 -> 0.06)

@@ -99,8 +99,11 @@ def test_cosine_schedule_decays_each_epoch_and_hands_the_rate_back():
     expected = [2e-3 * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * e / epochs))) for e in range(epochs)]
     assert lrs == pytest.approx([lr for lr in expected for _ in range(steps)], rel=1e-12)
     assert optimizer.param_groups[0]["lr"] == 2e-3  # a warm-started refit decays from the same rate
-    fit_world_model(model, linear_data(64), epochs=2, batch_size=64, tol=0.0, optimizer=optimizer, progress=False)
+    fit_world_model(model, linear_data(64), epochs=2, batch_size=64, tol=0.0, lr_schedule="constant",
+                    optimizer=optimizer, progress=False)
     assert lrs[-2:] == [2e-3, 2e-3]  # "constant": the optimiser's own rate throughout
+    fit_world_model(model, linear_data(64), epochs=2, batch_size=64, tol=0.0, optimizer=optimizer, progress=False)
+    assert lrs[-2:] == pytest.approx([2e-3, 2e-3 * 0.505])  # the default decays (halfway down at epoch 1 of 2)
 
 
 def test_cosine_schedule_restores_the_rate_when_the_fit_is_interrupted():

@@ -63,10 +63,10 @@ diff_drive:
   controller: {speed: 0.7, turn_gain: 1.5, noise: [0.3, 0.3], random_prob: 0.1}
   fit:
     # CADY: the paper's training (batch 8, Adam 3e-3, <= 64 epochs or loss change < 1e-3)
-    cady: {epochs: 64, batch_size: 8, lr: 3.0e-3, weight_decay: 0.0, tol: 1.0e-3, patience: 1}
+    cady: {epochs: 64, batch_size: 8, lr: 3.0e-3, lr_schedule: constant, weight_decay: 0.0, tol: 1.0e-3, patience: 1}
     # PETS and PETS (S): mbrl-lib's batch, learning rate and weight decay; 300 epochs (~4,700 steps)
-    pets: {epochs: 300, batch_size: 256, lr: 7.5e-4, weight_decay: 3.0e-5, tol: 0.0}
-    pets_s: {epochs: 300, batch_size: 256, lr: 7.5e-4, weight_decay: 3.0e-5, tol: 0.0}
+    pets: {epochs: 300, batch_size: 256, lr: 7.5e-4, lr_schedule: constant, weight_decay: 3.0e-5, tol: 0.0}
+    pets_s: {epochs: 300, batch_size: 256, lr: 7.5e-4, lr_schedule: constant, weight_decay: 3.0e-5, tol: 0.0}
   ig: {steps: 32, samples: 2000, rho_min: 0.02}
 
 intervention:

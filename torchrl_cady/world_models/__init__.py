@@ -5,7 +5,7 @@ from .cady import CADY_MASK_MODES, CADY_PRESETS, MEMBER_PROPAGATIONS, CADYWorldM
 from .partial import PartialStateModel
 from .pets import PETS_PRESETS, PROPAGATIONS, PETSWorldModel
 from .rollout import PROPAGATION_MODES, RolloutMixin, TensorDictPredictor, as_world_model
-from .training import LR_SCHEDULES, PATIENCE, FitResult, GaussianNLLLoss, as_transitions, fit_world_model, make_optimizer
+from .training import LR_SCHEDULE, LR_SCHEDULES, PATIENCE, FitResult, GaussianNLLLoss, as_transitions, fit_world_model, make_optimizer
 
 __all__ = [
     "GaussianWorldModel", "WorldModelBase", "RolloutMixin", "TensorDictPredictor", "as_world_model",
@@ -13,5 +13,5 @@ __all__ = [
     "default_hidden_sizes",
     "PETSWorldModel", "PartialStateModel", "PETS_PRESETS",
     "PROPAGATIONS", "FitResult", "GaussianNLLLoss", "as_transitions", "fit_world_model",
-    "make_optimizer", "UnfittedModelWarning", "PATIENCE", "LR_SCHEDULES",
+    "make_optimizer", "UnfittedModelWarning", "PATIENCE", "LR_SCHEDULE", "LR_SCHEDULES",
 ]

@@ -15,7 +15,7 @@ from .base import GaussianWorldModel
 from ..checks import check_finite, check_number, transition_fields
 
 __all__ = ["as_transitions", "fit_world_model", "make_optimizer", "FitResult", "GaussianNLLLoss", "PATIENCE",
-           "LR_SCHEDULES"]
+           "LR_SCHEDULE", "LR_SCHEDULES"]
 
 NEXT_OBS = ("next", "observation")
 
@@ -26,6 +26,9 @@ PATIENCE = 5
 #: ``"cosine"`` (a half cosine from the learning rate down to :data:`COSINE_FLOOR` of it).
 LR_SCHEDULES = ("constant", "cosine")
 COSINE_FLOOR = 0.01
+#: Default ``lr_schedule`` of :func:`fit_world_model`: from-scratch fits settle 10-100x closer to
+#: deterministic dynamics, and Cartpole's weakest edge is found (docs/structure_quality.md, session 23).
+LR_SCHEDULE = "cosine"
 
 
 def _lr_factor(schedule: str, epoch: int, epochs: int) -> float:
@@ -95,7 +98,7 @@ def fit_world_model(
     epochs: int = 64,
     batch_size: int = 8,
     lr: float = 3e-3,
-    lr_schedule: str = "constant",
+    lr_schedule: str = LR_SCHEDULE,
     weight_decay: float = 0.0,
     tol: float = 1e-3,
     patience: int = PATIENCE,
@@ -105,7 +108,7 @@ def fit_world_model(
     generator: torch.Generator | None = None,
     progress: bool = True,
 ) -> FitResult:
-    """Fit ``model`` by minibatch Gaussian NLL; the paper's defaults (Adam 3e-3, batch 8, <= 64 epochs).
+    """Fit ``model`` by minibatch Gaussian NLL: Adam 3e-3, batch 8, <= 64 epochs (the paper's), its rate decaying.
 
     Training stops early once the mean epoch loss has changed by less than ``tol`` for
     ``patience`` epochs in a row (``patience=1`` is the paper's rule: the first such epoch stops
@@ -121,7 +124,8 @@ def fit_world_model(
         epochs: maximum number of passes over the training split.
         batch_size: minibatch size.
         lr, weight_decay: Adam's settings (:func:`make_optimizer`; ignored when ``optimizer`` is given).
-        lr_schedule: ``"constant"`` (the paper's) or ``"cosine"``: epoch ``e`` of ``epochs`` runs at
+        lr_schedule: ``"cosine"`` (default :data:`LR_SCHEDULE`) or ``"constant"`` (the paper's):
+            under ``"cosine"`` epoch ``e`` of ``epochs`` runs at
             the starting rate times ``0.01 + 0.99 (1 + cos(pi e / epochs)) / 2``, so the last epochs
             take small steps and settle near a minimum instead of around it (an early stop ends
             the fit wherever the decay is). The starting rate is ``lr``, or a given
