@@ -70,7 +70,8 @@ from torchrl_cady.causal import (CausalStructure, attributions_and_null, estimat
 from torchrl_cady.envs import get_task  # noqa: E402
 from torchrl_cady.envs.cartpole import cartpole_dynamics  # noqa: E402
 from torchrl_cady.envs.diff_drive import diff_drive_dynamics  # noqa: E402
-from torchrl_cady.world_models import CADY_PRESETS, LR_SCHEDULE, LR_SCHEDULES, CADYWorldModel, fit_world_model  # noqa: E402
+from torchrl_cady.world_models import (CADY_PRESETS, LR_SCHEDULE, LR_SCHEDULES, CADYWorldModel,  # noqa: E402
+                                        fit_world_model)
 from torchrl_cady.world_models.common import Normalizer  # noqa: E402
 
 ENV_TASKS = ("cartpole", "diff_drive")

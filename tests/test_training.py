@@ -1,10 +1,12 @@
+import math
+
 import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from torchrl_cady.causal import CausalStructure
-from torchrl_cady.world_models import CADYWorldModel, GaussianNLLLoss, fit_world_model
+from torchrl_cady.world_models import CADYWorldModel, GaussianNLLLoss, fit_world_model, make_optimizer
 from torchrl_cady.world_models.training import PATIENCE
 
 
@@ -88,8 +90,6 @@ def _recorded_lrs(optimizer) -> list:
 
 
 def test_cosine_schedule_decays_each_epoch_and_hands_the_rate_back():
-    import math
-    from torchrl_cady.world_models import make_optimizer
     model = CADYWorldModel(2, 1, hidden_sizes=(8,))
     optimizer = make_optimizer(model, lr=2e-3)
     lrs = _recorded_lrs(optimizer)
@@ -107,7 +107,6 @@ def test_cosine_schedule_decays_each_epoch_and_hands_the_rate_back():
 
 
 def test_cosine_schedule_restores_the_rate_when_the_fit_is_interrupted():
-    from torchrl_cady.world_models import make_optimizer
     model = CADYWorldModel(2, 1, hidden_sizes=(8,))
     optimizer = make_optimizer(model, lr=1e-3)
     lrs = _recorded_lrs(optimizer)
@@ -131,7 +130,8 @@ def test_cosine_schedule_settles_where_a_constant_rate_bounces(seed):
     errors = {}
     for schedule in ("constant", "cosine"):
         torch.manual_seed(seed)
-        model = CADYWorldModel(2, 1, hidden_sizes=(16, 16), structure=CausalStructure.full(state_names=2, action_names=1))
+        model = CADYWorldModel(2, 1, hidden_sizes=(16, 16),
+                               structure=CausalStructure.full(state_names=2, action_names=1))
         fit_world_model(model, data, epochs=24, batch_size=16, lr=1e-2, tol=0.0, lr_schedule=schedule,
                         progress=False, generator=torch.Generator().manual_seed(seed))
         with torch.no_grad():

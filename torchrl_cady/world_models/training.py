@@ -23,7 +23,7 @@ NEXT_OBS = ("next", "observation")
 PATIENCE = 5
 
 #: ``lr_schedule`` options of :func:`fit_world_model`: ``"constant"`` (the paper's Adam) and
-#: ``"cosine"`` (a half cosine from the learning rate down to :data:`COSINE_FLOOR` of it).
+#: ``"cosine"`` (a half cosine from the learning rate down to 1% of it).
 LR_SCHEDULES = ("constant", "cosine")
 COSINE_FLOOR = 0.01
 #: Default ``lr_schedule`` of :func:`fit_world_model`: from-scratch fits settle 10-100x closer to
@@ -108,7 +108,7 @@ def fit_world_model(
     generator: torch.Generator | None = None,
     progress: bool = True,
 ) -> FitResult:
-    """Fit ``model`` by minibatch Gaussian NLL: Adam 3e-3, batch 8, <= 64 epochs (the paper's), its rate decaying.
+    """Fit ``model`` by minibatch Gaussian NLL: Adam 3e-3, batch 8, <= 64 epochs (the paper's), a decaying rate.
 
     Training stops early once the mean epoch loss has changed by less than ``tol`` for
     ``patience`` epochs in a row (``patience=1`` is the paper's rule: the first such epoch stops
@@ -124,13 +124,13 @@ def fit_world_model(
         epochs: maximum number of passes over the training split.
         batch_size: minibatch size.
         lr, weight_decay: Adam's settings (:func:`make_optimizer`; ignored when ``optimizer`` is given).
-        lr_schedule: ``"cosine"`` (default :data:`LR_SCHEDULE`) or ``"constant"`` (the paper's):
-            under ``"cosine"`` epoch ``e`` of ``epochs`` runs at
-            the starting rate times ``0.01 + 0.99 (1 + cos(pi e / epochs)) / 2``, so the last epochs
-            take small steps and settle near a minimum instead of around it (an early stop ends
-            the fit wherever the decay is). The starting rate is ``lr``, or a given
-            ``optimizer``'s own, which it holds again when the fit returns, so warm-started refits
-            each decay from the same rate.
+        lr_schedule: ``"cosine"`` (default :data:`LR_SCHEDULE`) or ``"constant"`` (the paper's).
+            Under ``"cosine"`` epoch ``e`` of ``epochs`` runs at the starting rate times
+            ``0.01 + 0.99 (1 + cos(pi e / epochs)) / 2``, so the last epochs take small steps and
+            settle near a minimum instead of around it (an early stop ends the fit wherever the
+            decay is). The starting rate is ``lr``, or a given ``optimizer``'s own, which it holds
+            again when the fit returns. Short warm-started refits, as in the recipes, did better
+            with ``"constant"`` (docs/recipes.md, session 23).
         tol: early-stopping threshold on the change of the epoch loss.
         patience: consecutive epochs of a change below ``tol`` that stop the fit (1: the
             paper's rule; default :data:`PATIENCE`, measured in docs/structure_quality.md).
