@@ -283,6 +283,7 @@ def test_a_real_sigkill_mid_checkpoint_then_resume_equals_uninterrupted(cut1, tm
     ("model.contribution_hidden_sizes=[16,0]", "model.contribution_hidden_sizes"),
     ("planner.exploration_weight=-1", "planner.exploration_weight"),
     ("planner.exploration_variables=[x,x]", "planner.exploration_variables"),
+    ("fit.lr_schedule=step", "fit.lr_schedule"),
 ])
 def test_a_bad_config_value_is_named_before_anything_is_written(tmp_path, override, named):
     run_dir = tmp_path / "run"
