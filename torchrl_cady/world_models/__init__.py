@@ -5,7 +5,8 @@ from .cady import CADY_MASK_MODES, CADY_PRESETS, MEMBER_PROPAGATIONS, CADYWorldM
 from .partial import PartialStateModel
 from .pets import PETS_PRESETS, PROPAGATIONS, PETSWorldModel
 from .rollout import PROPAGATION_MODES, RolloutMixin, TensorDictPredictor, as_world_model
-from .training import LR_SCHEDULE, LR_SCHEDULES, PATIENCE, FitResult, GaussianNLLLoss, as_transitions, fit_world_model, make_optimizer
+from .training import (LR_SCHEDULE, LR_SCHEDULES, PATIENCE, FitResult, GaussianNLLLoss, as_transitions, fit_world_model,
+                       make_optimizer)
 
 __all__ = [
     "GaussianWorldModel", "WorldModelBase", "RolloutMixin", "TensorDictPredictor", "as_world_model",

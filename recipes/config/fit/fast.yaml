@@ -3,7 +3,7 @@
 epochs: 16             # paper: up to 64 (from scratch); warm starts make 16 per trial enough
 batch_size: 8          # the paper's 8: frequent mask resampling
 lr: 3.0e-3             # the paper's Adam learning rate
-lr_schedule: constant  # the paper's; cosine decays it to 1% over each refit's epochs (docs/structure_quality.md)
+lr_schedule: constant  # the paper's; cosine (the library's default from scratch) made Pusher plan worse (docs/recipes.md)
 tol: 1.0e-3            # the paper's early-stopping threshold on the epoch-loss change
 patience: 1            # the paper's rule: the first epoch below tol stops (library default: 5)
 weight_decay: 1.0e-3   # not in the paper: shrinks f^C's spurious attributions (AUROC)
