@@ -161,3 +161,13 @@ def test_perturbation_report_pd_and_skipped_conditions(tmp_path):
     assert frozen_line["cady_fixed"] == "not run"
     # nominal, noise, then both pooled: (180 + 171) / 2 against (200 + 190) / 2
     assert [a["fixed vs distribution"] for a in out["ablation"]] == ["-10.0%", "-10.0%", "-10.0%"]
+
+
+def test_every_fit_of_the_robustness_recipe_keeps_the_papers_constant_rate():
+    """Its tables (docs/results.md) predate ``fit_world_model``'s decaying default: the models'
+    fits and the intervention's fine-tuning name the constant rate, so they run as measured."""
+    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base=None):
+        cfg = compose(config_name="robustness")
+    fits = {**{f"diff_drive.fit.{k}": v for k, v in cfg.diff_drive.fit.items()},
+            "intervention.finetune": cfg.intervention.finetune}
+    assert {name: fit.get("lr_schedule") for name, fit in fits.items()} == {name: "constant" for name in fits}

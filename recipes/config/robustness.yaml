@@ -76,7 +76,7 @@ intervention:
   nominal_steps: 250   # the paper: 250 nominal steps, then 250 under the intervention
   intervention_steps: 250
   finetune_steps: 150  # fine-tune on steps [250, 400); score on the held-out [400, 500)
-  finetune: {epochs: 20, batch_size: 16, lr: 1.0e-3, weight_decay: 0.0}   # same for every model
+  finetune: {epochs: 20, batch_size: 16, lr: 1.0e-3, lr_schedule: constant, weight_decay: 0.0}   # same for every model
   mean_samples: 32     # predictions averaged per input: the predictive mean over masks / members
 
 navigation:
