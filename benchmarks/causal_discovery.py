@@ -64,8 +64,8 @@ def run_seed(task: dict, seed: int, args) -> dict:
     torch.manual_seed(seed)
     f_c = CADYWorldModel(**names, structure=CausalStructure.full(**names), members=args.members, **task["model"])
     g = torch.Generator().manual_seed(seed)
-    fit = dict(epochs=args.epochs, batch_size=args.batch_size, patience=args.patience, lr_schedule=args.lr_schedule)
-    result = fit_cady(f_c, None, data, fit=fit, estimate=dict(estimator=args.estimator), generator=g)
+    settings = dict(epochs=args.epochs, batch_size=args.batch_size, patience=args.patience, lr_schedule=args.lr_schedule)
+    result = fit_cady(f_c, None, data, fit=settings, estimate=dict(estimator=args.estimator), generator=g)
     p, fit = result.structure, result.contribution
     truth = task["truth"]()
     identifiable = torch.ones_like(truth)
