@@ -23,7 +23,9 @@ it the return of zero torques from the same start. The last line is one JSON obj
 ``settings`` and ``seconds``; with ``--runs DIR ...`` (Pusher recipe run folders), ``runs``: the
 same terms and distances for each run's training episodes of ``--window`` (trials 11-15 by
 default), read from its checkpoint's replay buffer, and ``open_loop``: :func:`open_loop`'s
-errors of its last f^D on its last episode; with ``--refit-with TRAIN TEST`` (two ``--save``
+errors of its last f^D on its last episode, and ``object_motion``: :func:`run_object_motion`, the
+direction and length of the object's one-step motion under that f^D, where the object moves, on
+the transitions it was fitted on and on its last episode; with ``--refit-with TRAIN TEST`` (two ``--save``
 files), ``refit``: :func:`refit_with`, whether the run's f^D learns pushes from one more episode,
 and with ``--plan-seeds SEED ...`` too, the episodes each refitted f^D plans from those seeds;
 with ``--handover T ...`` and ``--plan-seeds``, ``handover``: :func:`handover`, episodes from those
@@ -207,6 +209,43 @@ def open_loop(run_dir: Path, *, horizon: int = 25, every: int = 3, moved: float 
     data, steps = ckpt["buffer"]["data"], cfg.task.max_steps
     obs, action, after = (x[-steps:] for x in (data["observation"], data["action"], data["next"]["observation"]))
     return open_loop_errors(f_d, obs, action, after, horizon=horizon, every=every, moved=moved)
+
+
+def object_motion(model, obs: torch.Tensor, action: torch.Tensor, after: torch.Tensor, *,
+                  moved: float = 1e-3) -> dict | None:
+    """How ``model`` predicts one step of the object's motion in the plane, over the transitions in
+    which the object moves more than ``moved`` metres (``obs``, ``action``, ``after``: ``[T, 23]``,
+    ``[T, 7]``, ``[T, 23]``): ``count``, and the medians of ``cosine`` (between the predicted
+    displacement, from the predictive mean with side-by-side members averaged, and the actual
+    one) and of ``length`` (their lengths' ratio, predicted over actual); ``None`` if it never moves."""
+    plane = slice(OBJECT.start, OBJECT.start + 2)
+    actual = after[:, plane] - obs[:, plane]
+    moving = actual.norm(dim=-1) > moved
+    if not moving.any():
+        return None
+    obs, action, actual = obs[moving], action[moving], actual[moving]
+    members = getattr(getattr(model, "world_model", model), "members", 1)  # a PartialStateModel's inner model's
+    with torch.inference_mode():  # each transition once per member (under "tsinf" row i is member i % members)
+        states = model.rollout(obs.repeat_interleave(members, 0), action.repeat_interleave(members, 0)[None],
+                               propagation="mean")[1]
+    predicted = states.reshape(obs.shape[0], members, -1).mean(1)[:, plane] - obs[:, plane]
+    return {"count": int(moving.sum()),
+            "cosine": torch.nn.functional.cosine_similarity(predicted, actual, dim=-1).median().item(),
+            "length": (predicted.norm(dim=-1) / actual.norm(dim=-1)).median().item()}
+
+
+def run_object_motion(run_dir: Path, *, moved: float = 1e-3) -> dict:
+    """:func:`object_motion` of a Pusher run's last f^D on the transitions it was fitted on
+    (``"fitted"``: every episode but the last) and on its last episode (``"last episode"``, which
+    it planned and was not fitted on)."""
+    ckpt = load_checkpoint(run_dir / "checkpoint.pt")
+    cfg = OmegaConf.create(ckpt["config"])
+    _, f_d = make_world_models(cfg, resolve_task(cfg))
+    f_d.load_state_dict(ckpt["f_d"])
+    data, steps = ckpt["buffer"]["data"], cfg.task.max_steps
+    obs, action, after = data["observation"], data["action"], data["next"]["observation"]
+    return {name: object_motion(f_d, obs[part], action[part], after[part], moved=moved)
+            for name, part in (("fitted", slice(0, -steps)), ("last episode", slice(-steps, None)))}
 
 
 def open_loop_errors(model, obs: torch.Tensor, action: torch.Tensor, after: torch.Tensor, *, horizon: int = 25,
@@ -453,12 +492,18 @@ def main(argv=None) -> dict:
     if args.runs:
         result["runs"] = {str(run): run_terms(run, tuple(args.window)) for run in args.runs}
         result["open_loop"] = {str(run): open_loop(run, horizon=args.horizon) for run in args.runs}
+        result["object_motion"] = {str(run): run_object_motion(run) for run in args.runs}
         print(f"\ntraining episodes of the runs, trials {args.window[0]}-{args.window[1]} (means):")
         print(f"{'run':<40} {'return':>8} {'near':>8} {'dist':>8} {'control':>8} {'obj-goal start':>15} {'end':>6}")
         for run, row in result["runs"].items():
             mean = {key: float(np.mean(values)) for key, values in row.items()}
             print(f"{run:<40} {mean['return']:>8.2f} {mean['near']:>8.2f} {mean['dist']:>8.2f} "
                   f"{mean['control']:>8.2f} {mean['object_goal_start']:>15.3f} {mean['object_goal_end']:>6.3f}")
+        print("\nthe object's one-step motion under each run's last f^D, where it moves (> 1 mm): "
+              "median cosine with the actual motion, median length ratio (transitions)")
+        for run, parts in result["object_motion"].items():
+            cell = lambda m: "-" if m is None else f"{m['cosine']:.2f}, {m['length']:.2f} ({m['count']})"  # noqa: E731
+            print(f"{run:<40} fitted {cell(parts['fitted']):>20}   last episode {cell(parts['last episode']):>20}")
         steps = " / ".join(map(str, next(iter(result["open_loop"].values()))["after_steps"]))
         shown = dict(result["open_loop"])
         if args.refit_with is not None:

@@ -197,7 +197,8 @@ def test_members_are_independent_copies_trained_side_by_side(encoder):
 @pytest.mark.parametrize("encoder", ["dense", "per_feature"])
 def test_tsinf_members_predict_their_own_rows(encoder):
     """Under member_propagation="tsinf" row i is member i % K's prediction alone, in predict and in
-    rollout (whose per-member fused path gives predict's numbers); member(m) is that member."""
+    rollout (whose per-member fused path gives predict's numbers), also with fewer rows than members;
+    member(m) is that member."""
     torch.manual_seed(0)
     k, states, actions = 3, *PUSHER_LIKE
     ensemble = CADYWorldModel(states, actions, hidden_sizes=(6, 6), encoder=encoder, members=k,
@@ -232,6 +233,13 @@ def test_tsinf_members_predict_their_own_rows(encoder):
         for _ in range(2):
             torch.testing.assert_close(ensemble.rollout(obs[:10], plan, propagation="mean"), reference,
                                        rtol=1e-5, atol=1e-5)
+    with torch.no_grad():  # fewer rows than members: the members without a row roll out nothing
+        few = ensemble.rollout(obs[:2], plan[:, :2], propagation="mean")
+        none = ensemble.rollout(obs[:0], plan[:, :0], propagation="mean")
+        for i in range(2):
+            alone = ensemble.member(i).rollout(obs[i:i + 1], plan[:, i:i + 1], propagation="mean")
+            torch.testing.assert_close(few[:, i:i + 1], alone)
+    assert few.shape == (6, 2, 20) and none.shape == (6, 0, 20)
     with pytest.raises(IndexError, match="member index must lie in"):
         ensemble.member(3)
     with pytest.raises(ValueError, match="member_propagation must be one of"):

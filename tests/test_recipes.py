@@ -174,6 +174,17 @@ def pusher_ceiling_reads(run_dir, rows):
         _, loc, _ = f_d.predict(data["observation"][starts], data["action"][starts])
     tip = (loc[:, 14:17] - data["next"]["observation"][starts, 14:17]).norm(dim=-1).mean().item()
     assert errors["tip"][0] == pytest.approx(tip, rel=1e-5)
+    # ... and the object's one-step motion: predict's mean displacement against a known one
+    from pusher_ceiling import object_motion
+    obs, act = data["observation"][starts], data["action"][starts]
+    assert object_motion(f_d, obs, act, obs) is None  # the object never moves
+    after = obs.clone()
+    after[:, 17] += 0.01  # 1 cm along x, every transition
+    predicted = loc[:, 17:19] - obs[:, 17:19]
+    motion = object_motion(f_d, obs, act, after)
+    assert motion["count"] == len(starts)
+    assert motion["cosine"] == pytest.approx((predicted[:, 0] / predicted.norm(dim=-1)).median().item(), rel=1e-4)
+    assert motion["length"] == pytest.approx((predicted.norm(dim=-1) / 0.01).median().item(), rel=1e-4)
     # refit_with: one more (saved) episode in the refit, scored on another
     episodes = {}
     for name, part in (("train", slice(30, 55)), ("test", slice(55, 80))):

@@ -435,6 +435,8 @@ class CADYWorldModel(GaussianWorldModel):
         check_rollout_shapes(obs, actions)
         self._warn_if_unfitted()
         horizon, rows = actions.shape[:2]
+        if rows == 0:  # nothing to roll out (a member's share of fewer rows than members, say)
+            return obs.new_empty(horizon + 1, *obs.shape)
         if self.members > 1 and self.member_propagation == "tsinf" and not torch.is_grad_enabled():
             # Each member rolls out its own rows (i % members) on its own fused step: one member's
             # cost per row, the numbers of predict's "tsinf".
