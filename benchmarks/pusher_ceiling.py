@@ -25,8 +25,8 @@ same terms and distances for each run's training episodes of ``--window`` (trial
 default), read from its checkpoint's replay buffer, and ``open_loop``: :func:`open_loop`'s
 errors of its last f^D on its last episode, and ``object_motion``: :func:`run_object_motion`, the
 direction and length of the object's one-step motion under that f^D, where the object moves, on
-the transitions it was fitted on and on its last episode; with ``--refit-with TRAIN TEST`` (two ``--save``
-files), ``refit``: :func:`refit_with`, whether the run's f^D learns pushes from one more episode,
+the transitions it was fitted on and on its last episode; with ``--refit-with TRAIN TEST`` (two
+``--save`` files), ``refit``: :func:`refit_with`, whether the run's f^D learns pushes from one more episode,
 and with ``--plan-seeds SEED ...`` too, the episodes each refitted f^D plans from those seeds;
 with ``--handover T ...`` and ``--plan-seeds``, ``handover``: :func:`handover`, episodes from those
 seeds that each run's f^D plans alone, or for the first ``T`` actions with the simulator after,
@@ -196,18 +196,23 @@ def run_terms(run_dir: Path, window: tuple[int, int]) -> dict:
     return {key: [r[key] for r in rows] for key in rows[0]}
 
 
-def open_loop(run_dir: Path, *, horizon: int = 25, every: int = 3, moved: float = 0.01) -> dict:
-    """How well a Pusher run's last f^D predicts its last episode, open loop, as the planner uses it.
-
-    The checkpoint's f^D (fitted before the last trial, which it then planned: that episode is not
-    in its fit) on that episode: :func:`open_loop_errors`.
-    """
+def last_model(run_dir: Path):
+    """A Pusher run's last f^D (the checkpoint's: fitted before the last trial, which it then
+    planned, so that episode is not in its fit), its replay buffer's ``(obs, action, after)`` and
+    its episode length."""
     ckpt = load_checkpoint(run_dir / "checkpoint.pt")
     cfg = OmegaConf.create(ckpt["config"])
     _, f_d = make_world_models(cfg, resolve_task(cfg))
     f_d.load_state_dict(ckpt["f_d"])
-    data, steps = ckpt["buffer"]["data"], cfg.task.max_steps
-    obs, action, after = (x[-steps:] for x in (data["observation"], data["action"], data["next"]["observation"]))
+    data = ckpt["buffer"]["data"]
+    return f_d, (data["observation"], data["action"], data["next"]["observation"]), cfg.task.max_steps
+
+
+def open_loop(run_dir: Path, *, horizon: int = 25, every: int = 3, moved: float = 0.01) -> dict:
+    """How well a Pusher run's last f^D predicts its last episode, open loop, as the planner uses it:
+    :func:`open_loop_errors` of :func:`last_model` on that episode, which it was not fitted on."""
+    f_d, transitions, steps = last_model(run_dir)
+    obs, action, after = (x[-steps:] for x in transitions)
     return open_loop_errors(f_d, obs, action, after, horizon=horizon, every=every, moved=moved)
 
 
@@ -235,15 +240,10 @@ def object_motion(model, obs: torch.Tensor, action: torch.Tensor, after: torch.T
 
 
 def run_object_motion(run_dir: Path, *, moved: float = 1e-3) -> dict:
-    """:func:`object_motion` of a Pusher run's last f^D on the transitions it was fitted on
-    (``"fitted"``: every episode but the last) and on its last episode (``"last episode"``, which
-    it planned and was not fitted on)."""
-    ckpt = load_checkpoint(run_dir / "checkpoint.pt")
-    cfg = OmegaConf.create(ckpt["config"])
-    _, f_d = make_world_models(cfg, resolve_task(cfg))
-    f_d.load_state_dict(ckpt["f_d"])
-    data, steps = ckpt["buffer"]["data"], cfg.task.max_steps
-    obs, action, after = data["observation"], data["action"], data["next"]["observation"]
+    """:func:`object_motion` of a Pusher run's last f^D (:func:`last_model`) on the transitions it
+    was fitted on (``"fitted"``: every episode but the last) and on its last episode (``"last
+    episode"``, which it planned and was not fitted on)."""
+    f_d, (obs, action, after), steps = last_model(run_dir)
     return {name: object_motion(f_d, obs[part], action[part], after[part], moved=moved)
             for name, part in (("fitted", slice(0, -steps)), ("last episode", slice(-steps, None)))}
 
