@@ -150,6 +150,31 @@ def _error_text(err: Exception) -> str:
     return f"{type(cause).__name__}: {cause}"
 
 
+# --- Ray tasks ---------------------------------------------------------------------------------
+def run_calls(calls, *, address: str | None = None, num_cpus: int | None = None, cpus_per_call: int = 1,
+              max_retries: int = 1, object_store_mb: int = 100, worker_niceness: int = 0):
+    """Run ``fn(*args)`` for each ``(fn, args)`` of ``calls`` as a Ray task (:func:`ray_session`:
+    a local Ray bound to 127.0.0.1 when ``address`` is None), ``cpus_per_call`` CPUs each; a call
+    that raises is retried ``max_retries`` times. Yields ``(index, outcome)`` as each call ends,
+    ``outcome`` being ``{"result": value}`` or ``{"error": "Type: message"}``. Nothing starts Ray
+    when ``calls`` is empty."""
+    if not calls:
+        return
+    with ray_session(address, num_cpus=num_cpus, object_store_mb=object_store_mb, worker_niceness=worker_niceness):
+        refs = {}
+        for index, (fn, args) in enumerate(calls):
+            task = ray.remote(fn).options(num_cpus=cpus_per_call, max_retries=max_retries, retry_exceptions=True)
+            refs[task.remote(*args)] = index
+        waiting = list(refs)
+        while waiting:
+            (ref,), waiting = ray.wait(waiting, num_returns=1)
+            try:
+                outcome = {"result": ray.get(ref)}
+            except ray.exceptions.RayError as err:
+                outcome = {"error": _error_text(err)}
+            yield refs[ref], outcome
+
+
 # --- the sweep ---------------------------------------------------------------------------------
 def run_sweep(cfg: DictConfig) -> dict:
     """Run every run of the grid that has no ``done.json`` yet, as Ray tasks, then aggregate all of them."""
@@ -165,24 +190,19 @@ def run_sweep(cfg: DictConfig) -> dict:
     pending = [r for r in runs if r.name not in outcome]
     print(f"sweep {sweep_dir}: {len(runs)} runs, {len(outcome)} already done, {len(pending)} to run")
     sweep_id = uuid.uuid4().hex[:12]
-    if pending:
-        with ray_session(cfg.ray.address, num_cpus=cfg.ray.num_cpus, object_store_mb=cfg.ray.object_store_mb,
-                         worker_niceness=cfg.ray.worker_niceness):
-            task = ray.remote(execute_run).options(num_cpus=cfg.ray.cpus_per_run, max_retries=cfg.max_retries,
-                                                   retry_exceptions=True)
-            refs = {task.remote(r.config, sweep_id, chosen in (r.name, r.config_name)): r for r in pending}
-            waiting = list(refs)
-            while waiting:
-                (ref,), waiting = ray.wait(waiting, num_returns=1)
-                run = refs[ref]
-                try:
-                    done = ray.get(ref)
-                    outcome[run.name] = {"status": "completed", "wall_s": done["wall_s"]}
-                except ray.exceptions.RayError as err:
-                    outcome[run.name] = {"status": "failed", "error": _error_text(err)}
-                outcome[run.name]["attempts"] = attempts_in(run, sweep_id)
-                print(f"[{len(pending) - len(waiting)}/{len(pending)}] {run.name}: {outcome[run.name]['status']}"
-                      + (f" ({outcome[run.name]['error']})" if "error" in outcome[run.name] else ""))
+    calls = [(execute_run, (r.config, sweep_id, chosen in (r.name, r.config_name))) for r in pending]
+    done = 0
+    for index, result in run_calls(calls, address=cfg.ray.address, num_cpus=cfg.ray.num_cpus,
+                                   cpus_per_call=cfg.ray.cpus_per_run, max_retries=cfg.max_retries,
+                                   object_store_mb=cfg.ray.object_store_mb, worker_niceness=cfg.ray.worker_niceness):
+        run, done = pending[index], done + 1
+        if "error" in result:
+            outcome[run.name] = {"status": "failed", "error": result["error"]}
+        else:
+            outcome[run.name] = {"status": "completed", "wall_s": result["result"]["wall_s"]}
+        outcome[run.name]["attempts"] = attempts_in(run, sweep_id)
+        print(f"[{done}/{len(pending)}] {run.name}: {outcome[run.name]['status']}"
+              + (f" ({outcome[run.name]['error']})" if "error" in outcome[run.name] else ""))
     return aggregate(cfg, runs, outcome, sweep_dir, wall_s=time.perf_counter() - started)
 
 

@@ -1,0 +1,501 @@
+"""The evidence grid: every plannable task x (CADY, the fully wired model, PETS) x training seeds,
+and the paper's robustness experiments on Cartpole and Pusher from those same trained models.
+
+    python benchmarks/grid.py                      # every missing cell, on a local Ray bound to 127.0.0.1
+    python benchmarks/grid.py --plan               # each missing cell's expected cost; runs nothing
+    python benchmarks/grid.py --budget-hours 2     # the cheapest missing units first, as many as fit
+    python benchmarks/grid.py --address auto       # the same grid on a running Ray cluster
+    python benchmarks/grid.py --tasks cartpole --seeds 3 --jobs 2
+    python benchmarks/grid.py --smoke              # tiny sizes, every task and model, in a temporary folder
+
+A *unit* is one training run of the model-based RL recipe (task, model, seed: the task's own config
+with ``benchmarks/tasks.py``'s ``MODELS`` overrides, in ``<runs>/<task>/<model>/seed<k>``, resumed
+when cut) followed, on Cartpole and Pusher, by its robustness episodes: nominal, each modelled
+state variable frozen at its last value from 10% of the episode on, and observation noise
+N(0, 0.05), with the paper's repetitions (5 episodes per frozen variable, 20 noisy) on the same
+episode seeds for every model; ``cady_fixed`` plans with the CADY unit's f^D under its most
+likely graph (the paper's fixed-graph ablation). Units run as Ray tasks through
+``recipes/sweep.py``'s runner, one CPU each.
+
+Every finished *cell* (a unit's training result, one robustness condition of one model and seed)
+is one JSON file under ``--data`` (committed: ``docs/results/grid``), with the settings it ran
+under and the code version; a unit's f^D of a robustness task is saved beside it, so another
+machine evaluates it without retraining. A rerun skips every cell whose file exists with the same
+settings, so the grid fills over several runs on several machines, and a finished grid reruns
+nothing. The result records (``docs/results/data``, read by ``benchmarks/summary.py``) are rebuilt
+from the cells at the end of every run (``--records`` rebuilds them alone).
+
+The last line is one JSON object: the cells done and missing, the seconds spent, and the records written.
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import os
+import statistics
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import tasks as T  # beside this script: the recipe's models, composition and baselines
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / "docs" / "results" / "grid"
+GRID_MODELS = ("cady", "full", "pets")
+ROBUST_TASKS = ("cartpole", "pusher")
+ROBUST_MODELS = ("cady", "cady_fixed", "full", "pets")
+#: Episodes per condition: the paper's 5 per frozen variable and 20 noisy; 10 nominal references.
+REPS = {"nominal": 10, "frozen": 5, "noise": 20}
+NOISE_VARIANCE = 0.05  # the paper's N(0, 0.05)
+FROZEN_FRACTION = 0.1  # frozen from step floor(0.1 * max_steps)
+EPISODE_SEED = 3_000_000  # robustness episode r runs on env seed EPISODE_SEED + r, for every model and training seed
+LAST_TRIALS = 5  # a training cell's score: the mean evaluation return of its last 5 planner trials
+SMOKE_REPS = {"nominal": 1, "frozen": 1, "noise": 1}
+SMOKE_FROZEN = 2  # smoke: only the first two state variables are frozen
+
+
+@dataclass(frozen=True)
+class Unit:
+    task: str
+    model: str
+    seed: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.task}/{self.model}/seed{self.seed}"
+
+
+def code_version() -> str:
+    """``git describe`` of the checkout (``-dirty`` when the library or the recipes have uncommitted changes)."""
+    import subprocess
+
+    def git(*args):
+        return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+
+    version = git("describe", "--always", "--tags") or "unknown"
+    return version + ("-dirty" if git("status", "--porcelain", "torchrl_cady", "recipes", "benchmarks") else "")
+
+
+def unit_overrides(unit: Unit, smoke: bool) -> tuple[str, ...]:
+    extra = T.MODELS[unit.model]
+    if smoke:
+        extra = extra + T.SMOKE + (T.SMOKE_PETS if unit.model == "pets" else T.SMOKE_CADY)
+    return tuple(extra)
+
+
+def settings_digest(settings: dict) -> str:
+    return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
+
+
+# --- cells on disk -----------------------------------------------------------------------------
+class Cells:
+    """One JSON file per cell under ``root``: ``<task>/<model>/seed<k>__<cell>.json``."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root)
+
+    def path(self, unit: Unit, cell: str, model: str | None = None) -> Path:
+        return self.root / unit.task / (model or unit.model) / f"seed{unit.seed}__{cell}.json"
+
+    def done(self, unit: Unit, cell: str, settings: dict, model: str | None = None) -> dict | None:
+        path = self.path(unit, cell, model)
+        if not path.exists():
+            return None
+        row = json.loads(path.read_text())
+        return row if row.get("settings_digest") == settings_digest(settings) else None
+
+    def write(self, unit: Unit, cell: str, settings: dict, result: dict, model: str | None = None) -> dict:
+        row = {"task": unit.task, "model": model or unit.model, "seed": unit.seed, "cell": cell,
+               "settings": settings, "settings_digest": settings_digest(settings), "code_version": code_version(),
+               "date": time.strftime("%Y-%m-%d", time.gmtime()), **result}
+        path = self.path(unit, cell, model)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(row, indent=1, sort_keys=True) + "\n")
+        os.replace(tmp, path)
+        return row
+
+    def all(self) -> list[dict]:
+        return [json.loads(p.read_text()) for p in sorted(self.root.glob("*/*/seed*__*.json"))]
+
+
+# --- what a unit does --------------------------------------------------------------------------
+def conditions(task_name: str, smoke: bool) -> dict[str, int]:
+    """Robustness condition -> episodes: ``nominal``, ``frozen_<observation index>`` per modelled state variable, ``noise``."""
+    task = T.get_task(task_name)
+    index = list(task.modelled_index) if task.modelled_index is not None else list(range(len(task.state_names)))
+    reps = SMOKE_REPS if smoke else REPS
+    frozen = index[:SMOKE_FROZEN] if smoke else index
+    return {"nominal": reps["nominal"], **{f"frozen_{i}": reps["frozen"] for i in frozen}, "noise": reps["noise"]}
+
+
+def train_settings(unit: Unit, smoke: bool) -> dict:
+    return {"kind": "train", "overrides": list(unit_overrides(unit, smoke))}
+
+
+def robust_settings(unit: Unit, model: str, condition: str, reps: int, smoke: bool) -> dict:
+    return {"kind": "robust", "train": train_settings(unit, smoke), "model": model, "condition": condition,
+            "reps": reps, "episode_seed": EPISODE_SEED, "noise_variance": NOISE_VARIANCE,
+            "frozen_fraction": FROZEN_FRACTION}
+
+
+def unit_cells(unit: Unit, smoke: bool) -> list[tuple[str, str, dict]]:
+    """``(model, cell, settings)`` of every cell of ``unit``: its training, then its robustness episodes."""
+    cells = [(unit.model, "train", train_settings(unit, smoke))]
+    if unit.task in ROBUST_TASKS:
+        models = [unit.model] + (["cady_fixed"] if unit.model == "cady" else [])
+        for model in models:
+            for condition, reps in conditions(unit.task, smoke).items():
+                cells.append((model, condition, robust_settings(unit, model, condition, reps, smoke)))
+    return cells
+
+
+def missing_cells(unit: Unit, store: Cells, smoke: bool) -> list[tuple[str, str, dict]]:
+    return [c for c in unit_cells(unit, smoke) if store.done(unit, c[1], c[2], model=c[0]) is None]
+
+
+def run_unit(unit: Unit, runs_root: str, data_root: str, smoke: bool) -> dict:
+    """Train ``unit`` (or resume its run), then its missing robustness cells; each cell's file as it finishes."""
+    import torch
+
+    torch.set_num_threads(1)
+    store, started = Cells(Path(data_root)), time.perf_counter()
+    todo = missing_cells(unit, store, smoke)
+    run_dir = Path(runs_root) / unit.task / unit.model / f"seed{unit.seed}"
+    if todo and todo[0][1] == "train":
+        extra = unit_overrides(unit, smoke)[len(T.MODELS[unit.model]):]  # tasks.run adds the model's own
+        rows = T.run(unit.task, unit.model, unit.seed, runs_root, extra + (("resume=true",) if not smoke else ()))["rows"]
+        store.write(unit, "train", train_settings(unit, smoke), train_result(rows))
+        if unit.task in ROBUST_TASKS:
+            save_model(run_dir, store.path(unit, "model").with_suffix(".pt"))
+        todo = todo[1:]
+    if todo:
+        train_cfg, task, f_d = load_model(store.path(unit, "model").with_suffix(".pt"))
+        for model, condition, settings in todo:
+            result = robust_episodes(train_cfg, task, f_d, model, condition, settings["reps"])
+            store.write(unit, condition, settings, result, model=model)
+    return {"unit": unit.name, "cells": len(todo) + (1 if todo else 0), "wall_s": time.perf_counter() - started}
+
+
+def train_result(rows: list[dict]) -> dict:
+    """A training run's per-trial evaluation returns, its score and its measured costs."""
+    planner_rows = [r for r in rows if r["trial"] >= 1]
+    returns = [r.get("eval/return", r["train/return"]) for r in planner_rows]
+    last = returns[-LAST_TRIALS:]
+    return {"eval_returns": returns, "score": sum(last) / len(last), "random_return": rows[0]["train/return"],
+            "cost": {"trial_s": [r.get("time/trial_s") for r in rows],
+                     "plan_ms_per_action": statistics.median(r["time/plan_ms_per_action"] for r in planner_rows),
+                     "wall_s": rows[-1].get("time/wall_s")}}
+
+
+def save_model(run_dir: Path, path: Path) -> None:
+    """The run's last f^D and its resolved config, tensors and plain data (``torch.load(weights_only=True)`` reads it)."""
+    import torch
+    from omegaconf import OmegaConf
+
+    import run_folder
+
+    ckpt = run_folder.load_checkpoint(run_dir / "checkpoint.pt")
+    config = OmegaConf.to_container(OmegaConf.create(ckpt["config"]), resolve=True)
+    tmp = path.with_suffix(".tmp")
+    torch.save({"config": config, "f_d": ckpt["f_d"]}, tmp)
+    os.replace(tmp, path)
+
+
+def load_model(path: Path):
+    import torch
+    from omegaconf import OmegaConf
+
+    import utils_cady_mbrl as U
+
+    saved = torch.load(path, weights_only=True)
+    cfg = OmegaConf.create(saved["config"])
+    cfg.device = "cpu"
+    task = U.resolve_task(cfg)
+    _, f_d = U.make_world_models(cfg, task)
+    f_d.load_state_dict(saved["f_d"])
+    return cfg, task, f_d.eval()
+
+
+def robust_episodes(train_cfg, task, f_d, model: str, condition: str, reps: int) -> dict:
+    """``reps`` episodes of the trained planner under ``condition`` (the env's true reward): their returns."""
+    import copy
+
+    import utils_robustness as R
+
+    if model == "cady_fixed":  # the paper's ablation: the same f^D planning with its most likely graph
+        f_d = copy.deepcopy(f_d)
+        f_d.mask_mode = "most_likely"
+    max_steps = int(train_cfg.task.max_steps)
+    returns, steps, started = [], [], time.perf_counter()
+    for rep in range(reps):
+        seed = EPISODE_SEED + rep
+        env = task.make_env(seed=seed)
+        planner = R.make_eval_planner(train_cfg, f_d, task, env.action_spec, {})
+        transform = R.perturbation(condition, max_steps=max_steps, fraction=FROZEN_FRACTION,
+                                   variance=NOISE_VARIANCE, seed=seed)
+        rollout = R.run_episode(R.with_transforms(env, transform, planner.make_tensordict_primer()), planner,
+                                max_steps, seed)
+        returns.append(rollout["next", "reward"].sum().item())
+        steps.append(rollout.numel())
+        env.close()
+    return {"returns": returns, "steps": steps, "wall_s": time.perf_counter() - started}
+
+
+# --- costs ---------------------------------------------------------------------------------------
+def expected_cost(unit: Unit, store: Cells, runs_root: Path, smoke: bool, probes: dict) -> float:
+    """Seconds the unit's missing cells are expected to take, from measured per-step costs: the
+    unit's own finished trials or another seed's training of the same task and model, else a probe
+    of the planner (``probe_plan_s``) times the episodes' steps plus the same for the fits."""
+    todo = missing_cells(unit, store, smoke)
+    if not todo:
+        return 0.0
+    measured = [c for c in store.all() if c["task"] == unit.task and c["model"] == unit.model and c["cell"] == "train"]
+    cfg = T.compose(unit.task, list(unit_overrides(unit, smoke)))
+    steps, trials = int(cfg.task.max_steps), int(cfg.trials)
+    if measured:
+        plan_s = statistics.median(c["cost"]["plan_ms_per_action"] for c in measured) / 1000
+        train_s = statistics.median(sum(t for t in c["cost"]["trial_s"] if t) for c in measured)
+    else:
+        key = f"{unit.task}/{unit.model}"
+        if key not in probes:
+            probes[key] = probe_plan_s(unit, smoke)
+        plan_s = probes[key]
+        # the training episode and the evaluation episodes of every trial; fits are not probed
+        train_s = trials * steps * (1 + int(cfg.eval.episodes)) * plan_s
+    done = run_progress(runs_root / unit.task / unit.model / f"seed{unit.seed}")
+    cost = 0.0
+    for model, cell, settings in todo:
+        if cell == "train":
+            cost += train_s * (1 - done / max(trials, 1))
+        else:
+            cost += settings["reps"] * steps * plan_s
+    return cost
+
+
+def run_progress(run_dir: Path) -> int:
+    """Planner trials a cut run already finished (0 without one)."""
+    path = run_dir / "metrics.json"
+    return max((r["trial"] for r in json.loads(path.read_text())), default=0) if path.exists() else 0
+
+
+def probe_plan_s(unit: Unit, smoke: bool, calls: int = 3) -> float:
+    """Seconds per planner call of the unit's planner over an untrained model (the first call not timed)."""
+    import torch
+
+    import utils_cady_mbrl as U
+
+    torch.set_num_threads(1)
+    cfg = T.compose(unit.task, list(unit_overrides(unit, smoke)))
+    task = U.resolve_task(cfg)
+    env = task.make_env(seed=0)
+    _, f_d = U.make_world_models(cfg, task)
+    planner = U.make_planner(cfg, f_d, task, env.action_spec)
+    td = env.reset()
+    with torch.no_grad():
+        planner(td.clone())
+        started = time.perf_counter()
+        for _ in range(calls):
+            planner(td.clone())
+    env.close()
+    return (time.perf_counter() - started) / calls
+
+
+# --- records -------------------------------------------------------------------------------------
+def build_records(store: Cells, data_root: Path | None = None) -> list[Path]:
+    """Rebuild the result records from the cells (see ``records_from_cells``)."""
+    import records
+
+    written = []
+    for record in records_from_cells(store.all()):
+        written.append(records.write_record(record, **({"root": data_root} if data_root else {})))
+    return written
+
+
+def _versions(cells: list[dict]) -> str:
+    return ", ".join(sorted({c["code_version"] for c in cells}))
+
+
+def records_from_cells(cells: list[dict]) -> list[dict]:
+    """One record per (task, model) for training, and per (task, model, condition) for robustness:
+    per seed the mean over its episodes, the episodes kept; degradations against the same model's
+    nominal episodes of the same seed."""
+    out, by = [], {}
+    for c in cells:
+        by.setdefault((c["task"], c["model"], c["cell"]), []).append(c)
+    command = "python benchmarks/grid.py"
+    for (task, model, cell), group in sorted(by.items()):
+        group = sorted(group, key=lambda c: c["seed"])
+        base = {"task": task, "model": model, "code_version": _versions(group), "date": max(c["date"] for c in group),
+                "command": command, "overrides": list(T.MODELS.get(model, T.MODELS["cady"])), "depends_on": {}}
+        if model == "pets":
+            base["reduction"] = "PETS planner: CEM population 200, 5 particles (mbrl-lib: 500, 20)"
+        if cell == "train":
+            out.append({**base, "family": "task_return", "condition": None, "page": "tasks.md",
+                        "metric": f"evaluation return, mean of the last {LAST_TRIALS} planner trials",
+                        "higher_is_better": True, "values": {str(c["seed"]): c["score"] for c in group}})
+            continue
+        nominal = {c["seed"]: c for c in by.get((task, model, "nominal"), [])}
+        episodes = {str(c["seed"]): c["returns"] for c in group}
+        if cell == "nominal":
+            out.append({**base, "family": "robustness", "condition": "nominal", "page": "results.md",
+                        "metric": "episode return, nominal", "higher_is_better": True,
+                        "values": {s: statistics.fmean(v) for s, v in episodes.items()}, "episodes": episodes})
+            continue
+        values = {}
+        for c in group:
+            ref = nominal.get(c["seed"])
+            if ref is not None:
+                x_ref = statistics.fmean(ref["returns"])
+                values[str(c["seed"])] = (statistics.fmean(c["returns"]) - x_ref) / abs(x_ref)
+        if not values:
+            continue
+        condition = cell if cell == "noise" else f"frozen:{variable_name(task, int(cell.split('_')[1]))}"
+        if cell == "noise":
+            condition = f"noise:{NOISE_VARIANCE}"
+        out.append({**base, "family": "robustness", "condition": condition, "page": "results.md",
+                    "metric": "degradation PD = (x - x_nominal) / |x_nominal|", "higher_is_better": True,
+                    "values": values, "episodes": episodes,
+                    "reference": f"robustness/{task}/{model}__nominal.json"})
+    return out
+
+
+def variable_name(task_name: str, index: int) -> str:
+    task = T.get_task(task_name)
+    modelled = list(task.modelled_index) if task.modelled_index is not None else list(range(len(task.state_names)))
+    return task.state_names[modelled.index(index)]
+
+
+# --- the driver ----------------------------------------------------------------------------------
+def plan_units(tasks: list[str], models: list[str], seeds: list[int]) -> list[Unit]:
+    return [Unit(t, m, s) for t in tasks for m in models for s in seeds]
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--tasks", default=None, help="comma-separated task names (default: every plannable one)")
+    parser.add_argument("--models", default=",".join(GRID_MODELS), help="comma-separated (default: cady,full,pets)")
+    parser.add_argument("--seeds", type=int, default=3, help="training seeds 0 .. N-1 (default 3)")
+    parser.add_argument("--runs", default="runs/grid", help="folder of the training runs (default runs/grid)")
+    parser.add_argument("--data", default=str(DATA.relative_to(ROOT)), help="folder of the cell files")
+    parser.add_argument("--records-root", default=None, help="folder of the result records (default docs/results/data)")
+    parser.add_argument("--plan", action="store_true", help="print each missing cell's expected cost; run nothing")
+    parser.add_argument("--records", action="store_true", help="rebuild the records from the cells; run nothing")
+    parser.add_argument("--budget-hours", type=float, default=None, help="run the cheapest missing units that fit")
+    parser.add_argument("--jobs", type=int, default=1, help="units at a time on the local Ray (default 1)")
+    parser.add_argument("--address", default=None, help="a Ray cluster's address (auto: the running one)")
+    parser.add_argument("--smoke", action="store_true", help="tiny sizes, every task and model, in a temporary folder")
+    args = parser.parse_args(argv)
+    started = time.perf_counter()
+
+    tasks = args.tasks.split(",") if args.tasks else T.plannable_tasks()
+    models = args.models.split(",")
+    unknown = [m for m in models if m not in GRID_MODELS]
+    if unknown:
+        parser.error(f"unknown models {unknown}; the grid has {list(GRID_MODELS)}")
+    seeds = list(range(1 if args.smoke else args.seeds))
+    if args.smoke:
+        tmp = Path(tempfile.mkdtemp(prefix="grid_smoke_"))
+        args.runs, args.data, args.records_root = str(tmp / "runs"), str(tmp / "cells"), str(tmp / "records")
+    runs_root, store = Path(args.runs).resolve(), Cells(Path(args.data).resolve())
+    records_root = Path(args.records_root).resolve() if args.records_root else None
+    units = plan_units(tasks, models, seeds)
+    pending = [u for u in units if missing_cells(u, store, args.smoke)]
+
+    if args.records:
+        written = build_records(store, records_root)
+        return _finish({"records": len(written)}, started)
+    probes: dict = {}
+    costs = {u: expected_cost(u, store, runs_root, args.smoke, probes) for u in pending} if (args.plan or args.budget_hours) else {}
+    if args.plan:
+        print(f"{len(pending)} of {len(units)} units have missing cells")
+        print(f"{'unit':32s} {'missing cells':>13s} {'expected':>10s}")
+        for u in sorted(pending, key=costs.get):
+            print(f"{u.name:32s} {len(missing_cells(u, store, args.smoke)):13d} {_hours(costs[u]):>10s}")
+        total = sum(costs.values())
+        print(f"total expected: {_hours(total)} on one CPU")
+        return _finish({"plan": {u.name: round(costs[u], 1) for u in pending}, "expected_s": round(total, 1),
+                        "missing_units": len(pending)}, started)
+    chosen = pending
+    if args.budget_hours is not None:
+        chosen, spent = [], 0.0
+        for u in sorted(pending, key=costs.get):
+            if spent + costs[u] <= args.budget_hours * 3600:
+                chosen.append(u)
+                spent += costs[u]
+        print(f"budget {args.budget_hours} h: {len(chosen)} of {len(pending)} units, expected {_hours(spent)}")
+    results = run_units(chosen, runs_root, store, args)
+    written = build_records(store, records_root)
+    done = sum(1 for u in units for _ in unit_cells(u, args.smoke)) - sum(len(missing_cells(u, store, args.smoke)) for u in units)
+    missing = {u.name: len(missing_cells(u, store, args.smoke)) for u in units if missing_cells(u, store, args.smoke)}
+    failed = [r for r in results if r.get("error")]
+    summary = {"units_run": len(chosen), "failed": failed, "cells_done": done, "missing": missing,
+               "records": len(written)}
+    if args.smoke:
+        check_smoke(store, tasks, models, records_root)
+        summary["smoke"] = "ok"
+    if failed:
+        print(json.dumps(_finish(summary, started)))
+        raise SystemExit(f"{len(failed)} units failed: {failed}")
+    return _finish(summary, started)
+
+
+def run_units(units: list[Unit], runs_root: Path, store: Cells, args) -> list[dict]:
+    """Each unit as a Ray task (``recipes/sweep.py``'s runner), one CPU each."""
+    if not units:
+        return []
+    import sweep
+
+    saved = os.environ.get("PYTHONPATH")
+    here = str(Path(__file__).resolve().parent)
+    os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [here, saved]))  # Ray's workers import this script
+    calls = [(run_unit, (u, str(runs_root), str(store.root), args.smoke)) for u in units]
+    results = []
+    try:
+        for index, outcome in sweep.run_calls(calls, address=args.address, num_cpus=args.jobs):
+            unit = units[index]
+            results.append({"unit": unit.name, **outcome} if "error" in outcome else outcome["result"])
+            print(f"[{len(results)}/{len(units)}] {unit.name}: {outcome.get('error', 'done')}", flush=True)
+    finally:
+        if saved is None:
+            os.environ.pop("PYTHONPATH", None)
+        else:
+            os.environ["PYTHONPATH"] = saved
+    return results
+
+
+def check_smoke(store: Cells, tasks: list[str], models: list[str], records_root: Path) -> None:
+    """Every task and model trained, every robustness condition written, and the records read back."""
+    import records
+
+    cells = store.all()
+    trained = {(c["task"], c["model"]) for c in cells if c["cell"] == "train"}
+    want = {(t, m) for t in tasks for m in models}
+    if trained != want:
+        raise SystemExit(f"smoke: training cells missing for {sorted(want - trained)}")
+    bad = [c for c in cells if c["cell"] == "train" and not math.isfinite(c["score"])]
+    bad += [c for c in cells if c["cell"] != "train" and not all(math.isfinite(x) for x in c["returns"])]
+    if bad:
+        raise SystemExit(f"smoke: non-finite values in {[(c['task'], c['model'], c['cell']) for c in bad]}")
+    loaded = records.load_records(records_root)
+    if len(loaded) != len(records_from_cells(cells)):
+        raise SystemExit(f"smoke: {len(loaded)} records read back, {len(records_from_cells(cells))} built")
+
+
+def _hours(seconds: float) -> str:
+    return f"{seconds / 3600:.2f} h" if seconds >= 360 else f"{seconds / 60:.1f} min"
+
+
+def _finish(summary: dict, started: float) -> dict:
+    summary["seconds"] = round(time.perf_counter() - started, 1)
+    print(json.dumps(summary))
+    return summary
+
+
+if __name__ == "__main__":
+    sys.exit(0 if main() else 1)
