@@ -6,6 +6,8 @@ import torch
 
 # The tests' helper modules (gym_episodes, synthetic_systems) import by name under --import-mode=importlib.
 sys.path.insert(0, str(Path(__file__).parent))
+# benchmarks/records.py (the result records) imports by name too, after everything else on the path.
+sys.path.append(str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 
 @pytest.fixture(autouse=True)
