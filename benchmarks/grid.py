@@ -45,6 +45,8 @@ import tasks as T  # beside this script: the recipe's models, composition and ba
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "docs" / "results" / "grid"
+RECORDS = ROOT / "docs" / "results" / "data"
+CLAIMS_PAGE = ROOT / "docs" / "results" / "robustness_claims.md"
 GRID_MODELS = ("cady", "full", "pets")
 ROBUST_TASKS = ("cartpole", "pusher")
 ROBUST_MODELS = ("cady", "cady_fixed", "full", "pets")
@@ -54,6 +56,12 @@ NOISE_VARIANCE = 0.05  # the paper's N(0, 0.05)
 FROZEN_FRACTION = 0.1  # frozen from step floor(0.1 * max_steps)
 EPISODE_SEED = 3_000_000  # robustness episode r runs on env seed EPISODE_SEED + r, for every model and training seed
 LAST_TRIALS = 5  # a training cell's score: the mean evaluation return of its last 5 planner trials
+#: The defaults a result depends on; a record keeps their values at measurement time, so the
+#: at-a-glance page marks it stale once one changes (``records.is_stale``).
+DEPENDS_ON = ("model.mask_mode", "model.estimator", "model.ig_data", "model.members", "planner.objective",
+              "planner.population", "planner.horizon", "planner.iterations", "planner.particles",
+              "fit.lr_schedule", "fit.patience", "fit.weight_decay", "fit.dynamics_weight_decay", "fit.epochs",
+              "trials", "task.max_steps", "eval.episodes")
 SMOKE_REPS = {"nominal": 1, "frozen": 1, "noise": 1}
 SMOKE_FROZEN = 2  # smoke: only the first two state variables are frozen
 
@@ -169,7 +177,7 @@ def run_unit(unit: Unit, runs_root: str, data_root: str, smoke: bool) -> dict:
     if todo and todo[0][1] == "train":
         extra = unit_overrides(unit, smoke)[len(T.MODELS[unit.model]):]  # tasks.run adds the model's own
         rows = T.run(unit.task, unit.model, unit.seed, runs_root, extra + (("resume=true",) if not smoke else ()))["rows"]
-        store.write(unit, "train", train_settings(unit, smoke), train_result(rows))
+        store.write(unit, "train", train_settings(unit, smoke), {**train_result(rows), "defaults": defaults(unit.task)})
         if unit.task in ROBUST_TASKS:
             save_model(run_dir, store.path(unit, "model").with_suffix(".pt"))
         todo = todo[1:]
@@ -190,6 +198,21 @@ def train_result(rows: list[dict]) -> dict:
             "cost": {"trial_s": [r.get("time/trial_s") for r in rows],
                      "plan_ms_per_action": statistics.median(r["time/plan_ms_per_action"] for r in planner_rows),
                      "wall_s": rows[-1].get("time/wall_s")}}
+
+
+def defaults(task_name: str) -> dict:
+    """The task config's values of :data:`DEPENDS_ON` today, as ``records``' ``depends_on`` entries."""
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.to_container(T.compose(task_name, []), resolve=True)
+    out = {}
+    for key in DEPENDS_ON:
+        node = cfg
+        for part in key.split("."):
+            node = node.get(part, KeyError) if isinstance(node, dict) else KeyError
+        if node is not KeyError:
+            out[f"{task_name}:{key}"] = node
+    return out
 
 
 def save_model(run_dir: Path, path: Path) -> None:
@@ -306,13 +329,14 @@ def probe_plan_s(unit: Unit, smoke: bool, calls: int = 3) -> float:
 
 
 # --- records -------------------------------------------------------------------------------------
-def build_records(store: Cells, data_root: Path | None = None) -> list[Path]:
-    """Rebuild the result records from the cells (see ``records_from_cells``)."""
+def build_records(store: Cells, records_root: Path, claims_path: Path) -> list[Path]:
+    """Rebuild the result records from the cells (``records_from_cells``), then the claims table from
+    every record under ``records_root``."""
     import records
 
-    written = []
-    for record in records_from_cells(store.all()):
-        written.append(records.write_record(record, **({"root": data_root} if data_root else {})))
+    written = [records.write_record(record, root=records_root) for record in records_from_cells(store.all())]
+    claims_path.parent.mkdir(parents=True, exist_ok=True)
+    claims_path.write_text(claims_markdown(claims(records.load_records(records_root))))
     return written
 
 
@@ -330,8 +354,10 @@ def records_from_cells(cells: list[dict]) -> list[dict]:
     command = "python benchmarks/grid.py"
     for (task, model, cell), group in sorted(by.items()):
         group = sorted(group, key=lambda c: c["seed"])
+        trained = by.get((task, "cady" if model == "cady_fixed" else model, "train"), [])
         base = {"task": task, "model": model, "code_version": _versions(group), "date": max(c["date"] for c in group),
-                "command": command, "overrides": list(T.MODELS.get(model, T.MODELS["cady"])), "depends_on": {}}
+                "command": command, "overrides": list(T.MODELS.get(model, T.MODELS["cady"])),
+                "depends_on": trained[0].get("defaults", {}) if trained else {}}
         if model == "pets":
             base["reduction"] = "PETS planner: CEM population 200, 5 particles (mbrl-lib: 500, 20)"
         if cell == "train":
@@ -370,6 +396,101 @@ def variable_name(task_name: str, index: int) -> str:
     return task.state_names[modelled.index(index)]
 
 
+# --- the paper's claims --------------------------------------------------------------------------
+#: claim -> (task, what is compared, the paper's figure)
+CLAIMS = {
+    "frozen sensor, Cartpole": ("cartpole", "frozen", "CADY's degradation 1.6 points lower than PETS's"),
+    "frozen sensor, Pusher": ("pusher", "frozen", "CADY's degradation 6.1 points lower than PETS's"),
+    "observation noise, Cartpole": ("cartpole", "noise", "CADY's degradation 1.2 points lower than PETS's"),
+    "observation noise, Pusher": ("pusher", "noise", "CADY's degradation 13 points lower than PETS's"),
+    "fixed graph, Cartpole": ("cartpole", "fixed", "a fixed graph loses 3.2% against the distribution"),
+    "fixed graph, Pusher": ("pusher", "fixed", "a fixed graph loses 5.8% against the distribution"),
+}
+
+
+def seed_degradations(records_: list[dict], task: str, model: str, kind: str) -> dict[str, float]:
+    """Per training seed, the model's degradation under ``kind``: ``noise``, or ``frozen`` (the mean
+    over every frozen variable measured for that seed)."""
+    prefix = "noise:" if kind == "noise" else "frozen:"
+    by_seed: dict[str, list[float]] = {}
+    for r in records_:
+        if r["family"] == "robustness" and r["task"] == task and r["model"] == model and (r["condition"] or "").startswith(prefix):
+            for seed, value in r["values"].items():
+                by_seed.setdefault(seed, []).append(value)
+    return {seed: statistics.fmean(v) for seed, v in by_seed.items()}
+
+
+def fixed_graph_loss(records_: list[dict], task: str) -> dict[str, float]:
+    """Per training seed, (nominal return of the most likely graph - that of the distribution) /
+    |that of the distribution|: the same trained f^D, the same episode seeds."""
+    nominal = {r["model"]: r["values"] for r in records_ if r["family"] == "robustness" and r["task"] == task
+               and r["condition"] == "nominal" and r["model"] in ("cady", "cady_fixed")}
+    if len(nominal) < 2:
+        return {}
+    return {s: (nominal["cady_fixed"][s] - v) / abs(v) for s, v in nominal["cady"].items() if s in nominal["cady_fixed"]}
+
+
+def difference_ci(x: list[float], y: list[float], *, confidence: float = 0.95, seed: int = 0) -> tuple[float, float, float]:
+    """mean(x) - mean(y) and a percentile bootstrap interval of it, each sample resampled on its own
+    (``scipy.stats.bootstrap``, 9,999 resamples); one value each: the interval is the point."""
+    import numpy as np
+    from scipy.stats import bootstrap
+
+    diff = statistics.fmean(x) - statistics.fmean(y)
+    if len(x) < 2 or len(y) < 2 or (len(set(x)) == 1 and len(set(y)) == 1):
+        return diff, diff, diff
+    result = bootstrap((np.asarray(x), np.asarray(y)), lambda a, b, axis=-1: a.mean(axis) - b.mean(axis),
+                       n_resamples=9999, confidence_level=confidence, method="percentile",
+                       rng=np.random.default_rng(seed))
+    return diff, float(result.confidence_interval.low), float(result.confidence_interval.high)
+
+
+def verdict(low: float, high: float, n: int) -> str:
+    """``holds`` when the interval lies above 0, ``does not hold`` below it, else inconclusive."""
+    if low > 0:
+        return "holds"
+    if high < 0:
+        return "does not hold"
+    return f"inconclusive at {n} seeds"
+
+
+def claims(records_: list[dict]) -> list[dict]:
+    """Each paper claim's measured effect (in points of relative return), its interval and verdict;
+    a claim without the records it needs says so."""
+    import records
+
+    rows = []
+    for claim, (task, kind, paper) in CLAIMS.items():
+        if kind == "fixed":
+            loss = fixed_graph_loss(records_, task)
+            row = {"claim": claim, "paper": paper, "seeds": len(loss)}
+            if loss:  # the claim holds when the fixed graph's loss is negative: its interval below 0
+                mean, low, high = records.mean_ci(list(loss.values()))
+                row.update(effect=100 * mean, low=100 * low, high=100 * high, verdict=verdict(-high, -low, len(loss)),
+                           measured="fixed graph's return against the distribution's")
+        else:
+            cady, pets = (seed_degradations(records_, task, m, kind) for m in ("cady", "pets"))
+            row = {"claim": claim, "paper": paper, "seeds": min(len(cady), len(pets))}
+            if cady and pets:
+                mean, low, high = difference_ci(list(cady.values()), list(pets.values()))
+                row.update(effect=100 * mean, low=100 * low, high=100 * high, verdict=verdict(low, high, row["seeds"]),
+                           measured="CADY's degradation minus PETS's (> 0: CADY degrades less)")
+        rows.append(row)
+    return rows
+
+
+def claims_markdown(rows: list[dict]) -> str:
+    """The claims as a markdown table (the robustness page includes it)."""
+    lines = ["| claim | the paper | measured (points) | 95% interval | seeds | verdict |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        if "effect" in r:
+            lines.append(f"| {r['claim']} | {r['paper']} | {r['effect']:+.1f} ({r['measured']}) | "
+                         f"[{r['low']:+.1f}, {r['high']:+.1f}] | {r['seeds']} | {r['verdict']} |")
+        else:
+            lines.append(f"| {r['claim']} | {r['paper']} | missing | | 0 | not measured yet |")
+    return "\n".join(lines) + "\n"
+
+
 # --- the driver ----------------------------------------------------------------------------------
 def plan_units(tasks: list[str], models: list[str], seeds: list[int]) -> list[Unit]:
     return [Unit(t, m, s) for t in tasks for m in models for s in seeds]
@@ -381,9 +502,11 @@ def main(argv=None) -> dict:
     parser.add_argument("--tasks", default=None, help="comma-separated task names (default: every plannable one)")
     parser.add_argument("--models", default=",".join(GRID_MODELS), help="comma-separated (default: cady,full,pets)")
     parser.add_argument("--seeds", type=int, default=3, help="training seeds 0 .. N-1 (default 3)")
-    parser.add_argument("--runs", default="runs/grid", help="folder of the training runs (default runs/grid)")
-    parser.add_argument("--data", default=str(DATA.relative_to(ROOT)), help="folder of the cell files")
+    parser.add_argument("--runs", default=None, help="folder of the training runs (default runs/grid)")
+    parser.add_argument("--data", default=None, help="folder of the cell files (default docs/results/grid)")
     parser.add_argument("--records-root", default=None, help="folder of the result records (default docs/results/data)")
+    parser.add_argument("--claims", default=None, help="the claims table written with the records "
+                                                       "(default docs/results/robustness_claims.md)")
     parser.add_argument("--plan", action="store_true", help="print each missing cell's expected cost; run nothing")
     parser.add_argument("--records", action="store_true", help="rebuild the records from the cells; run nothing")
     parser.add_argument("--budget-hours", type=float, default=None, help="run the cheapest missing units that fit")
@@ -399,16 +522,16 @@ def main(argv=None) -> dict:
     if unknown:
         parser.error(f"unknown models {unknown}; the grid has {list(GRID_MODELS)}")
     seeds = list(range(1 if args.smoke else args.seeds))
-    if args.smoke:
-        tmp = Path(tempfile.mkdtemp(prefix="grid_smoke_"))
-        args.runs, args.data, args.records_root = str(tmp / "runs"), str(tmp / "cells"), str(tmp / "records")
-    runs_root, store = Path(args.runs).resolve(), Cells(Path(args.data).resolve())
-    records_root = Path(args.records_root).resolve() if args.records_root else None
+    tmp = Path(tempfile.mkdtemp(prefix="grid_smoke_")) if args.smoke else None  # smoke: nothing lands in docs/
+    runs_root = Path(args.runs or (tmp / "runs" if tmp else "runs/grid")).resolve()
+    store = Cells(Path(args.data or (tmp / "cells" if tmp else DATA)).resolve())
+    records_root = Path(args.records_root or (tmp / "records" if tmp else RECORDS)).resolve()
+    claims_path = Path(args.claims or (tmp / "claims.md" if tmp else CLAIMS_PAGE)).resolve()
     units = plan_units(tasks, models, seeds)
     pending = [u for u in units if missing_cells(u, store, args.smoke)]
 
     if args.records:
-        written = build_records(store, records_root)
+        written = build_records(store, records_root, claims_path)
         return _finish({"records": len(written)}, started)
     probes: dict = {}
     costs = {u: expected_cost(u, store, runs_root, args.smoke, probes) for u in pending} if (args.plan or args.budget_hours) else {}
@@ -430,7 +553,7 @@ def main(argv=None) -> dict:
                 spent += costs[u]
         print(f"budget {args.budget_hours} h: {len(chosen)} of {len(pending)} units, expected {_hours(spent)}")
     results = run_units(chosen, runs_root, store, args)
-    written = build_records(store, records_root)
+    written = build_records(store, records_root, claims_path)
     done = sum(1 for u in units for _ in unit_cells(u, args.smoke)) - sum(len(missing_cells(u, store, args.smoke)) for u in units)
     missing = {u.name: len(missing_cells(u, store, args.smoke)) for u in units if missing_cells(u, store, args.smoke)}
     failed = [r for r in results if r.get("error")]
