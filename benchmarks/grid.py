@@ -62,6 +62,9 @@ DEPENDS_ON = ("model.mask_mode", "model.estimator", "model.ig_data", "model.memb
               "planner.population", "planner.horizon", "planner.iterations", "planner.particles",
               "fit.lr_schedule", "fit.patience", "fit.weight_decay", "fit.dynamics_weight_decay", "fit.epochs",
               "trials", "task.max_steps", "eval.episodes")
+#: The wheeled robot's control-gain interventions (``recipes/robustness.py experiment=intervention``),
+#: CADY's f^D with the library's default mask mode; one unit per training seed.
+INTERVENTION = ("experiment=intervention", "diff_drive.cady_mask_mode=expected")
 SMOKE_REPS = {"nominal": 1, "frozen": 1, "noise": 1}
 SMOKE_FROZEN = 2  # smoke: only the first two state variables are frozen
 
@@ -153,6 +156,9 @@ def robust_settings(unit: Unit, model: str, condition: str, reps: int, smoke: bo
 
 def unit_cells(unit: Unit, smoke: bool) -> list[tuple[str, str, dict]]:
     """``(model, cell, settings)`` of every cell of ``unit``: its training, then its robustness episodes."""
+    if unit.model == "intervention":
+        return [("intervention", "intervention", {"kind": "intervention", "overrides": list(INTERVENTION),
+                                                  "setting": "reduced" if smoke else "full"})]
     cells = [(unit.model, "train", train_settings(unit, smoke))]
     if unit.task in ROBUST_TASKS:
         models = [unit.model] + (["cady_fixed"] if unit.model == "cady" else [])
@@ -174,6 +180,9 @@ def run_unit(unit: Unit, runs_root: str, data_root: str, smoke: bool) -> dict:
     store, started = Cells(Path(data_root)), time.perf_counter()
     todo = missing_cells(unit, store, smoke)
     run_dir = Path(runs_root) / unit.task / unit.model / f"seed{unit.seed}"
+    if todo and unit.model == "intervention":
+        store.write(unit, "intervention", todo[0][2], intervention_result(unit.seed, run_dir, smoke))
+        return {"unit": unit.name, "cells": 1, "wall_s": time.perf_counter() - started}
     if todo and todo[0][1] == "train":
         extra = unit_overrides(unit, smoke)[len(T.MODELS[unit.model]):]  # tasks.run adds the model's own
         rows = T.run(unit.task, unit.model, unit.seed, runs_root, extra + (("resume=true",) if not smoke else ()))["rows"]
@@ -187,6 +196,19 @@ def run_unit(unit: Unit, runs_root: str, data_root: str, smoke: bool) -> dict:
             result = robust_episodes(train_cfg, task, f_d, model, condition, settings["reps"])
             store.write(unit, condition, settings, result, model=model)
     return {"unit": unit.name, "cells": len(todo) + (1 if todo else 0), "wall_s": time.perf_counter() - started}
+
+
+def intervention_result(seed: int, out_dir: Path, smoke: bool) -> dict:
+    """The intervention experiment's cells for one training seed (its models fitted on that seed's
+    nominal missions), through the robustness recipe."""
+    import robustness
+    import utils_cady_mbrl as U
+
+    overrides = [*INTERVENTION, f"seed={seed}", f"out_dir={out_dir}", "progress=false", "device=cpu"]
+    cfg = U.compose_recipe("robustness", overrides + (["setting=reduced"] if smoke else []))
+    started = time.perf_counter()
+    rows = robustness.run(cfg)["cells"]
+    return {"rows": rows, "wall_s": time.perf_counter() - started}
 
 
 def train_result(rows: list[dict]) -> dict:
@@ -277,6 +299,9 @@ def expected_cost(unit: Unit, store: Cells, runs_root: Path, smoke: bool, probes
     todo = missing_cells(unit, store, smoke)
     if not todo:
         return 0.0
+    if unit.model == "intervention":  # another seed's time, or unmeasured (nan)
+        done = [c["wall_s"] for c in store.all() if c["cell"] == "intervention"]
+        return statistics.median(done) if done else math.nan
     measured = [c for c in store.all() if c["task"] == unit.task and c["model"] == unit.model and c["cell"] == "train"]
     cfg = T.compose(unit.task, list(unit_overrides(unit, smoke)))
     steps, trials = int(cfg.task.max_steps), int(cfg.trials)
@@ -354,6 +379,9 @@ def records_from_cells(cells: list[dict]) -> list[dict]:
     command = "python benchmarks/grid.py"
     for (task, model, cell), group in sorted(by.items()):
         group = sorted(group, key=lambda c: c["seed"])
+        if cell == "intervention":
+            out += intervention_records(group)
+            continue
         trained = by.get((task, "cady" if model == "cady_fixed" else model, "train"), [])
         base = {"task": task, "model": model, "code_version": _versions(group), "date": max(c["date"] for c in group),
                 "command": command, "overrides": list(T.MODELS.get(model, T.MODELS["cady"])),
@@ -387,6 +415,29 @@ def records_from_cells(cells: list[dict]) -> list[dict]:
                     "metric": "degradation PD = (x - x_nominal) / |x_nominal|", "higher_is_better": True,
                     "values": values, "episodes": episodes,
                     "reference": f"robustness/{task}/{model}__nominal.json"})
+    return out
+
+
+def intervention_records(group: list[dict]) -> list[dict]:
+    """Per model and gain schedule: the one-step MSE after the intervention, without and with
+    fine-tuning on the recent trajectory, per training seed the mean over its episodes."""
+    by: dict = {}
+    for c in group:
+        for row in c["rows"]:
+            for key, suffix in (("mse_after", ""), ("mse_finetuned", ",finetuned")):
+                entry = by.setdefault((row["model"], row["gains"] + suffix), {})
+                entry.setdefault(str(c["seed"]), []).append(row[key])
+    out = []
+    for (model, gains), episodes in sorted(by.items()):
+        v, w = gains.split(",")[0].split("x")
+        condition = f"gain:v={v},omega={w}" + (",finetuned" if gains.endswith(",finetuned") else "")
+        out.append({"family": "intervention", "task": "diff_drive", "model": model.replace("pets_s", "pets_small"),
+                    "condition": condition, "page": "results.md", "higher_is_better": False,
+                    "metric": "one-step MSE after the intervention" + (", fine-tuned" if "finetuned" in condition else ""),
+                    "values": {s: statistics.fmean(e) for s, e in episodes.items()}, "episodes": episodes,
+                    "overrides": list(INTERVENTION), "depends_on": {},
+                    "code_version": _versions(group), "date": max(c["date"] for c in group),
+                    "command": "python benchmarks/grid.py --interventions"})
     return out
 
 
@@ -512,6 +563,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--budget-hours", type=float, default=None, help="run the cheapest missing units that fit")
     parser.add_argument("--jobs", type=int, default=1, help="units at a time on the local Ray (default 1)")
     parser.add_argument("--address", default=None, help="a Ray cluster's address (auto: the running one)")
+    parser.add_argument("--interventions", action=argparse.BooleanOptionalAction, default=True,
+                        help="the wheeled robot's interventions, one unit per seed (default on)")
     parser.add_argument("--smoke", action="store_true", help="tiny sizes, every task and model, in a temporary folder")
     args = parser.parse_args(argv)
     started = time.perf_counter()
@@ -522,12 +575,14 @@ def main(argv=None) -> dict:
     if unknown:
         parser.error(f"unknown models {unknown}; the grid has {list(GRID_MODELS)}")
     seeds = list(range(1 if args.smoke else args.seeds))
-    tmp = Path(tempfile.mkdtemp(prefix="grid_smoke_")) if args.smoke else None  # smoke: nothing lands in docs/
+    given = all((args.runs, args.data, args.records_root, args.claims))
+    tmp = Path(tempfile.mkdtemp(prefix="grid_smoke_")) if args.smoke and not given else None  # nothing lands in docs/
     runs_root = Path(args.runs or (tmp / "runs" if tmp else "runs/grid")).resolve()
     store = Cells(Path(args.data or (tmp / "cells" if tmp else DATA)).resolve())
     records_root = Path(args.records_root or (tmp / "records" if tmp else RECORDS)).resolve()
     claims_path = Path(args.claims or (tmp / "claims.md" if tmp else CLAIMS_PAGE)).resolve()
-    units = plan_units(tasks, models, seeds)
+    units = plan_units(tasks, models, seeds) + ([Unit("diff_drive", "intervention", s) for s in seeds]
+                                                 if args.interventions else [])
     pending = [u for u in units if missing_cells(u, store, args.smoke)]
 
     if args.records:
@@ -538,19 +593,20 @@ def main(argv=None) -> dict:
     if args.plan:
         print(f"{len(pending)} of {len(units)} units have missing cells")
         print(f"{'unit':32s} {'missing cells':>13s} {'expected':>10s}")
-        for u in sorted(pending, key=costs.get):
+        for u in sorted(pending, key=lambda u: _known(costs[u])):
             print(f"{u.name:32s} {len(missing_cells(u, store, args.smoke)):13d} {_hours(costs[u]):>10s}")
-        total = sum(costs.values())
-        print(f"total expected: {_hours(total)} on one CPU")
-        return _finish({"plan": {u.name: round(costs[u], 1) for u in pending}, "expected_s": round(total, 1),
-                        "missing_units": len(pending)}, started)
+        total = sum(_known(c) for c in costs.values())
+        print(f"total expected: {_hours(total)} on one CPU" + (" and the unmeasured units" if any(
+            math.isnan(c) for c in costs.values()) else ""))
+        return _finish({"plan": {u.name: None if math.isnan(costs[u]) else round(costs[u], 1) for u in pending},
+                        "expected_s": round(total, 1), "missing_units": len(pending)}, started)
     chosen = pending
-    if args.budget_hours is not None:
+    if args.budget_hours is not None:  # unmeasured units count as free: they run first and get measured
         chosen, spent = [], 0.0
-        for u in sorted(pending, key=costs.get):
-            if spent + costs[u] <= args.budget_hours * 3600:
+        for u in sorted(pending, key=lambda u: _known(costs[u])):
+            if spent + _known(costs[u]) <= args.budget_hours * 3600:
                 chosen.append(u)
-                spent += costs[u]
+                spent += _known(costs[u])
         print(f"budget {args.budget_hours} h: {len(chosen)} of {len(pending)} units, expected {_hours(spent)}")
     results = run_units(chosen, runs_root, store, args)
     written = build_records(store, records_root, claims_path)
@@ -602,7 +658,11 @@ def check_smoke(store: Cells, tasks: list[str], models: list[str], records_root:
     if trained != want:
         raise SystemExit(f"smoke: training cells missing for {sorted(want - trained)}")
     bad = [c for c in cells if c["cell"] == "train" and not math.isfinite(c["score"])]
-    bad += [c for c in cells if c["cell"] != "train" and not all(math.isfinite(x) for x in c["returns"])]
+    bad += [c for c in cells if c["cell"] not in ("train", "intervention") and not all(map(math.isfinite, c["returns"]))]
+    bad += [c for c in cells if c["cell"] == "intervention"
+            and not all(math.isfinite(row[k]) for row in c["rows"] for k in ("mse_before", "mse_after", "mse_finetuned"))]
+    if not any(c["cell"] == "intervention" for c in cells):
+        raise SystemExit("smoke: no intervention cell")
     if bad:
         raise SystemExit(f"smoke: non-finite values in {[(c['task'], c['model'], c['cell']) for c in bad]}")
     loaded = records.load_records(records_root)
@@ -610,7 +670,13 @@ def check_smoke(store: Cells, tasks: list[str], models: list[str], records_root:
         raise SystemExit(f"smoke: {len(loaded)} records read back, {len(records_from_cells(cells))} built")
 
 
+def _known(seconds: float) -> float:
+    return 0.0 if math.isnan(seconds) else seconds
+
+
 def _hours(seconds: float) -> str:
+    if math.isnan(seconds):
+        return "unmeasured"
     return f"{seconds / 3600:.2f} h" if seconds >= 360 else f"{seconds / 60:.1f} min"
 
 

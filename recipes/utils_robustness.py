@@ -125,11 +125,11 @@ def nominal_data(cfg: DictConfig, seeds: Sequence[int]) -> TensorDictBase:
     return torch.cat(pieces)
 
 
-def make_diff_drive_model(kind: str) -> nn.Module:
-    """``cady``: the paper's Jackal CADY (theta, v, omega in, 1,638 parameters; masks sampled, as the
-    paper's experiments (c) and (d) ran); ``pets``: 5 x 3 x 200; ``pets_s``: PETS (S), 2 x 3 x 4."""
+def make_diff_drive_model(kind: str, cady_mask_mode: str = "sample") -> nn.Module:
+    """``cady``: the paper's Jackal CADY (theta, v, omega in, 1,638 parameters; masks sampled by
+    default, as the paper's experiments (c) and (d) ran); ``pets``: 5 x 3 x 200; ``pets_s``: PETS (S), 2 x 3 x 4."""
     if kind == "cady":
-        return CADYWorldModel.from_preset("diff_drive", *DIFF_DRIVE_NAMES.values(), mask_mode="sample")
+        return CADYWorldModel.from_preset("diff_drive", *DIFF_DRIVE_NAMES.values(), mask_mode=cady_mask_mode)
     if kind in ("pets", "pets_s"):
         return PETSWorldModel.from_preset("cartpole" if kind == "pets" else "pets_s", 3, 2, propagation="ts1")
     raise ValueError(f"unknown diff-drive model {kind!r}; choose cady, pets or pets_s")
@@ -142,7 +142,7 @@ def fit_diff_drive_model(
     fit = OmegaConf.to_container(cfg.diff_drive.fit[kind])
     g = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
-    model = make_diff_drive_model(kind).to(device)
+    model = make_diff_drive_model(kind, cfg.diff_drive.get("cady_mask_mode", "sample")).to(device)
     data = data.to(device)
     if kind == "cady":
         f_c = CADYWorldModel.from_preset("diff_drive", *DIFF_DRIVE_NAMES.values(),
@@ -169,7 +169,7 @@ def diff_drive_models(cfg: DictConfig, kinds: Sequence[str], device: torch.devic
     models = {}
     for kind in kinds:
         path = root / f"{kind}.pt"
-        model = make_diff_drive_model(kind)
+        model = make_diff_drive_model(kind, cfg.diff_drive.get("cady_mask_mode", "sample"))
         state = _cached(path)
         if state is not None:
             model.load_state_dict(state)

@@ -57,6 +57,7 @@ perturbation:
 # random waypoint missions, and the models fitted on it once (into models_dir).
 diff_drive:
   models_dir: ${out_dir}/diff_drive_models
+  cady_mask_mode: sample  # CADY's f^D masks: sample (the paper's) | expected (the library's default) | ...
   train_episodes: 8
   episode_steps: 500
   mission: {waypoints: 40, arena: 4.0, min_gap: 1.0, reach_radius: 0.3}
