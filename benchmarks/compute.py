@@ -27,7 +27,8 @@ Three counts per model, each for one input (batch of one):
   element of add/sub/mul/div/exp/softplus/...; activations such as SiLU and random draws other
   than ``uniform`` uncounted). See docs/compute.md for what it reproduces.
 
-CADY's call is ``predict`` (mask sampling included). PETS is counted twice: ``pets_ts1`` is the
+CADY's call is ``predict``; its element-wise count draws the mask as the paper's
+``mask_mode="sample"`` does (the default ``"expected"`` draws none). PETS is counted twice: ``pets_ts1`` is the
 ``predict`` of TS1 propagation, one member per input; ``pets_all`` is the forward of all members
 for the input (``member_forward`` plus input normalisation, no sampling), what mbrl-lib's ensemble
 forward does. The last line printed is one JSON object: per robot (``cartpole``, ``pusher``,

@@ -262,7 +262,7 @@ def pusher(smoke: bool, rounds: int, repeats: int, device: torch.device = torch.
     calls = {"ours": warm_started(cem, start.clone())}
     if on_cpu:
         # Five f^D members under TS-infinity, five particles each bound to a member, scored by the best
-        # (the optimistic planner of docs/recipes.md, session 21), beside one member with five particles:
+        # (the optimistic planner of docs/recipes.md), beside one member with five particles:
         # each member rolls out its own rows, so the two should cost about the same.
         ensemble = task.wrap_model(CADYWorldModel.from_preset("pusher", task.state_names, task.action_names,
                                                               mask_mode="sample", members=PARTICLES,

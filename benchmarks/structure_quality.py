@@ -19,7 +19,7 @@ budget (fixed epochs, no early stop unless ``--tol``).
 mask (``mask_mode="most_likely"`` on ``CausalStructure.from_adjacency(truth)``), per encoder and
 width. The error is the normalised MSE of the predicted mean delta: per output, the MSE over the
 held-out variance of that output's delta, averaged over outputs (1 - R^2), so every output counts
-the same whatever its units. ``ratio`` = f^D / f^C; the done-means asks <= 1.1.
+the same whatever its units. ``ratio`` = f^D / f^C; at 1.1 or less the mask costs f^D nothing.
 
 ``calibration``: fit f^C, estimate p with each estimator, score it against the truth: mean p of the
 non-edges, the smallest p of an identifiable true edge, the SHD of the p > 0.5 graph, AUROC.
@@ -378,7 +378,7 @@ def main() -> None:
     parser.add_argument("--lr", type=float, default=3e-3)
     parser.add_argument("--lr-schedule", default=LR_SCHEDULE, choices=LR_SCHEDULES,
                         help="fit_world_model's lr_schedule for every fit but stopping's (one epoch at a time); "
-                             "tables before session 23 ran with constant")
+                             "default: the library's; constant: the paper's")
     parser.add_argument("--tol", type=float, default=0.0, help="0: the full epoch budget for every fit")
     parser.add_argument("--weight-decay", type=float, default=0.0)
     parser.add_argument("--widths", nargs="+", default=["own"],
