@@ -1,7 +1,7 @@
 """Summarise finished recipe runs: returns per trial over seeds, a plot, timings.
 
     python benchmarks/plot_runs.py runs/pusher_bench/seed0 runs/pusher_bench/seed1 runs/pusher_bench/seed2 \
-        --out docs/figures/recipe_pusher.png --title "CADY on Pusher-v5" --window 11 15
+        --out runs/pusher_bench/returns.png --title "CADY on Pusher-v5" --window 11 15
 
 Reads each run folder's ``metrics.json`` (written by ``recipes/cady_mbrl.py``), prints the return
 of every trial per run with the median, the mean return over the trial window per run, and the
