@@ -353,6 +353,32 @@ def probe_plan_s(unit: Unit, smoke: bool, calls: int = 3) -> float:
     return (time.perf_counter() - started) / calls
 
 
+def profile(runs_root: Path, tasks: list[str], models: list[str]) -> dict:
+    """Where a planner trial's time goes, from the runs' own metrics (every finished planner trial of
+    every seed): refits (f^C, its structure and f^D; PETS's ensemble), the training episode, the
+    evaluation episodes, and the rest (checkpoint, structure scoring), in seconds per trial."""
+    out = {}
+    for task in tasks:
+        for model in models:
+            rows = [r for path in sorted((runs_root / task / model).glob("seed*/metrics.json"))
+                    for r in json.loads(path.read_text()) if r["trial"] >= 1 and "time/trial_s" in r]
+            if not rows:
+                continue
+            fit = statistics.fmean(r.get("time/fit_s", 0.0) for r in rows)
+            evaluation = statistics.fmean(r.get("time/eval_s", 0.0) for r in rows)
+            trial = statistics.fmean(r["time/trial_s"] for r in rows)
+            steps = statistics.fmean(r["train/episode_length"] for r in rows)
+            episode = statistics.fmean(r["time/plan_ms_per_action"] for r in rows) * steps / 1000
+            out[f"{task}/{model}"] = {"trials": len(rows), "trial_s": trial, "fit_s": fit, "episode_s": episode,
+                                      "eval_s": evaluation, "rest_s": trial - fit - episode - evaluation}
+    if out:
+        print(f"{'task/model':28s} {'trials':>6s} {'trial s':>8s} {'fits':>7s} {'episode':>8s} {'eval':>7s} {'rest':>7s}")
+        for name, p in out.items():
+            print(f"{name:28s} {p['trials']:6d} {p['trial_s']:8.1f} " + " ".join(
+                f"{p[k]:6.1f}s" + ("" if k == "rest_s" else "") for k in ("fit_s", "episode_s", "eval_s", "rest_s")))
+    return out
+
+
 # --- records -------------------------------------------------------------------------------------
 def build_records(store: Cells, records_root: Path, claims_path: Path) -> list[Path]:
     """Rebuild the result records from the cells (``records_from_cells``), then the claims table from
@@ -560,6 +586,8 @@ def main(argv=None) -> dict:
                                                        "(default docs/results/robustness_claims.md)")
     parser.add_argument("--plan", action="store_true", help="print each missing cell's expected cost; run nothing")
     parser.add_argument("--records", action="store_true", help="rebuild the records from the cells; run nothing")
+    parser.add_argument("--profile", action="store_true",
+                        help="where a planner trial's time goes, from the training runs' metrics; run nothing")
     parser.add_argument("--budget-hours", type=float, default=None, help="run the cheapest missing units that fit")
     parser.add_argument("--jobs", type=int, default=1, help="units at a time on the local Ray (default 1)")
     parser.add_argument("--address", default=None, help="a Ray cluster's address (auto: the running one)")
@@ -585,6 +613,8 @@ def main(argv=None) -> dict:
                                                  if args.interventions else [])
     pending = [u for u in units if missing_cells(u, store, args.smoke)]
 
+    if args.profile:
+        return _finish({"profile": profile(runs_root, tasks, models)}, started)
     if args.records:
         written = build_records(store, records_root, claims_path)
         return _finish({"records": len(written)}, started)
