@@ -159,10 +159,11 @@ def snapshot(folder: Path) -> dict:
 
 
 #: files of benchmarks/ tested in a file of their own: a helper module the benchmarks import, and
-#: faults.py, whose --smoke rows tests/test_faults.py asserts one by one
+#: faults.py, whose --smoke rows tests/test_faults.py asserts one by one; the result records and the
+#: page built from them
 HELPERS = {"seed_stats.py": "tests/test_seed_stats.py", "faults.py": "tests/test_faults.py",
            "tasks.py": "tests/test_tasks_benchmark.py", "grid.py": "tests/test_grid.py",
-           "records.py": "tests/test_results_summary.py"}
+           "records.py": "tests/test_results_summary.py", "summary.py": "tests/test_results_summary.py"}
 
 
 def test_every_benchmark_has_a_smoke_test():

@@ -81,3 +81,21 @@ def test_mean_ci_exact_cases_and_a_fixed_seed():
     assert mean == pytest.approx(133.54) and min(values) <= low < mean < high <= max(values)
     with pytest.raises(ValueError, match="at least one value"):
         records.mean_ci([])
+
+
+def test_the_committed_page_is_what_the_committed_records_give():
+    import summary
+
+    assert summary.PAGE.read_text() == summary.build(records.load_records()), (
+        "docs/at_a_glance.md differs from the records: run python benchmarks/summary.py")
+
+
+def test_a_cell_shows_stale_missing_or_the_interval():
+    import summary
+
+    stale = record(depends_on={"library:fit_world_model.lr_schedule": "constant"})
+    assert summary.cell(stale, "eval return") == "STALE (library:fit_world_model.lr_schedule was constant, now cosine)"
+    assert summary.cell(None, "eval return") == "missing"
+    mean, low, high = records.mean_ci([200.0, 180.0])
+    assert summary.cell(record(), "eval return") == f"{summary.fmt(mean)} [{summary.fmt(low)}, {summary.fmt(high)}]"
+    assert summary.cell(record(values={"0": 3.0}, reduction="200 x 5"), "other") == "3.00 (200 x 5; eval return)"
