@@ -165,6 +165,7 @@ def cost_line(rows: list[tuple[str, list[dict]]]) -> str:
 def build(all_records: list[dict]) -> str:
     rows = group(all_records)
     helps, not_helps = verdicts(rows)
+    newest = max(all_records, key=lambda r: (r["date"], r["code_version"]))
     lines = [
         "# Results at a glance",
         "",
@@ -174,6 +175,14 @@ def build(all_records: list[dict]) -> str:
         "changed since the cell was measured (the record keeps the number; the linked page explains",
         "it); **missing** means no measurement at today's code exists. PETS plans with a reduced",
         "planner where its cell says so. Defaults: [Defaults and when to change them](defaults.md).",
+        "",
+        "```",
+        "python benchmarks/summary.py           # rebuilds this page from the records",
+        "python benchmarks/summary.py --check   # exits 1 when this page differs from them",
+        "```",
+        "",
+        f"Code version: per row, in its column (the newest record: `{newest['code_version'].split(',')[0]}`,",
+        f"{newest['date']}). Each record's command and page say how to measure it again.",
         "",
         "| result | metric | CADY (defaults) | fully wired | PETS | reference | seeds | code version | page |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",

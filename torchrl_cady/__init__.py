@@ -27,4 +27,4 @@ __all__ = [
     "fit_cady",
     "fit_world_model",
 ]
-__version__ = "0.1.0"
+__version__ = "0.2.0"
