@@ -99,3 +99,34 @@ def test_a_cell_shows_stale_missing_or_the_interval():
     mean, low, high = records.mean_ci([200.0, 180.0])
     assert summary.cell(record(), "eval return") == f"{summary.fmt(mean)} [{summary.fmt(low)}, {summary.fmt(high)}]"
     assert summary.cell(record(values={"0": 3.0}, reduction="200 x 5"), "other") == "3.00 (200 x 5; eval return)"
+
+
+def defaults_rows():
+    """(library keyword, library default, recipe key, recipe default) cells of docs/defaults.md's tables."""
+    text = (records.ROOT / "docs" / "defaults.md").read_text()
+    for line in text.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if line.startswith("| ") and len(cells) == 6 and not set(cells[1]) <= set("- "):
+            yield cells
+
+
+def test_defaults_page_matches_the_signatures_and_the_recipe_config():
+    import ast
+
+    import yaml
+
+    checked = 0
+    for _, keyword, default, recipe_key, recipe_default, _ in defaults_rows():
+        if keyword.startswith("`") and keyword != "library keyword":
+            name, _, kwarg = keyword.strip("`").rpartition(".")
+            parameter = records.library_parameter(records._library_callable(name), kwarg)
+            assert parameter is not None, f"docs/defaults.md: {keyword} is no keyword of {name}"
+            assert ast.literal_eval(default.strip("`")) == parameter.default, (
+                f"docs/defaults.md says {keyword} defaults to {default}; the signature says {parameter.default!r}")
+            checked += 1
+        if recipe_key.startswith("`") and recipe_default.startswith("`"):
+            config = "model/pets" if "(`model=pets`)" in recipe_key else "base"
+            key = recipe_key.split("`")[1].lstrip("+")
+            assert yaml.safe_load(recipe_default.strip("`")) == records.current_default(f"{config}:{key}"), (
+                f"docs/defaults.md says {recipe_key} defaults to {recipe_default} in {config}")
+    assert checked >= 25
