@@ -81,5 +81,5 @@ print(f"torchrl_cady CEMPlanner: {episode.numel()} steps, return {episode['next'
 print(f"ms per action on the machine that built these docs: torchrl {torchrl_ms:.1f}, torchrl_cady {ours_ms:.1f}")
 
 # %%
-# :doc:`/planning` measures both at the paper's settings (population 500, horizon 15, 5
-# iterations) on one CPU thread, where this library's planner is 3.8x faster on the same model.
+# :doc:`/planning` measures both at the planners' defaults (population 500, horizon 15, 5
+# iterations) on one CPU thread, where this library's planner is 6.3-7.1x faster on the same model.

@@ -12,8 +12,11 @@ The CADY loop once, end to end, at settings small enough to run in seconds:
    :math:`M \\sim \\text{Bernoulli}(p)` at every call);
 5. plan with :class:`~torchrl_cady.planners.CEMPlanner` on :math:`f^D` and run it on the real env.
 
-The recipe (``recipes/cady_mbrl.py``) repeats steps 2 to 5 once per trial, with the paper's
-settings; :doc:`/concepts` says what each step computes.
+The recipe (``recipes/cady_mbrl.py``) repeats steps 2 to 5 once per trial with its own settings
+(``fit=fast``: 16 warm-started epochs per refit at a constant learning rate, the paper's batch 8
+and Adam 3e-3, weight decay 1e-3 on :math:`f^C` only; on Cartpole the ranked ``upright``
+objective and the structure attributed on trial 0's random transitions; every key in
+:doc:`/defaults`); :doc:`/concepts` says what each step computes.
 """
 
 # %%
@@ -62,7 +65,7 @@ print(f"AUROC against the true graph: {p.auroc(truth):.3f}")
 
 # %%
 # The heatmap puts the learned :math:`p` beside the cartpole's true graph. After one short fit on
-# 600 random steps, :math:`p` is rough; :doc:`/causal_discovery` measures the paper's settings
+# 600 random steps, :math:`p` is rough; :doc:`/causal_discovery` measures the paper's fit
 # (2,000 transitions, up to 64 epochs), where the identifiable edges rank above every non-edge
 # on 9 of 10 seeds.
 p.plot(truth=truth, title="learned p after one short fit")
