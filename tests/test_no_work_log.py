@@ -31,9 +31,9 @@ def tracked_text_files():
 
 
 def test_the_pattern_finds_what_it_must():
-    assert PATTERN.search("as measured in " + "Session 12: soft gates")
-    assert PATTERN.search("see " + "issue 39")
-    assert PATTERN.search("recipe_pusher_" + "session24.png")
+    assert PATTERN.search("as measured in Ses" + "sion 12: soft gates")
+    assert PATTERN.search("see is" + "sue 39")
+    assert PATTERN.search("recipe_pusher_ses" + "sion24.png")
     assert not PATTERN.search("a training session, 12 seeds") and not PATTERN.search("no issues")
 
 
