@@ -58,6 +58,7 @@ LABELS = {
     "cady_sample": "CADY, sampled masks", "cady_shadow": "CADY, shadow estimator",
     "cady_paper_fit": "the paper's fit", "simulator": "simulator as model", "random": "random actions",
     "zero_action": "zero action", "torchrl_cem": "torchrl's CEMPlanner", "paper": "the paper", "pets_s": "PETS (S)",
+    "pets_small": "PETS (S)",
 }
 
 
@@ -93,13 +94,32 @@ def cell(record: dict | None, metric: str) -> str:
     return text + (f" ({'; '.join(extras)})" if extras else "")
 
 
+TASK_LABELS = {"cartpole": "Cartpole", "pusher": "Pusher", "inverted_pendulum": "InvertedPendulum",
+               "reacher": "Reacher", "point_maze": "PointMaze", "fetch_reach": "FetchReach",
+               "diff_drive": "Wheeled robot"}
+FAMILY_LABELS = {"task_return": "", "robustness": "", "intervention": "", "causal_recovery": "Structure",
+                 "compute": "Cost", "planning_speed": "Planning time"}
+
+
+def extra_label(family: str, task: str, condition: str | None) -> str:
+    parts = [FAMILY_LABELS.get(family, family), TASK_LABELS.get(task, task), condition or ""]
+    return ", ".join(p for p in parts if p)
+
+
 def group(all_records: list[dict]) -> list[tuple[str, list[dict]]]:
+    """The rows of :data:`ROWS` in order, each with its records; a record of another (family,
+    task, condition) gets a row after the last row of its family and task (or family)."""
     by_key: dict[tuple, list[dict]] = {}
     for record in all_records:
         by_key.setdefault((record["family"], record["task"], record["condition"]), []).append(record)
-    rows = [(label, by_key.pop((family, task, condition), [])) for label, family, task, condition in ROWS]
-    for (family, task, condition), found in sorted(by_key.items(), key=lambda kv: tuple(map(str, kv[0]))):
-        rows.append((f"{task}, {family}" + (f", {condition}" if condition else ""), found))
+    keys = [(family, task, condition) for _, family, task, condition in ROWS]
+    rows = [(label, by_key.pop(key, [])) for (label, *_), key in zip(ROWS, keys)]
+    for key, found in sorted(by_key.items(), key=lambda kv: tuple(map(str, kv[0]))):
+        family, task, _ = key
+        same = [i for i, k in enumerate(keys) if k[:2] == (family, task)] or [i for i, k in enumerate(keys) if k[0] == family]
+        at = same[-1] + 1 if same else len(keys)
+        keys.insert(at, key)
+        rows.insert(at, (extra_label(*key), found))
     return rows
 
 

@@ -130,3 +130,14 @@ def test_defaults_page_matches_the_signatures_and_the_recipe_config():
             assert yaml.safe_load(recipe_default.strip("`")) == records.current_default(f"{config}:{key}"), (
                 f"docs/defaults.md says {recipe_key} defaults to {recipe_default} in {config}")
     assert checked >= 25
+
+
+def test_a_record_of_a_new_condition_gets_a_row_beside_its_task():
+    import summary
+
+    extra = record(family="robustness", condition="frozen:x_dot", metric="PD")
+    rows = summary.group(records.load_records() + [extra])
+    labels = [label for label, _ in rows]
+    at = labels.index("Cartpole, frozen:x_dot")
+    assert labels[at - 1].startswith("Cartpole, ") and rows[at][1] == [extra]
+    assert labels[:6] == ["Cartpole", "Pusher", "InvertedPendulum", "Reacher", "PointMaze", "FetchReach"]
