@@ -248,7 +248,10 @@ def _library_callable(name: str):
 def library_parameter(target, kwarg: str) -> inspect.Parameter | None:
     """``kwarg`` of a function's or class's signature; a class whose ``__init__`` passes
     ``**kwargs`` on is searched along its bases (a planner's ``population`` is its base class's)."""
-    callables = [c.__init__ for c in inspect.getmro(target) if "__init__" in vars(c)] if inspect.isclass(target) else [target]
+    if inspect.isclass(target):
+        callables = [c.__init__ for c in inspect.getmro(target) if "__init__" in vars(c)]
+    else:
+        callables = [target]
     for function in callables:
         parameters = inspect.signature(function).parameters
         if kwarg in parameters:
@@ -295,7 +298,8 @@ def stale_note(record: dict) -> str | None:
     stale = is_stale(record)
     if not stale:
         return None
-    parts = [f"{entry} was {_show(record['depends_on'][entry])}, now {_show(current_default(entry))}" for entry in stale]
+    parts = [f"{entry} was {_show(record['depends_on'][entry])}, now {_show(current_default(entry))}"
+             for entry in stale]
     return f"STALE ({'; '.join(parts)})"
 
 

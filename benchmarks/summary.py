@@ -116,7 +116,8 @@ def group(all_records: list[dict]) -> list[tuple[str, list[dict]]]:
     rows = [(label, by_key.pop(key, [])) for (label, *_), key in zip(ROWS, keys)]
     for key, found in sorted(by_key.items(), key=lambda kv: tuple(map(str, kv[0]))):
         family, task, _ = key
-        same = [i for i, k in enumerate(keys) if k[:2] == (family, task)] or [i for i, k in enumerate(keys) if k[0] == family]
+        same = ([i for i, k in enumerate(keys) if k[:2] == (family, task)]
+                or [i for i, k in enumerate(keys) if k[0] == family])
         at = same[-1] + 1 if same else len(keys)
         keys.insert(at, key)
         rows.insert(at, (extra_label(*key), found))
@@ -126,7 +127,8 @@ def group(all_records: list[dict]) -> list[tuple[str, list[dict]]]:
 def row_line(label: str, found: list[dict]) -> str:
     models = {r["model"]: r for r in found}
     lead = models.get("cady") or (found[0] if found else None)
-    metric = lead["metric"] + (" (higher is better)" if lead["higher_is_better"] else " (lower is better)") if lead else ""
+    direction = " (higher is better)" if lead and lead["higher_is_better"] else " (lower is better)"
+    metric = lead["metric"] + direction if lead else ""
     plain = lead["metric"] if lead else ""
     others = [r for r in found if r["model"] not in MAIN]
     reference = "; ".join(f"{LABELS.get(r['model'], r['model'])}: {cell(r, plain)}" for r in others) or "none"
@@ -221,7 +223,8 @@ def build(all_records: list[dict]) -> str:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--check", action="store_true", help="exit 1 if the committed page differs from the records'")
-    parser.add_argument("--out", type=Path, default=PAGE, help="the page to write or check (default docs/at_a_glance.md)")
+    parser.add_argument("--out", type=Path, default=PAGE,
+                        help="the page to write or check (default docs/at_a_glance.md)")
     args = parser.parse_args(argv)
     text = build(records.load_records())
     if args.check:
