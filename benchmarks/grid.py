@@ -395,75 +395,116 @@ def _versions(cells: list[dict]) -> str:
     return ", ".join(sorted({c["code_version"] for c in cells}))
 
 
+COMMAND = "python benchmarks/grid.py"
+
+
 def records_from_cells(cells: list[dict]) -> list[dict]:
-    """One record per (task, model) for training, and per (task, model, condition) for robustness:
-    per seed the mean over its episodes, the episodes kept; degradations against the same model's
-    nominal episodes of the same seed."""
+    """The result records of the cells: per (task, model) the training score; per (task, model) and
+    robustness condition the return (``nominal``) or its change against the same model's nominal
+    episodes of the same seed, in % (each frozen variable, ``frozen``: their mean, ``noise:0.05``);
+    ``fixed_graph``: the most likely graph's return against the distribution's, pooled over every
+    condition, in %; the interventions' one-step errors. Per seed the mean over its episodes."""
     out, by = [], {}
     for c in cells:
         by.setdefault((c["task"], c["model"], c["cell"]), []).append(c)
-    command = "python benchmarks/grid.py"
-    for (task, model, cell), group in sorted(by.items()):
-        group = sorted(group, key=lambda c: c["seed"])
-        if cell == "intervention":
-            out += intervention_records(group)
-            continue
+    for key in sorted(by):
+        by[key].sort(key=lambda c: c["seed"])
+    pairs = sorted({(task, model) for task, model, cell in by if cell != "intervention"})
+    for task, model in pairs:
         trained = by.get((task, "cady" if model == "cady_fixed" else model, "train"), [])
-        base = {"task": task, "model": model, "code_version": _versions(group), "date": max(c["date"] for c in group),
-                "command": command, "overrides": list(T.MODELS.get(model, T.MODELS["cady"])),
+        mine = [c for (t, m, _), group in by.items() if (t, m) == (task, model) for c in group]
+        base = {"task": task, "model": model, "code_version": _versions(mine), "date": max(c["date"] for c in mine),
+                "command": COMMAND, "overrides": list(T.MODELS.get(model, T.MODELS["cady"])),
                 "depends_on": trained[0].get("defaults", {}) if trained else {}}
         if model == "pets":
-            base["reduction"] = "PETS planner: CEM population 200, 5 particles (mbrl-lib: 500, 20)"
-        if cell == "train":
-            out.append({**base, "family": "task_return", "condition": None, "page": "tasks.md",
-                        "metric": f"evaluation return, mean of the last {LAST_TRIALS} planner trials",
-                        "higher_is_better": True, "values": {str(c["seed"]): c["score"] for c in group}})
+            base["reduction"] = "PETS planner 200 x 5 particles (paper 500 x 20)"
+        if (task, model, "train") in by:
+            out.append({**base, "family": "task_return", "condition": None, "page": "tasks.md", "higher_is_better": True,
+                        "metric": f"eval return, mean over the last {LAST_TRIALS} planner trials",
+                        "values": {str(c["seed"]): c["score"] for c in by[task, model, "train"]}})
+        out += robustness_records(task, model, by, base)
+    for task, model, cell in sorted(by):
+        if cell == "intervention":
+            out += intervention_records(by[task, model, cell])
+    return out
+
+
+def _change(x: list[float], ref: list[float]) -> float:
+    return 100 * (statistics.fmean(x) - statistics.fmean(ref)) / abs(statistics.fmean(ref))
+
+
+def robustness_records(task: str, model: str, by: dict, base: dict) -> list[dict]:
+    """See :func:`records_from_cells`."""
+    nominal = {c["seed"]: c["returns"] for c in by.get((task, model, "nominal"), [])}
+    if not nominal:
+        return []
+    row = {**base, "family": "robustness", "page": "results.md", "higher_is_better": True}
+    out = [{**row, "condition": "nominal", "metric": "return, nominal episodes",
+            "values": {str(s): statistics.fmean(r) for s, r in nominal.items()},
+            "episodes": {str(s): r for s, r in nominal.items()}}]
+    frozen: dict[str, list[float]] = {}
+    for (t, m, cell), group in sorted(by.items()):
+        if (t, m) != (task, model) or not (cell.startswith("frozen_") or cell == "noise"):
             continue
-        nominal = {c["seed"]: c for c in by.get((task, model, "nominal"), [])}
-        episodes = {str(c["seed"]): c["returns"] for c in group}
-        if cell == "nominal":
-            out.append({**base, "family": "robustness", "condition": "nominal", "page": "results.md",
-                        "metric": "episode return, nominal", "higher_is_better": True,
-                        "values": {s: statistics.fmean(v) for s, v in episodes.items()}, "episodes": episodes})
+        group = [c for c in group if c["seed"] in nominal]
+        if not group:
             continue
-        values = {}
-        for c in group:
-            ref = nominal.get(c["seed"])
-            if ref is not None:
-                x_ref = statistics.fmean(ref["returns"])
-                values[str(c["seed"])] = (statistics.fmean(c["returns"]) - x_ref) / abs(x_ref)
-        if not values:
-            continue
-        condition = cell if cell == "noise" else f"frozen:{variable_name(task, int(cell.split('_')[1]))}"
+        values = {str(c["seed"]): _change(c["returns"], nominal[c["seed"]]) for c in group}
         if cell == "noise":
-            condition = f"noise:{NOISE_VARIANCE}"
-        out.append({**base, "family": "robustness", "condition": condition, "page": "results.md",
-                    "metric": "degradation PD = (x - x_nominal) / |x_nominal|", "higher_is_better": True,
-                    "values": values, "episodes": episodes,
+            condition, metric = f"noise:{NOISE_VARIANCE}", f"observation noise N(0, {NOISE_VARIANCE}): change of the return, % of nominal"
+        else:
+            name = variable_name(task, int(cell.split("_")[1]))
+            condition, metric = f"frozen:{name}", f"{name} frozen: change of the return, % of nominal"
+            for seed, v in values.items():
+                frozen.setdefault(seed, []).append(v)
+        out.append({**row, "condition": condition, "metric": metric, "values": values,
+                    "episodes": {str(c["seed"]): c["returns"] for c in group},
                     "reference": f"robustness/{task}/{model}__nominal.json"})
+    if frozen:
+        out.append({**row, "condition": "frozen", "reference": f"robustness/{task}/{model}__nominal.json",
+                    "metric": "frozen sensor: mean change of the return over the frozen variables, % of nominal",
+                    "values": {s: statistics.fmean(v) for s, v in frozen.items()}})
+    if model == "cady_fixed":
+        pooled = {}
+        for (t, m, cell), group in by.items():
+            if t == task and m == "cady_fixed" and cell != "train":
+                for c in group:
+                    ref = [x for x in by.get((task, "cady", cell), []) if x["seed"] == c["seed"]]
+                    if ref:
+                        pooled.setdefault(c["seed"], ([], []))
+                        pooled[c["seed"]][0].extend(c["returns"])
+                        pooled[c["seed"]][1].extend(ref[0]["returns"])
+        if pooled:
+            out.append({**row, "condition": "fixed_graph",
+                        "metric": "most likely graph: change of the return against the distribution's, pooled over "
+                                  "every condition, %",
+                        "values": {str(s): _change(x, ref) for s, (x, ref) in sorted(pooled.items())}})
     return out
 
 
 def intervention_records(group: list[dict]) -> list[dict]:
-    """Per model and gain schedule: the one-step MSE after the intervention, without and with
-    fine-tuning on the recent trajectory, per training seed the mean over its episodes."""
+    """Per model and gain schedule: the one-step MSE after the intervention over the MSE before it,
+    fine-tuned on the recent trajectory (and, ``...,not_finetuned``, without), per training seed
+    the mean over its episodes."""
     by: dict = {}
     for c in group:
         for row in c["rows"]:
-            for key, suffix in (("mse_after", ""), ("mse_finetuned", ",finetuned")):
-                entry = by.setdefault((row["model"], row["gains"] + suffix), {})
-                entry.setdefault(str(c["seed"]), []).append(row[key])
+            for key, suffix in (("mse_finetuned", ""), ("mse_after", ",not_finetuned")):
+                entry = by.setdefault((row["model"], row["gains"], suffix), {})
+                entry.setdefault(str(c["seed"]), []).append(row[key] / row["mse_before"])
     out = []
-    for (model, gains), episodes in sorted(by.items()):
-        v, w = gains.split(",")[0].split("x")
-        condition = f"gain:v={v},omega={w}" + (",finetuned" if gains.endswith(",finetuned") else "")
-        out.append({"family": "intervention", "task": "diff_drive", "model": model.replace("pets_s", "pets_small"),
-                    "condition": condition, "page": "results.md", "higher_is_better": False,
-                    "metric": "one-step MSE after the intervention" + (", fine-tuned" if "finetuned" in condition else ""),
+    for (model, gains, suffix), episodes in sorted(by.items()):
+        v, w = gains.split("x")
+        out.append({"family": "intervention", "task": "diff_drive", "model": model, "page": "results.md",
+                    "condition": f"gain:v={v},omega={w}{suffix}", "higher_is_better": False,
+                    "metric": "one-step MSE " + ("without fine-tuning" if suffix else "after fine-tuning")
+                              + " / before the intervention",
                     "values": {s: statistics.fmean(e) for s, e in episodes.items()}, "episodes": episodes,
-                    "overrides": list(INTERVENTION), "depends_on": {},
-                    "code_version": _versions(group), "date": max(c["date"] for c in group),
-                    "command": "python benchmarks/grid.py --interventions"})
+                    "overrides": list(INTERVENTION),
+                    "depends_on": {"robustness:intervention.finetune.lr_schedule": "constant",
+                                   "library:CADYWorldModel.mask_mode": "expected"} if model == "cady" else
+                                  {"robustness:intervention.finetune.lr_schedule": "constant"},
+                    "code_version": _versions(group), "date": max(c["date"] for c in group), "command": COMMAND})
     return out
 
 
@@ -485,26 +526,13 @@ CLAIMS = {
 }
 
 
-def seed_degradations(records_: list[dict], task: str, model: str, kind: str) -> dict[str, float]:
-    """Per training seed, the model's degradation under ``kind``: ``noise``, or ``frozen`` (the mean
-    over every frozen variable measured for that seed)."""
-    prefix = "noise:" if kind == "noise" else "frozen:"
-    by_seed: dict[str, list[float]] = {}
+def grid_values(records_: list[dict], task: str, model: str, condition: str) -> dict[str, float]:
+    """The per-seed values of the grid's record for (task, model, condition), or {}."""
     for r in records_:
-        if r["family"] == "robustness" and r["task"] == task and r["model"] == model and (r["condition"] or "").startswith(prefix):
-            for seed, value in r["values"].items():
-                by_seed.setdefault(seed, []).append(value)
-    return {seed: statistics.fmean(v) for seed, v in by_seed.items()}
-
-
-def fixed_graph_loss(records_: list[dict], task: str) -> dict[str, float]:
-    """Per training seed, (nominal return of the most likely graph - that of the distribution) /
-    |that of the distribution|: the same trained f^D, the same episode seeds."""
-    nominal = {r["model"]: r["values"] for r in records_ if r["family"] == "robustness" and r["task"] == task
-               and r["condition"] == "nominal" and r["model"] in ("cady", "cady_fixed")}
-    if len(nominal) < 2:
-        return {}
-    return {s: (nominal["cady_fixed"][s] - v) / abs(v) for s, v in nominal["cady"].items() if s in nominal["cady_fixed"]}
+        if (r["command"] == COMMAND and r["family"] == "robustness" and (r["task"], r["model"], r["condition"])
+                == (task, model, condition)):
+            return r["values"]
+    return {}
 
 
 def difference_ci(x: list[float], y: list[float], *, confidence: float = 0.95, seed: int = 0) -> tuple[float, float, float]:
@@ -539,19 +567,20 @@ def claims(records_: list[dict]) -> list[dict]:
     rows = []
     for claim, (task, kind, paper) in CLAIMS.items():
         if kind == "fixed":
-            loss = fixed_graph_loss(records_, task)
+            loss = grid_values(records_, task, "cady_fixed", "fixed_graph")
             row = {"claim": claim, "paper": paper, "seeds": len(loss)}
-            if loss:  # the claim holds when the fixed graph's loss is negative: its interval below 0
+            if loss:  # the claim holds when the fixed graph's change is negative: its interval below 0
                 mean, low, high = records.mean_ci(list(loss.values()))
-                row.update(effect=100 * mean, low=100 * low, high=100 * high, verdict=verdict(-high, -low, len(loss)),
-                           measured="fixed graph's return against the distribution's")
+                row.update(effect=mean, low=low, high=high, verdict=verdict(-high, -low, len(loss)),
+                           measured="the most likely graph's return against the distribution's, %")
         else:
-            cady, pets = (seed_degradations(records_, task, m, kind) for m in ("cady", "pets"))
+            condition = "frozen" if kind == "frozen" else f"noise:{NOISE_VARIANCE}"
+            cady, pets = (grid_values(records_, task, m, condition) for m in ("cady", "pets"))
             row = {"claim": claim, "paper": paper, "seeds": min(len(cady), len(pets))}
             if cady and pets:
                 mean, low, high = difference_ci(list(cady.values()), list(pets.values()))
-                row.update(effect=100 * mean, low=100 * low, high=100 * high, verdict=verdict(low, high, row["seeds"]),
-                           measured="CADY's degradation minus PETS's (> 0: CADY degrades less)")
+                row.update(effect=mean, low=low, high=high, verdict=verdict(low, high, row["seeds"]),
+                           measured="CADY's change minus PETS's, points of % of nominal (> 0: CADY degrades less)")
         rows.append(row)
     return rows
 

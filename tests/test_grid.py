@@ -34,16 +34,18 @@ def test_degradations_and_claims_from_known_cells():
         records.validate(r)
     assert built["task_return", "cady", None]["values"] == {"0": 200.0}
     frozen = built["robustness", "cady", "frozen:x_dot"]  # observation index 1 is x_dot
-    # (mean(100, 140 + seed) - 200) / 200
-    assert frozen["values"] == {"0": pytest.approx(-0.4), "1": pytest.approx(-0.3975), "2": pytest.approx(-0.395)}
+    # 100 (mean(100, 140 + seed) - 200) / 200
+    assert frozen["values"] == {"0": pytest.approx(-40.0), "1": pytest.approx(-39.75), "2": pytest.approx(-39.5)}
+    assert built["robustness", "cady", "frozen"]["values"] == frozen["values"]  # the mean over one variable
     assert frozen["episodes"]["2"] == [100.0, 142.0]
     assert frozen["reference"] == "robustness/cartpole/cady__nominal.json"
     assert frozen["depends_on"] == {"cartpole:trials": 10}
-    assert built["robustness", "pets", "frozen:x_dot"]["values"]["0"] == pytest.approx(-0.75)
+    assert built["robustness", "pets", "frozen:x_dot"]["values"]["0"] == pytest.approx(-75.0)
+    assert built["robustness", "cady_fixed", "fixed_graph"]["values"] == {"0": -5.0, "1": -5.0, "2": -5.0}
     assert built["robustness", "pets", "frozen:x_dot"]["reduction"].startswith("PETS planner")
 
     rows = {r["claim"]: r for r in grid.claims(list(built.values()))}
-    frozen_claim = rows["frozen sensor, Cartpole"]  # CADY -0.3975 on average, PETS -0.75: +35.25 points
+    frozen_claim = rows["frozen sensor, Cartpole"]  # CADY -39.75% on average, PETS -75%: +35.25 points
     assert frozen_claim["effect"] == pytest.approx(35.25) and frozen_claim["verdict"] == "holds"
     assert 35.0 - 1e-9 <= frozen_claim["low"] <= 35.25 <= frozen_claim["high"] <= 35.5 + 1e-9
     fixed = rows["fixed graph, Cartpole"]  # 190 against 200 on every seed: a 5% loss
