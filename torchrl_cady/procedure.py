@@ -14,6 +14,7 @@ from torchrl.data import ReplayBuffer
 
 from .causal import CausalStructure, estimate_causal_structure, shadow_copies, with_shadow_inputs
 from .world_models import FitResult, fit_world_model
+from .world_models.training import _finite_transitions
 
 __all__ = ["CADYFit", "fit_cady"]
 
@@ -39,6 +40,7 @@ def fit_cady(
     optimizers: tuple[torch.optim.Optimizer | None, torch.optim.Optimizer | None] = (None, None),
     generator: torch.Generator | None = None,
     progress: bool = False,
+    nonfinite: str = "raise",
 ) -> CADYFit:
     """Fit ``f^C`` on ``data``, estimate ``p`` from its attributions, then fit ``f^D`` under ``p``.
 
@@ -75,6 +77,8 @@ def fit_cady(
         optimizers: ``(f^C's, f^D's)`` optimisers to continue with, or ``None`` each.
         generator: the RNG of the splits, the shuffling and the attributed subset.
         progress: tqdm bars over the epochs of each fit.
+        nonfinite: ``"raise"`` (default) refuses ``data`` or ``attribute`` holding NaN or inf,
+            naming the transition, its entries and the count; ``"drop"`` leaves those transitions out.
 
     Example:
         >>> from tensordict import TensorDict
@@ -96,6 +100,10 @@ def fit_cady(
         if len(data) == 0:
             raise ValueError("the replay buffer is empty")
         data = data[:]  # read once, for both fits and the attributions
+    names = dynamics_model if dynamics_model is not None else contribution_model  # f^C's actions may hold shadows
+    data = _finite_transitions(data, nonfinite=nonfinite, model=names)
+    if attribute is not None:
+        attribute = _finite_transitions(attribute, nonfinite=nonfinite, model=names)
     data_c = data
     if estimate.get("estimator") == "shadow":
         data_c = with_shadow_inputs(data, copies=shadow_copies(contribution_model.structure), generator=generator,

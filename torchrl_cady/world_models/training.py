@@ -31,6 +31,10 @@ COSINE_FLOOR = 0.01
 LR_SCHEDULE = "cosine"
 
 
+#: ``nonfinite`` options of :func:`fit_world_model` and ``fit_cady``.
+_NONFINITE = ("raise", "drop")
+
+
 def _lr_factor(schedule: str, epoch: int, epochs: int) -> float:
     """The learning rate of ``epoch`` (0-based) over the one the fit started with."""
     if schedule == "constant":
@@ -45,6 +49,44 @@ def as_transitions(data: TensorDictBase | ReplayBuffer, *, obs_key="observation"
     for name, t in (("observation", obs), ("action", action), ("next observation", next_obs)):
         check_finite(name, t)
     return obs, action, next_obs
+
+
+def _entry_names(model, kind: str, dim: int) -> list[str]:
+    """The model's names of ``dim`` state or action entries (``kind``), else ``kind[i]``."""
+    names = getattr(model, f"{kind}_names", None)
+    if names is not None and len(names) == dim:
+        return list(names)
+    return [f"{kind}[{i}]" for i in range(dim)]
+
+
+def _finite_transitions(data: TensorDictBase | ReplayBuffer, *, nonfinite: str, model=None) -> TensorDictBase:
+    """``data`` as one flat TensorDict, refused (``nonfinite="raise"``: the first non-finite
+    transition's index and entries, named by ``model``, the count and the option) or without its
+    non-finite transitions (``"drop"``)."""
+    if nonfinite not in _NONFINITE:
+        raise ValueError(f"nonfinite must be one of {_NONFINITE}, got {nonfinite!r}")
+    if isinstance(data, ReplayBuffer) and len(data):
+        data = data[:]
+    fields = transition_fields(data, ("observation", "action", NEXT_OBS))
+    data = data.reshape(-1)
+    bad = torch.stack([~torch.isfinite(t).all(-1) for t in fields]).any(0)
+    if not bad.any():
+        return data
+    count, first = int(bad.sum()), int(bad.nonzero()[0])
+    if nonfinite == "drop":
+        if data.numel() != bad.numel():
+            raise ValueError(f"nonfinite='drop' needs data whose batch dimensions hold the {bad.numel()} transitions, "
+                             f"got batch size {tuple(data.batch_size)}")
+        if count == bad.numel():
+            raise ValueError(f"all {count} transitions hold NaN or inf values: nothing is left to fit on")
+        return data[~bad]
+    obs, action, next_obs = fields
+    states, actions = _entry_names(model, "state", obs.shape[-1]), _entry_names(model, "action", action.shape[-1])
+    where = [f"{field} {', '.join(names[i] for i in (~torch.isfinite(t[first])).nonzero().flatten().tolist())}"
+             for field, t, names in (("observation", obs, states), ("action", action, actions),
+                                     ("next observation", next_obs, states)) if not torch.isfinite(t[first]).all()]
+    raise ValueError(f"{count} of {bad.numel()} transitions hold NaN or inf values, the first at index {first} "
+                     f"({'; '.join(where)}); fix the data, or pass nonfinite='drop' to fit on the finite transitions only")
 
 
 def make_optimizer(model: torch.nn.Module, *, lr: float = 3e-3, weight_decay: float = 0.0) -> torch.optim.Adam:
@@ -107,6 +149,7 @@ def fit_world_model(
     fit_normalizers: bool = True,
     generator: torch.Generator | None = None,
     progress: bool = True,
+    nonfinite: str = "raise",
 ) -> FitResult:
     """Fit ``model`` by minibatch Gaussian NLL: Adam 3e-3, batch 8, <= 64 epochs (the paper's), a decaying rate.
 
@@ -139,6 +182,8 @@ def fit_world_model(
         fit_normalizers: refit input/output statistics on the training split first.
         generator: RNG for the split and the shuffling.
         progress: show a tqdm bar over epochs.
+        nonfinite: ``"raise"`` (default) refuses data holding NaN or inf, naming the transition,
+            its entries and the count; ``"drop"`` fits on the finite transitions only.
 
     Example:
         >>> from torchrl_cady.world_models import CADYWorldModel
@@ -159,6 +204,7 @@ def fit_world_model(
         raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got {lr_schedule!r}")
     if not 0.0 <= val_fraction < 1.0:
         raise ValueError(f"val_fraction must lie in [0, 1), got {val_fraction}")
+    data = _finite_transitions(data, nonfinite=nonfinite, model=model)
     device, dtype = model.input_normalizer.mean.device, model.input_normalizer.mean.dtype
     obs, action, next_obs = (t.to(device, dtype) for t in as_transitions(data))
     n = obs.shape[0]
