@@ -26,6 +26,7 @@ from tqdm.auto import tqdm
 
 import run_folder as RF
 import utils_cady_mbrl as U
+import world_faults as F
 from config_check import KEYS_ADDED_LATER, check_config, setting
 from evaluation import evaluate_planner
 from torchrl_cady import fit_cady, fit_world_model
@@ -51,7 +52,7 @@ def train(cfg: DictConfig) -> dict:
     task = U.resolve_task(cfg)
     task.objective(setting(cfg, "planner.objective"))
     U.exploration_dims(setting(cfg, "planner.exploration_variables"), task)
-    with RF.RunFolder(cfg.run_dir) as folder:
+    with RF.RunFolder(cfg.run_dir) as folder, F.noting_interruption(folder):
         return _train(cfg, folder)
 
 
@@ -74,7 +75,7 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
         if f_c is not None:
             f_c.load_state_dict(ckpt["f_c"])
         f_d.load_state_dict(ckpt["f_d"])
-        RF.restore_transitions(buffer, ckpt["buffer"])  # into a buffer sized for this config's trials
+        RF.restore_transitions(buffer, F.finite_saved_transitions(ckpt["buffer"], run_dir))  # sized for this config's trials
         for k, model in (("c", f_c), ("d", f_d)):
             if model is not None and ckpt["optim"][k] is not None:
                 fits[k] = make_optimizer(model, lr=cfg.fit.lr, weight_decay=cfg.fit.weight_decay)
@@ -96,7 +97,7 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
             return fit_d, None
         # CADY: fit f^C, estimate p from its attributions, then fit f^D
         # model.ig_data=random: attribute trial 0's random-action transitions only
-        attribute = buffer[: cfg.task.random_steps] if setting(cfg, "model.ig_data") == "random" else None
+        attribute = buffer[: rows[0]["train/env_steps"]] if setting(cfg, "model.ig_data") == "random" else None
         result = fit_cady(f_c, f_d, buffer, fit=fit_kw, dynamics_fit=dynamics_fit, estimate=U.estimate_kwargs(cfg),
                           attribute=attribute, optimizers=(fits["c"], fits["d"]), generator=generator)
         fits["c"], fits["d"] = result.contribution.optimizer, result.dynamics.optimizer
@@ -110,12 +111,12 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
         # One explicit seeding point per trial: a resumed run replays exactly what it skipped.
         U.seed_everything(cfg.seed * 1_000_003 + trial)
         generator = torch.Generator().manual_seed(cfg.seed * 1_000_003 + trial)
-        env = task.make_env(device=cfg.device, seed=cfg.seed * 1_000_003 + trial)
+        env = F.make_env(task, device=cfg.device, seed=cfg.seed * 1_000_003 + trial)  # ends an episode at a fault
         t0 = time.perf_counter()
         row = {"trial": trial}
         added = []  # steps the refits within the episode already put in the buffer (fit.every_steps)
         if trial == 0:
-            episode = U.collect_random(env, cfg.task.random_steps)
+            episode, faults = F.cut_faults(U.collect_random(env, cfg.task.random_steps), task)
             plan_ms = float("nan")
         else:
             fit_d, epochs_c = refit(generator)
@@ -132,7 +133,7 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
             planner = U.make_planner(cfg, f_d, task, env.action_spec)
             with tqdm(total=cfg.task.max_steps, desc=f"trial {trial} steps", leave=False, disable=not cfg.progress) as bar:
                 def between(steps):
-                    buffer.extend(steps)
+                    buffer.extend(F.without_flags(steps))
                     added.append(steps.numel())
                     refit(generator)
 
@@ -140,9 +141,11 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
                                             every=every, between=between)
                 if added:
                     row["model/refits_within_trial"] = len(added)
+            episode, faults = F.cut_faults(episode, task)
             plan_ms = planner.timings.mean_ms  # the planner's own time per action, not the collector's
             row["planner/tied_fraction"] = planner.ties.fraction  # near 1: the objective cannot rank the candidates
-            row.update(evaluate(f_d, episode))
+            if episode.numel():
+                row.update(evaluate(f_d, episode))
             # fixed-seed evaluation episodes (own seeds, RNG state restored: training is unchanged)
             row.update(evaluate_planner(task, planner, cfg, logger, trial,
                                           render_to=run_dir / "final_episode.gif" if trial == cfg.trials else None))
@@ -151,6 +154,8 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
                 f_d.structure.plot(png, truth=truth, title=f"{cfg.task.name}, trial {trial}")
                 U.log_image(logger, "causal/structure", png, trial)
         env.close()
+        row["data/nonfinite_transitions"] = faults.count
+        F.warn_faults(faults, trial)
         buffer.extend(episode[sum(added):])  # what the refits within the episode did not add
         row.update({
             # trial 0 may hold several random episodes: its return is their mean

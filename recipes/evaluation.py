@@ -19,6 +19,7 @@ from torchrl.envs import SerialEnv, TransformedEnv
 from run_folder import rng_state, set_rng_state
 from torchrl_cady.envs import TaskSpec
 from utils_cady_mbrl import log_video, seed_everything
+from world_faults import FAULT_KEY, make_env
 
 __all__ = ["evaluation_episodes", "gl_backend", "render_episode", "evaluate_planner"]
 
@@ -30,14 +31,15 @@ def evaluation_episodes(task: TaskSpec, planner, *, episodes: int, seed: int, ma
 
     The episodes run side by side in one batched env (a ``SerialEnv``: one planner call per step
     plans every episode), from the env seeds ``seed, seed + 1, ...``; an episode that ends is
-    reset and its continuation ignored. The planner's sampling is seeded from ``seed`` too, and the
+    reset and its continuation ignored. An episode cut by a fault of the world (``world_faults.py``)
+    is scored up to its last finite step and counted in ``eval/nonfinite_episodes``. The planner's sampling is seeded from ``seed`` too, and the
     global RNG states are restored afterwards, so evaluating never changes the training run.
     ``episodes=0`` returns ``{}``.
     """
     if episodes <= 0:
         return {}
     state = rng_state()
-    env = SerialEnv(episodes, partial(task.make_env, device=device))
+    env = SerialEnv(episodes, partial(make_env, task, device=device))
     if hasattr(planner, "make_tensordict_primer"):  # the planner's warm-start plan, zeroed at each reset
         env = TransformedEnv(env, planner.make_tensordict_primer())
     try:
@@ -45,12 +47,14 @@ def evaluation_episodes(task: TaskSpec, planner, *, episodes: int, seed: int, ma
         env.set_seed(seed)
         td = env.reset()
         returns, success = torch.zeros(episodes), torch.zeros(episodes)
-        finished = torch.zeros(episodes, dtype=torch.bool)
+        finished, cut = torch.zeros(episodes, dtype=torch.bool), torch.zeros(episodes, dtype=torch.bool)
         for t in range(max_steps):
             td, after = env.step_and_maybe_reset(planner(td))
             step = td["next"]
             ends = ~finished & (step["done"].reshape(episodes) | (t == max_steps - 1))
-            returns += torch.where(finished, 0.0, step["reward"].reshape(episodes).float())
+            fault = step[FAULT_KEY].reshape(episodes)
+            returns += torch.where(finished | fault, 0.0, step["reward"].reshape(episodes).float())
+            cut |= ~finished & fault
             if task.success_key is not None:
                 success = torch.where(ends, step[task.success_key].reshape(episodes).float(), success)
             finished |= ends
@@ -60,7 +64,7 @@ def evaluation_episodes(task: TaskSpec, planner, *, episodes: int, seed: int, ma
     finally:
         env.close()
         set_rng_state(state)
-    out = {"eval/return": returns.mean().item()}
+    out = {"eval/return": returns.mean().item(), "eval/nonfinite_episodes": int(cut.sum())}
     if task.success_key is not None:
         out["eval/success"] = success.mean().item()
     return out
@@ -101,7 +105,7 @@ def render_episode(task: TaskSpec, planner, path: Path, *, seed: int, max_steps:
     from PIL import Image
 
     state = rng_state()
-    env = TransformedEnv(task.make_env(device=device, from_pixels=True, pixels_only=False, width=size, height=size),
+    env = TransformedEnv(make_env(task, device=device, from_pixels=True, pixels_only=False, width=size, height=size),
                          planner.make_tensordict_primer())
     try:
         seed_everything(seed)
