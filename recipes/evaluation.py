@@ -105,8 +105,8 @@ def render_episode(task: TaskSpec, planner, path: Path, *, seed: int, max_steps:
     from PIL import Image
 
     state = rng_state()
-    env = TransformedEnv(make_env(task, device=device, from_pixels=True, pixels_only=False, width=size, height=size),
-                         planner.make_tensordict_primer())
+    env = make_env(task, device=device, from_pixels=True, pixels_only=False, width=size, height=size)
+    env.append_transform(planner.make_tensordict_primer())
     try:
         seed_everything(seed)
         env.set_seed(seed)

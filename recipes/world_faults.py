@@ -159,7 +159,8 @@ def cut_faults(data: TensorDictBase, task: TaskSpec) -> tuple[TensorDictBase, Fa
     :func:`make_env`) without its flagged transitions and flags, the transition before each
     cut one marked truncated and done when it is of the same episode; and what was cut."""
     data = data.reshape(-1)
-    fault = data["next", FAULT_KEY].reshape(-1)
+    # a reset's non-finite observation reaches only the step after it, which is cut too
+    fault = data["next", FAULT_KEY].reshape(-1) | ~torch.isfinite(data["observation"]).all(-1)
     if not fault.any():
         return without_flags(data), Faults()
     done = data["next", "done"].reshape(-1)

@@ -209,7 +209,7 @@ def test_fit_casts_float64_and_names_a_next_observation_of_the_wrong_width():
         fit_world_model(model, bad, progress=False)
     nan = data()
     nan["next", "observation"][3, 1] = math.nan
-    with pytest.raises(ValueError, match="^next observation contains 1 NaN"):
+    with pytest.raises(ValueError, match=r"^1 of 40 transitions hold NaN or inf values, the first at index 3 \(next observation s1\)"):
         fit_world_model(model, nan, progress=False)
 
 

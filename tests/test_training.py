@@ -72,7 +72,7 @@ def test_patience_must_be_a_positive_integer():
 def test_bad_data():
     data = linear_data(16)
     data["action"][3] = float("nan")
-    with pytest.raises(ValueError, match="action contains 1 NaN"):
+    with pytest.raises(ValueError, match=r"^1 of 16 transitions hold NaN or inf values, the first at index 3 \(action a0\)"):
         fit_world_model(CADYWorldModel(2, 1), data, progress=False)
     with pytest.raises(KeyError, match="next"):
         fit_world_model(CADYWorldModel(2, 1), linear_data(8).exclude("next"), progress=False)
