@@ -119,10 +119,11 @@ def test_a_driver_error_stops_the_run_naming_it_and_resume_redoes_the_trial(tmp_
 
 
 # --- a MuJoCo simulation that goes unstable ----------------------------------------------------
-def test_an_unstable_mujoco_step_is_cut_like_a_nonfinite_one():
+def test_an_unstable_mujoco_step_is_cut_like_a_nonfinite_one(tmp_path, monkeypatch):
     """A corrupted velocity (1e12) trips MuJoCo's own check ("Nan, Inf or huge value in QVEL"),
     which resets the simulation: its observation is finite, the flag comes from MuJoCo's counter."""
     pytest.importorskip("mujoco")
+    monkeypatch.chdir(tmp_path)  # MuJoCo appends its warning to MUJOCO_LOG.TXT in the working directory
     from torchrl_cady.envs import get_task
 
     task = get_task("inverted_pendulum")
