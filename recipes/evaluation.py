@@ -32,8 +32,9 @@ def evaluation_episodes(task: TaskSpec, planner, *, episodes: int, seed: int, ma
     The episodes run side by side in one batched env (a ``SerialEnv``: one planner call per step
     plans every episode), from the env seeds ``seed, seed + 1, ...``; an episode that ends is
     reset and its continuation ignored. An episode cut by a fault of the world (``world_faults.py``)
-    is scored up to its last finite step and counted in ``eval/nonfinite_episodes``. The planner's sampling is seeded from ``seed`` too, and the
-    global RNG states are restored afterwards, so evaluating never changes the training run.
+    is scored up to its last finite step and counted in ``eval/nonfinite_episodes``. The planner's
+    sampling is seeded from ``seed`` too, and the global RNG states are restored afterwards, so
+    evaluating never changes the training run.
     ``episodes=0`` returns ``{}``.
     """
     if episodes <= 0:
