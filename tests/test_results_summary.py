@@ -135,9 +135,9 @@ def test_defaults_page_matches_the_signatures_and_the_recipe_config():
 def test_a_record_of_a_new_condition_gets_a_row_beside_its_task():
     import summary
 
-    extra = record(family="robustness", condition="frozen:x_dot", metric="PD")
+    extra = record(family="robustness", condition="frozen:no_such_variable", metric="PD")
     rows = summary.group(records.load_records() + [extra])
     labels = [label for label, _ in rows]
-    at = labels.index("Cartpole, frozen:x_dot")
+    at = labels.index("Cartpole, frozen:no_such_variable")
     assert labels[at - 1].startswith("Cartpole, ") and rows[at][1] == [extra]
     assert labels[:6] == ["Cartpole", "Pusher", "InvertedPendulum", "Reacher", "PointMaze", "FetchReach"]
