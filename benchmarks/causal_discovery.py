@@ -29,7 +29,7 @@ import torch
 from torchrl.envs import GymEnv
 from tqdm.auto import tqdm
 
-import torchrl_cady.envs as envs
+from torchrl_cady.envs import cartpole, diff_drive
 from torchrl_cady.causal import ESTIMATORS, CausalStructure, shadow_names
 from torchrl_cady.procedure import fit_cady
 from torchrl_cady.world_models import CADY_PRESETS, LR_SCHEDULES, CADYWorldModel
@@ -37,12 +37,12 @@ from torchrl_cady.world_models import CADY_PRESETS, LR_SCHEDULES, CADYWorldModel
 # model: keyword arguments of CADYWorldModel for f^C; weak: true edges too small to identify.
 TASKS = {
     "cartpole": dict(
-        env_id=envs.CARTPOLE_ENV_ID, model=CADY_PRESETS["cartpole"], states=envs.CARTPOLE_STATE_NAMES,
-        actions=envs.CARTPOLE_ACTION_NAMES, truth=envs.cartpole_true_graph, weak=envs.CARTPOLE_WEAK_EDGES,
+        env_id=cartpole.CARTPOLE_ENV_ID, model=CADY_PRESETS["cartpole"], states=cartpole.CARTPOLE_STATE_NAMES,
+        actions=cartpole.CARTPOLE_ACTION_NAMES, truth=cartpole.cartpole_true_graph, weak=cartpole.CARTPOLE_WEAK_EDGES,
     ),
     "diff_drive": dict(
-        env_id=envs.DIFF_DRIVE_ENV_ID, model=dict(hidden_sizes=(20, 20)), states=envs.DIFF_DRIVE_STATE_NAMES,
-        actions=envs.DIFF_DRIVE_ACTION_NAMES, truth=envs.diff_drive_true_graph, weak=(),
+        env_id=diff_drive.DIFF_DRIVE_ENV_ID, model=dict(hidden_sizes=(20, 20)), states=diff_drive.DIFF_DRIVE_STATE_NAMES,
+        actions=diff_drive.DIFF_DRIVE_ACTION_NAMES, truth=diff_drive.diff_drive_true_graph, weak=(),
     ),
 }
 

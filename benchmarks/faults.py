@@ -631,7 +631,7 @@ def _models():
 def _planner(kind: str = "cem", **kwargs):
     from torchrl.data import Bounded
 
-    from torchrl_cady.envs import cartpole_reward
+    from torchrl_cady.envs.cartpole import cartpole_reward
     from torchrl_cady.planners import CEMPlanner, MPPIPlanner
 
     cls = CEMPlanner if kind == "cem" else MPPIPlanner

@@ -25,7 +25,7 @@ import time
 import torch
 from tensordict import TensorDict
 
-from torchrl_cady.envs import CARTPOLE_ACTION_NAMES, CARTPOLE_STATE_NAMES
+from torchrl_cady.envs.cartpole import CARTPOLE_ACTION_NAMES, CARTPOLE_STATE_NAMES
 from torchrl_cady.envs.pusher import PUSHER_ACTION_NAMES, PUSHER_DYNAMIC_STATE_NAMES
 from torchrl_cady.world_models import CADYWorldModel, PETSWorldModel, fit_world_model, make_optimizer
 

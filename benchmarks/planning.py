@@ -50,7 +50,7 @@ import torch
 from tensordict import TensorDict
 
 import torchrl_cady.envs  # noqa: F401  (registers the gymnasium id)
-from torchrl_cady.envs import (
+from torchrl_cady.envs.cartpole import (
     CARTPOLE_ACTION_NAMES,
     CARTPOLE_ENV_ID,
     CARTPOLE_STATE_NAMES,

@@ -8,7 +8,7 @@ What return does the recipe's planner reach on Pusher when the model is not the 
 model here is the simulator itself (:class:`SimulatorModel`): every candidate sequence is rolled
 out by MuJoCo (``mujoco.rollout``, ``--threads`` threads) from the live env's full physics
 state, object velocity included (the observation lacks it), and scored with the planner's own
-objective (:func:`~torchrl_cady.envs.pusher_reward`). Everything else is the recipe's Pusher
+objective (:func:`~torchrl_cady.envs.pusher.pusher_reward`). Everything else is the recipe's Pusher
 planner: :class:`~torchrl_cady.planners.CEMPlanner` with ``recipes/config/pusher.yaml``'s
 settings (horizon 25, population 500, 5 iterations, elite ratio 0.1, alpha 0.1, 1 particle,
 warm start), run as a TorchRL policy by ``env.rollout`` on the task's env. The episodes start
@@ -59,7 +59,8 @@ from tensordict import TensorDict
 
 from torchrl_cady import fit_cady
 from torchrl_cady.checks import check_number
-from torchrl_cady.envs import PUSHER_TASK, pusher_reward
+from torchrl_cady.envs import PUSHER_TASK
+from torchrl_cady.envs.pusher import pusher_reward
 from torchrl_cady.planners import CEMPlanner, PlannerTimings
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
@@ -157,7 +158,7 @@ class Handover:
 
 def terms(obs: torch.Tensor, action: torch.Tensor) -> dict[str, float]:
     """The three summed terms of an episode's reward (``obs`` after each step ``[T, 23]``):
-    :func:`~torchrl_cady.envs.pusher_reward` with the other two weights set to zero."""
+    :func:`~torchrl_cady.envs.pusher.pusher_reward` with the other two weights set to zero."""
     weights = {"near": (0.5, 0.0, 0.0), "dist": (0.0, 1.0, 0.0), "control": (0.0, 0.0, 0.1)}
     return {name: pusher_reward(None, action, obs, near_weight=near, dist_weight=dist, control_weight=control)
             .sum().item() for name, (near, dist, control) in weights.items()}

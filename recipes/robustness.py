@@ -30,6 +30,8 @@ from tqdm.auto import tqdm
 import robustness_reports as reports
 import utils_robustness as R
 import torchrl_cady.envs as envs
+from diff_drive_tools import PurePursuit
+from torchrl_cady.envs import diff_drive
 from torchrl_cady.planners import MPPIPlanner
 
 
@@ -94,9 +96,9 @@ def intervention_cells(cfg: DictConfig, device: torch.device) -> list[dict]:
 
         def cell():
             if (gains, s) not in episodes:
-                mission = envs.random_mission(seed, max_steps=total, **d.mission)
-                env = R.with_transforms(envs.make_mission_env(mission), envs.ControlGain(list(gains), start_step=k0))
-                episodes[gains, s] = R.run_episode(env, envs.PurePursuit(**d.controller, seed=seed), total, seed)
+                mission = diff_drive.random_mission(seed, max_steps=total, **d.mission)
+                env = R.with_transforms(diff_drive.make_mission_env(mission), envs.ControlGain(list(gains), start_step=k0))
+                episodes[gains, s] = R.run_episode(env, PurePursuit(**d.controller, seed=seed), total, seed)
             ep = episodes[gains, s]
             if ep.numel() != total:
                 raise RuntimeError(f"the intervention episode ended after {ep.numel()} of {total} steps: add waypoints")
@@ -117,9 +119,9 @@ def navigation_cells(cfg: DictConfig, device: torch.device) -> list[dict]:
     # The observation carries the active waypoint, which the models pass through; noise is on x, y, theta only.
     task = envs.diff_drive_mission_task(n.mission)
     fitted = R.diff_drive_models(cfg, [m for m in n.models if m != "truth"], device)
-    models = {"truth": envs.DiffDriveKinematics(observe_target=True),
+    models = {"truth": diff_drive.DiffDriveKinematics(observe_target=True),
               **{kind: task.wrap_model(model).to(device) for kind, model in fitted.items()}}
-    max_steps = n.max_steps or envs.MISSIONS[n.mission].max_steps
+    max_steps = n.max_steps or diff_drive.MISSIONS[n.mission].max_steps
     store, rows = R.CellStore(Path(cfg.out_dir) / "navigation" / "cells"), []
     cells = [(v, r, m) for v in n.noise_variances for r in range(n.reps) for m in n.models]
     for variance, rep, kind in tqdm(cells, desc="navigation episodes", disable=not cfg.progress):
@@ -135,7 +137,7 @@ def navigation_cells(cfg: DictConfig, device: torch.device) -> list[dict]:
             rollout = R.run_episode(noisy, planner, max_steps, seed)
             success = bool(rollout["next", "success"][-1])
             return {"success": success, "steps": rollout.numel(),
-                    "time_s": rollout.numel() * envs.diff_drive.DIFF_DRIVE_DT if success else float("nan"),
+                    "time_s": rollout.numel() * diff_drive.DIFF_DRIVE_DT if success else float("nan"),
                     "distance_m": rollout["next", "distance_travelled"][-1].item(),
                     "waypoints_reached": int(rollout["next", "waypoint_index"][-1]),
                     "wall_s": time.perf_counter() - t0, "path": env._env.unwrapped.trajectory.round(3).tolist()}

@@ -183,7 +183,7 @@ def navigation_report(rows: list[dict], cfg: DictConfig) -> dict:
                             "time [s] (successes)": mean(r["time_s"] for r in cell),
                             "distance [m]": mean(r["distance_m"] for r in cell),
                             "waypoints reached": mean(r["waypoints_reached"] for r in cell)})
-    mission = envs.MISSIONS[n.mission]
+    mission = envs.diff_drive.MISSIONS[n.mission]
     note = (f"MPPI ({n.planner.propagation} propagation) on {n.mission} ({len(mission.waypoints)} waypoints, limit "
             f"{n.max_steps or mission.max_steps} steps of "
             f"{envs.diff_drive.DIFF_DRIVE_DT} s), Gaussian observation noise of the given variance on x, y, theta; "

@@ -1,6 +1,7 @@
 """Pieces of the robustness experiments (``recipes/robustness.py``): cells on disk, trained models,
-episodes on perturbed envs, the wheeled robot's data and models (its env, missions, controller
-and kinematics are the library's, in ``torchrl_cady.envs.diff_drive``). The reports are in
+episodes on perturbed envs, the wheeled robot's data and models (its env, missions and kinematics
+are the library's, in ``torchrl_cady.envs.diff_drive``; its controller is ``diff_drive_tools.py``'s).
+The reports are in
 ``robustness_reports.py``.
 
 Every experiment is a grid of *cells* (one episode, or one fine-tuning run). Each cell's result is
@@ -25,6 +26,8 @@ from torchrl.envs import Compose, TransformedEnv
 import run_folder as RF
 import utils_cady_mbrl as U
 import torchrl_cady.envs as envs
+from diff_drive_tools import PurePursuit
+from torchrl_cady.envs import diff_drive
 from torchrl_cady import CADYWorldModel, CausalStructure, PETSWorldModel, fit_cady, fit_world_model
 
 
@@ -112,7 +115,7 @@ def with_transforms(env, *transforms):
 
 
 # --- the wheeled robot -------------------------------------------------------------------------
-DIFF_DRIVE_NAMES = dict(state_names=envs.DIFF_DRIVE_STATE_NAMES, action_names=envs.DIFF_DRIVE_ACTION_NAMES)
+DIFF_DRIVE_NAMES = dict(state_names=diff_drive.DIFF_DRIVE_STATE_NAMES, action_names=diff_drive.DIFF_DRIVE_ACTION_NAMES)
 
 
 def nominal_data(cfg: DictConfig, seeds: Sequence[int]) -> TensorDictBase:
@@ -120,8 +123,8 @@ def nominal_data(cfg: DictConfig, seeds: Sequence[int]) -> TensorDictBase:
     d = cfg.diff_drive
     pieces = []
     for seed in seeds:
-        env = envs.make_mission_env(envs.random_mission(seed, max_steps=d.episode_steps, **d.mission))
-        pieces.append(run_episode(env, envs.PurePursuit(**d.controller, seed=seed), d.episode_steps, seed))
+        env = diff_drive.make_mission_env(diff_drive.random_mission(seed, max_steps=d.episode_steps, **d.mission))
+        pieces.append(run_episode(env, PurePursuit(**d.controller, seed=seed), d.episode_steps, seed))
     return torch.cat(pieces)
 
 

@@ -8,15 +8,13 @@ import torch
 from gymnasium.utils.env_checker import check_env
 
 import torchrl_cady.envs as envs
-from torchrl_cady.envs import (
-    CARTPOLE_TASK,
+from torchrl_cady.envs import CARTPOLE_TASK, TaskSpec, UprightObjective
+from torchrl_cady.envs.cartpole import (
     CARTPOLE_ENV_ID,
     CARTPOLE_WEAK_EDGES,
     THETA_THRESHOLD_RADIANS,
     X_THRESHOLD,
     ContinuousCartPoleEnv,
-    TaskSpec,
-    UprightObjective,
     cartpole_dynamics,
     cartpole_reward,
     cartpole_termination,

@@ -9,7 +9,8 @@ import torch
 from torchrl.data import Bounded
 
 from torchrl_cady import CADYWorldModel, PETSWorldModel
-from torchrl_cady.envs import cartpole_reward, cartpole_termination, pusher_reward
+from torchrl_cady.envs.cartpole import cartpole_reward, cartpole_termination
+from torchrl_cady.envs.pusher import pusher_reward
 from torchrl_cady.planners import CEMPlanner, MPPIPlanner
 from torchrl_cady.world_models import PartialStateModel
 

@@ -1,5 +1,5 @@
-"""Contract and exact-answer tests for the differential-drive env, its missions, objective, controller
-and kinematics model."""
+"""Contract and exact-answer tests for the differential-drive env, its missions, objective and kinematics
+model (the controller and the mission plot are the robustness recipe's: tests/test_robustness.py)."""
 import math
 
 import gymnasium
@@ -19,9 +19,7 @@ from torchrl_cady.envs.diff_drive import (
     OMEGA_MAX,
     DiffDriveEnv,
     DiffDriveKinematics,
-    DiffDriveObjective,
     Mission,
-    PurePursuit,
     diff_drive_dynamics,
     diff_drive_mission_task,
     diff_drive_reward,
@@ -29,7 +27,6 @@ from torchrl_cady.envs.diff_drive import (
     diff_drive_target_termination,
     diff_drive_true_graph,
     make_mission_env,
-    plot_mission,
     random_mission,
     register_diff_drive,
     terrain_speed_factor,
@@ -214,38 +211,6 @@ def test_truncated_at_time_limit():
     assert not bool(info["success"]) and int(info["waypoint_index"]) == 0
 
 
-def test_objective_matches_env_and_prefers_the_waypoint():
-    with pytest.warns(DeprecationWarning, match="observe_target"):
-        objective = DiffDriveObjective("mission1")
-    obs = torch.tensor([[1.0, 0.2, 0.0]]).expand(2, 3)
-    forward = diff_drive_dynamics(obs, torch.tensor([[1.0, 0.0], [-1.0, 0.0]]))
-    scores = objective(obs, None, forward)
-    assert scores.shape == (2,) and scores[0] > scores[1]
-    # batched over planner dimensions [horizon, population, 3]
-    assert objective(None, None, torch.zeros(5, 7, 3)).shape == (5, 7)
-
-    # Driven along a real episode, the objective reproduces the env's rewards, index and termination.
-    env = DiffDriveEnv("mission1")
-    obs, info = env.reset(seed=0)
-    objective.reset()
-    with pytest.warns(DeprecationWarning, match="make_objective is deprecated") as caught:
-        synced = env.make_objective()
-    assert len(caught) == 1 and caught[0].filename == __file__  # the caller's line, once
-    while True:
-        action = _pure_pursuit(obs, info["target"])
-        next_obs, reward, terminated, truncated, info = env.step(action)
-        t = [torch.as_tensor(a) for a in (obs, action, next_obs)]
-        assert float(objective(*t)) == pytest.approx(reward, abs=1e-6)
-        assert bool(objective.termination(*t)) == terminated
-        assert objective.update(next_obs) == int(info["waypoint_index"])
-        synced.set_index(info["waypoint_index"])
-        assert synced.index == objective.index and torch.equal(synced.target, torch.as_tensor(info["target"]))
-        obs = next_obs
-        if terminated or truncated:
-            break
-    assert terminated and objective.done
-
-
 @pytest.mark.filterwarnings("ignore:.*(symmetric|infinity).*")
 def test_observe_target_appends_the_active_waypoint():
     from torchrl.envs.utils import check_env_specs
@@ -325,24 +290,11 @@ def test_kinematics_is_a_perfect_model(observe_target):
     assert torch.equal(td["next", "observation"], predicted)
 
 
-def test_pure_pursuit_reaches_waypoints_and_gains_change_the_motion():
+def test_random_missions_are_seeded_and_spaced():
     mission = random_mission(3, waypoints=5, arena=3.0, min_gap=1.0, reach_radius=0.3, max_steps=400)
     assert mission == random_mission(3, waypoints=5, arena=3.0, min_gap=1.0, reach_radius=0.3, max_steps=400)
     gaps = np.linalg.norm(np.diff(np.asarray([(0.0, 0.0), *mission.waypoints]), axis=0), axis=1)
     assert len(mission.waypoints) == 5 and gaps.min() >= 1.0 and np.abs(mission.waypoints).max() <= 3.0
-    quiet = dict(speed=0.7, turn_gain=1.5, noise=[0.0, 0.0], random_prob=0.0)
-    env = make_mission_env(mission)
-    env.set_seed(0)
-    rollout = env.rollout(400, PurePursuit(**quiet, seed=0), break_when_any_done=True)
-    assert bool(rollout["next", "success"][-1])
-    # under a gain of 0.5 on v the same commands move the robot half as far per step
-    from torchrl.envs import TransformedEnv
-
-    env = TransformedEnv(make_mission_env(mission), ControlGain([0.5, 1.0], start_step=0))
-    env.set_seed(0)
-    slow = env.rollout(5, PurePursuit(**quiet, seed=0), break_when_any_done=True)
-    step = (slow["next", "observation"] - slow["observation"])[:, :2].norm(dim=-1)
-    torch.testing.assert_close(step, 0.05 * slow["action"][:, 0].clamp(-1, 1).abs())
 
 
 def test_reward_function():
@@ -403,13 +355,9 @@ def test_custom_mission_and_validation():
     assert np.array_equal(first, noisy.reset(seed=1)[0]) and not np.array_equal(first, np.zeros(3))
 
 
-def test_plot_and_render(tmp_path):
+def test_render():
     env = DiffDriveEnv("mission2", render_mode="rgb_array")
-    states, *_ = _run(env, _pure_pursuit)
-    out = plot_mission(torch.as_tensor(states), "mission2", tmp_path / "plots" / "mission2.png")
-    assert out.exists() and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    _run(env, _pure_pursuit)
     frame = env.render()
     assert frame.ndim == 3 and frame.shape[-1] == 3 and frame.dtype == np.uint8 and (frame != 255).any()
     assert DiffDriveEnv().render() is None
-    with pytest.raises(ValueError):
-        plot_mission(np.zeros(5), "mission1", tmp_path / "bad.png")

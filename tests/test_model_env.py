@@ -10,7 +10,7 @@ from torchrl.modules import CEMPlanner as TorchRLCEMPlanner
 
 import torchrl_cady.envs  # noqa: F401  (registers the gymnasium id)
 from torchrl_cady.causal.mask_sampler import CausalMaskSampler
-from torchrl_cady.envs import (
+from torchrl_cady.envs.cartpole import (
     CARTPOLE_ACTION_NAMES,
     CARTPOLE_ENV_ID,
     CARTPOLE_STATE_NAMES,

@@ -7,15 +7,13 @@ from torchrl.envs.utils import check_env_specs
 
 from gym_episodes import episode
 
-from torchrl_cady.envs import (
-    INVERTED_PENDULUM_TASK,
-    REACHER_TASK,
-    get_task,
+from torchrl_cady.envs import INVERTED_PENDULUM_TASK, REACHER_TASK, get_task
+from torchrl_cady.envs.inverted_pendulum import (
     inverted_pendulum_reward,
     inverted_pendulum_termination,
     inverted_pendulum_true_graph,
-    reacher_reward,
 )
+from torchrl_cady.envs.reacher import reacher_reward
 
 
 def test_inverted_pendulum_reward_and_termination_match_the_env():

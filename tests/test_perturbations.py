@@ -9,7 +9,7 @@ from torchrl.envs import Compose, GymEnv, SerialEnv, StepCounter, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 import torchrl_cady.envs  # noqa: F401  (registers the cartpole)
-from torchrl_cady.envs import CARTPOLE_ENV_ID, cartpole_dynamics
+from torchrl_cady.envs.cartpole import CARTPOLE_ENV_ID, cartpole_dynamics
 from torchrl_cady.envs.diff_drive import DIFF_DRIVE_ENV_ID, diff_drive_dynamics, register_diff_drive
 from torchrl_cady.envs.perturbations import ControlGain, FrozenSensor, ObservationNoise
 

@@ -12,7 +12,8 @@ from torchrl.envs import GymEnv, SerialEnv, StepCounter, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 import torchrl_cady.envs  # noqa: F401  (registers the gymnasium id)
-from torchrl_cady.envs import CARTPOLE_ENV_ID, cartpole_dynamics, cartpole_reward, cartpole_termination, get_task
+from torchrl_cady.envs import get_task
+from torchrl_cady.envs.cartpole import CARTPOLE_ENV_ID, cartpole_dynamics, cartpole_reward, cartpole_termination
 from torchrl_cady.planners import CEMPlanner, MPCPlanner, MPPIPlanner
 from torchrl_cady.world_models import TensorDictPredictor
 from torchrl_cady.world_models import CADYWorldModel

@@ -9,14 +9,9 @@ from torchrl.envs.utils import check_env_specs
 
 from gym_episodes import episode
 
-from torchrl_cady.envs import (
-    FETCH_REACH_TASK,
-    POINT_MAZE_TASK,
-    away_from_walls,
-    fetch_reach_reward,
-    point_mass_true_graph,
-    point_maze_reward,
-)
+from torchrl_cady.envs import FETCH_REACH_TASK, POINT_MAZE_TASK
+from torchrl_cady.envs.fetch import fetch_reach_reward
+from torchrl_cady.envs.point_maze import away_from_walls, point_mass_true_graph, point_maze_reward
 from torchrl_cady.envs._robotics_compat import joint_type_check_is_broken, patch_joint_accessors
 from torchrl_cady.envs.robotics import import_gymnasium_robotics
 

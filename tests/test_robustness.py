@@ -1,10 +1,12 @@
-"""The robustness experiments (recipes/robustness.py): reduced runs in-process, resume, their pieces and reports."""
+"""The robustness experiments (recipes/robustness.py): reduced runs in-process, resume, their pieces and reports,
+and the wheeled robot's controller and mission plot (recipes/diff_drive_tools.py)."""
 import csv
 import json
 import math
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
@@ -12,6 +14,7 @@ from hydra import compose, initialize_config_dir
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "recipes"))
 sys.path.insert(0, str(ROOT / "benchmarks"))
+import diff_drive_tools  # noqa: E402
 import robustness  # noqa: E402
 import robustness_reports  # noqa: E402
 import utils_robustness as R  # noqa: E402
@@ -97,7 +100,7 @@ def test_mppi_with_the_true_kinematics_completes_mission1():
         settings = compose(config_name="robustness").navigation.planner
     task = envs.diff_drive_mission_task("mission1")
     env = task.make_env()
-    model = envs.DiffDriveKinematics(observe_target=True)
+    model = envs.diff_drive.DiffDriveKinematics(observe_target=True)
     planner = MPPIPlanner(model, task.reward_fn, task.termination_fn, env.action_spec, **settings)
     rollout = R.run_episode(R.with_transforms(env, planner.make_tensordict_primer()), planner, 300, seed=0)
     assert bool(rollout["next", "success"][-1]) and rollout.numel() < 200
@@ -171,3 +174,31 @@ def test_every_fit_of_the_robustness_recipe_keeps_the_papers_constant_rate():
     fits = {**{f"diff_drive.fit.{k}": v for k, v in cfg.diff_drive.fit.items()},
             "intervention.finetune": cfg.intervention.finetune}
     assert {name: fit.get("lr_schedule") for name, fit in fits.items()} == {name: "constant" for name in fits}
+
+
+def test_pure_pursuit_reaches_waypoints_and_gains_change_the_motion():
+    mission = envs.diff_drive.random_mission(3, waypoints=5, arena=3.0, min_gap=1.0, reach_radius=0.3, max_steps=400)
+    quiet = dict(speed=0.7, turn_gain=1.5, noise=[0.0, 0.0], random_prob=0.0)
+    env = envs.diff_drive.make_mission_env(mission)
+    env.set_seed(0)
+    rollout = env.rollout(400, diff_drive_tools.PurePursuit(**quiet, seed=0), break_when_any_done=True)
+    assert bool(rollout["next", "success"][-1])
+    # under a gain of 0.5 on v the same commands move the robot half as far per step
+    from torchrl.envs import TransformedEnv
+
+    env = TransformedEnv(envs.diff_drive.make_mission_env(mission), envs.ControlGain([0.5, 1.0], start_step=0))
+    env.set_seed(0)
+    slow = env.rollout(5, diff_drive_tools.PurePursuit(**quiet, seed=0), break_when_any_done=True)
+    step = (slow["next", "observation"] - slow["observation"])[:, :2].norm(dim=-1)
+    torch.testing.assert_close(step, 0.05 * slow["action"][:, 0].clamp(-1, 1).abs())
+
+
+def test_plot_mission_writes_a_png_and_refuses_a_flat_path(tmp_path):
+    env = envs.diff_drive.make_mission_env("mission2")
+    env.set_seed(0)
+    controller = diff_drive_tools.PurePursuit(speed=0.7, turn_gain=1.5, noise=[0.0, 0.0], random_prob=0.0, seed=0)
+    states = env.rollout(50, controller)["next", "observation"]
+    out = diff_drive_tools.plot_mission(states, "mission2", tmp_path / "plots" / "mission2.png")
+    assert out.exists() and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(ValueError, match=r"shape \[T, 2\]"):
+        diff_drive_tools.plot_mission(np.zeros(5), "mission1", tmp_path / "bad.png")

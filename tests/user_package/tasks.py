@@ -1,7 +1,8 @@
 """A user's task: the continuous cartpole with a reward of their own (stay near the centre)."""
 import torch
 
-from torchrl_cady.envs import CARTPOLE_TASK, TaskSpec, cartpole_termination
+from torchrl_cady.envs import CARTPOLE_TASK, TaskSpec
+from torchrl_cady.envs.cartpole import cartpole_termination
 
 
 def centred_reward(obs, action, next_obs):

@@ -65,7 +65,7 @@ class ModelEnv(ModelBasedEnvBase):
         >>> import torchrl_cady.envs
         >>> from torchrl.envs import GymEnv
         >>> from torchrl.envs.utils import check_env_specs
-        >>> from torchrl_cady.envs import CARTPOLE_ENV_ID, cartpole_reward, cartpole_termination
+        >>> from torchrl_cady.envs.cartpole import CARTPOLE_ENV_ID, cartpole_reward, cartpole_termination
         >>> from torchrl_cady.world_models import CADYWorldModel
         >>> real = GymEnv(CARTPOLE_ENV_ID)
         >>> model = CADYWorldModel.from_preset("cartpole", 4, 1)

@@ -262,7 +262,7 @@ class ControlGain(Transform):
     Example:
         >>> import torchrl_cady.envs
         >>> from torchrl.envs import GymEnv, TransformedEnv
-        >>> from torchrl_cady.envs import cartpole_dynamics
+        >>> from torchrl_cady.envs.cartpole import cartpole_dynamics
         >>> env = TransformedEnv(GymEnv("torchrl_cady/ContinuousCartPole-v0"), ControlGain(0.5, start_step=2))
         >>> _ = env.set_seed(0)
         >>> rollout = env.rollout(3, lambda td: td.set("action", torch.full((1,), 0.8)))

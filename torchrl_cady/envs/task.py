@@ -50,7 +50,7 @@ class SteadyObjective:
             in the entry's units, ``weight >= 0``, the weights summing to less than 1.
 
     Example:
-        >>> from torchrl_cady.envs import cartpole_reward
+        >>> from torchrl_cady.envs.cartpole import cartpole_reward
         >>> still = SteadyObjective(cartpole_reward, ((2, 0.2, 0.1), (1, 1.0, 0.5)))  # angle, cart speed
         >>> still(None, None, torch.tensor([[0.0, 0.0, 0.0, 0.0], [0.0, 0.5, 0.1, 0.0], [0.0, 3.0, 0.0, 0.0]]))
         tensor([1.0000, 0.8500, 0.5000])
@@ -100,7 +100,7 @@ class UprightObjective(SteadyObjective):
         weight: in ``[0, 1)``. Default 0.1.
 
     Example:
-        >>> from torchrl_cady.envs import cartpole_reward
+        >>> from torchrl_cady.envs.cartpole import cartpole_reward
         >>> upright = UprightObjective(cartpole_reward, angle_index=2, max_angle=0.2)
         >>> upright(None, None, torch.tensor([[0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.1, 0.0], [0.0, 0.0, 0.3, 0.0]]))
         tensor([1.0000, 0.9750, 0.0000])

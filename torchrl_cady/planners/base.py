@@ -382,7 +382,7 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         Example:
             >>> from torchrl.data import Bounded
             >>> from torchrl.envs import GymEnv, TransformedEnv
-            >>> from torchrl_cady.envs import CARTPOLE_ENV_ID, cartpole_reward
+            >>> from torchrl_cady.envs.cartpole import CARTPOLE_ENV_ID, cartpole_reward
             >>> from torchrl_cady.planners import CEMPlanner
             >>> from torchrl_cady.world_models import CADYWorldModel
             >>> env = GymEnv(CARTPOLE_ENV_ID)
