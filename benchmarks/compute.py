@@ -58,7 +58,7 @@ PAPER = {
     "pusher": dict(cady_flops=23_563, pets_flops=470_800, cady_params=23_756, pets_params=470_240),
     "diff_drive": dict(cady_flops=1_542, pets_flops=409_120, cady_params=1_638, pets_params=412_060),
 }
-PETS_ARCH = dict(ensemble_size=5, hidden_sizes=(200, 200, 200))
+PETS_ARCH = dict(members=5, hidden_sizes=(200, 200, 200))
 
 
 def matmul_flops(fn) -> int:
@@ -105,10 +105,10 @@ def cady_costs(model: CADYWorldModel) -> dict:
 
 
 def pets_costs(model: PETSWorldModel, members: str) -> dict:
-    n, p, e = model.state_dim, model.action_dim, model.ensemble_size
+    n, p, e = model.state_dim, model.action_dim, model.members
     obs, action = torch.zeros(1, n), torch.zeros(1, p)
     if members == "ts1":
-        model.propagation = "ts1"
+        model.member_propagation = "ts1"
         macs, bias, act = network_costs(layers_of_pets(model, 1))
         call = lambda: model.predict(obs, action)  # noqa: E731
         # one draw picks the member; Gaussian sample as for CADY
@@ -166,7 +166,7 @@ def time_predict(batch=(500, 20), reps: int = 20) -> dict:
     pets = PETSWorldModel(4, 1, **PETS_ARCH)
     calls = {"cady": lambda: cady.predict(obs, action)}
     for propagation in ("ts1", "tsinf"):
-        model = PETSWorldModel(4, 1, propagation=propagation, **PETS_ARCH)
+        model = PETSWorldModel(4, 1, member_propagation=propagation, **PETS_ARCH)
         calls[f"pets_{propagation}"] = lambda m=model: m.predict(obs, action)
     calls["pets_all_members"] = lambda: pets.member_forward(pets.inputs(obs, action))
     result = {}

@@ -70,8 +70,7 @@ from torchrl_cady.causal import (CausalStructure, attributions_and_null, estimat
 from torchrl_cady.envs import get_task  # noqa: E402
 from torchrl_cady.envs.cartpole import cartpole_dynamics  # noqa: E402
 from torchrl_cady.envs.diff_drive import diff_drive_dynamics  # noqa: E402
-from torchrl_cady.world_models import (CADY_PRESETS, LR_SCHEDULE, LR_SCHEDULES, CADYWorldModel,  # noqa: E402
-                                        fit_world_model)
+from torchrl_cady.world_models import CADY_PRESETS, LR_SCHEDULES, CADYWorldModel, fit_world_model  # noqa: E402
 from torchrl_cady.world_models.common import Normalizer  # noqa: E402
 
 ENV_TASKS = ("cartpole", "diff_drive")
@@ -376,7 +375,7 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=64)
     parser.add_argument("--batch-size", type=int, default=32)
     parser.add_argument("--lr", type=float, default=3e-3)
-    parser.add_argument("--lr-schedule", default=LR_SCHEDULE, choices=LR_SCHEDULES,
+    parser.add_argument("--lr-schedule", default="cosine", choices=LR_SCHEDULES,
                         help="fit_world_model's lr_schedule for every fit but stopping's (one epoch at a time); "
                              "tables before session 23 ran with constant")
     parser.add_argument("--tol", type=float, default=0.0, help="0: the full epoch budget for every fit")

@@ -20,8 +20,8 @@ from typing import Any, Callable
 
 from torchrl_cady.causal import ESTIMATORS
 from torchrl_cady.planners import PARTICLE_REDUCTIONS
-from torchrl_cady.world_models import CADY_MASK_MODES, LR_SCHEDULES, MEMBER_PROPAGATIONS
-from torchrl_cady.world_models import CADY_PRESETS, PETS_PRESETS, PROPAGATION_MODES, PROPAGATIONS
+from torchrl_cady.world_models import CADY_MASK_MODES, LR_SCHEDULES, CADYWorldModel, PETSWorldModel
+from torchrl_cady.world_models import CADY_PRESETS, PETS_PRESETS, STATE_PROPAGATIONS
 from torchrl_cady.world_models.common import ACTIVATIONS
 
 __all__ = ["ConfigError", "KEYS_ADDED_LATER", "check_config", "setting"]
@@ -115,7 +115,7 @@ COMMON: dict[str, Rule] = {
     "task.name": text, "task.random_steps": integer(1), "task.max_steps": integer(1),
     "planner.name": choice("cem", "mppi"), "planner.population": integer(2), "planner.horizon": integer(1),
     "planner.iterations": integer(1), "planner.particles": integer(1), "planner.objective": text,
-    "planner.propagation": choice(*PROPAGATION_MODES),
+    "planner.propagation": choice(*STATE_PROPAGATIONS),
     "planner.particle_reduction": choice(*PARTICLE_REDUCTIONS),
     "planner.exploration_weight": real(0.0), "planner.exploration_variables": names,
     "planner.noise_correlation": real(0.0, 1.0, high_open=True),  # absent: either planner's own default
@@ -135,14 +135,14 @@ PLANNER: dict[str, dict[str, Rule]] = {
 MODEL: dict[str, dict[str, Rule]] = {
     "cady": {"model.activation": choice(*ACTIVATIONS),
              "model.encoder": choice("dense", "per_feature"), "model.contribution_members": integer(1),
-             "model.members": integer(1), "model.member_propagation": choice(*MEMBER_PROPAGATIONS),
+             "model.members": integer(1), "model.member_propagation": choice(*CADYWorldModel.member_propagations),
              "model.contribution_encoder": choice("dense", "per_feature", None),
              "model.rho_min": real(0.0, 0.5, low_open=True, high_open=True), "model.ig_steps": integer(1),
              "model.ig_samples": integer(1, optional=True), "task.preset": choice(*CADY_PRESETS, None),
              "model.mask_mode": choice(*CADY_MASK_MODES), "model.estimator": choice(*ESTIMATORS),
              "model.ig_data": choice("all", "random"), "model.hidden_sizes": widths,
              "model.contribution_hidden_sizes": widths},
-    "pets": {"model.preset": choice(*PETS_PRESETS), "model.propagation": choice(*PROPAGATIONS)},
+    "pets": {"model.preset": choice(*PETS_PRESETS), "model.propagation": choice(*PETSWorldModel.member_propagations)},
 }
 #: Keys added to the recipe after runs were made without them, and what such a run did: the value
 #: an absent key stands for when the recipe reads an older config (a checkpoint's) and when a

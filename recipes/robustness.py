@@ -97,7 +97,8 @@ def intervention_cells(cfg: DictConfig, device: torch.device) -> list[dict]:
         def cell():
             if (gains, s) not in episodes:
                 mission = diff_drive.random_mission(seed, max_steps=total, **d.mission)
-                env = R.with_transforms(diff_drive.make_mission_env(mission), envs.ControlGain(list(gains), start_step=k0))
+                env = R.with_transforms(diff_drive.make_mission_env(mission),
+                                        envs.ControlGain(list(gains), start_step=k0))
                 episodes[gains, s] = R.run_episode(env, PurePursuit(**d.controller, seed=seed), total, seed)
             ep = episodes[gains, s]
             if ep.numel() != total:

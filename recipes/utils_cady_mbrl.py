@@ -51,7 +51,7 @@ def make_world_models(cfg, task: TaskSpec):
     names = dict(state_names=task.state_names, action_names=task.action_names)
     if cfg.model.name == "pets":
         n, p = len(task.state_names), len(task.action_names)
-        ensemble = PETSWorldModel.from_preset(cfg.model.preset, n, p, propagation=cfg.model.propagation)
+        ensemble = PETSWorldModel.from_preset(cfg.model.preset, n, p, member_propagation=cfg.model.propagation)
         return None, task.wrap_model(ensemble).to(cfg.device)
     if cfg.model.name != "cady":
         raise ValueError(f"unknown model {cfg.model.name!r}; choose cady or pets")

@@ -134,7 +134,7 @@ def make_diff_drive_model(kind: str) -> nn.Module:
     if kind == "cady":
         return CADYWorldModel.from_preset("diff_drive", *DIFF_DRIVE_NAMES.values(), mask_mode="sample")
     if kind in ("pets", "pets_s"):
-        return PETSWorldModel.from_preset("cartpole" if kind == "pets" else "pets_s", 3, 2, propagation="ts1")
+        return PETSWorldModel.from_preset("cartpole" if kind == "pets" else "pets_s", 3, 2, member_propagation="ts1")
     raise ValueError(f"unknown diff-drive model {kind!r}; choose cady, pets or pets_s")
 
 

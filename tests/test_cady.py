@@ -6,7 +6,7 @@ from tensordict import TensorDict
 
 from torchrl_cady.causal import CausalStructure
 from torchrl_cady.world_models import CADYWorldModel, default_hidden_sizes, fit_world_model, make_optimizer
-from torchrl_cady.world_models import cady as cady_module
+from torchrl_cady.world_models import _fused as fused_module
 
 CARTPOLE = (["x", "x_dot", "theta", "theta_dot"], ["force"])
 
@@ -364,13 +364,13 @@ def _batched_rollout_is_predict_with_its_masks(monkeypatch, model, probs):
     obs = torch.randn(256, n)
     model.fit_normalizers(obs, torch.rand(256, p) * 4 - 2, obs + 0.05 * torch.randn(256, n))
     start, actions = torch.randn(32, n) * 0.1, torch.rand(6, 32, p) * 4 - 2
-    drawn, bytes_of = [], cady_module._random_bytes
+    drawn, bytes_of = [], fused_module._random_bytes
 
     def recorded(device, generator):
         source = bytes_of(device, generator)
         return lambda count: drawn.append(source(count)) or drawn[-1]
 
-    monkeypatch.setattr(cady_module, "_random_bytes", recorded)
+    monkeypatch.setattr(fused_module, "_random_bytes", recorded)
     with torch.no_grad():
         assert not model._fused_step(32).blocked
         fused = model.rollout(start, actions, propagation="mean")

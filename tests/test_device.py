@@ -18,8 +18,8 @@ MODELS = {
     "cady_fused": lambda: CADYWorldModel.from_preset("cartpole", 4, 1),
     "cady_most_likely": lambda: CADYWorldModel.from_preset("cartpole", 4, 1, mask_mode="most_likely"),
     "cady_members": lambda: CADYWorldModel.from_preset("cartpole", 4, 1, members=3),  # predict path
-    "pets_tsinf": lambda: PETSWorldModel.from_preset("pets_s", 4, 1, propagation="tsinf"),
-    "pets_ts1": lambda: PETSWorldModel.from_preset("pets_s", 4, 1, propagation="ts1"),
+    "pets_tsinf": lambda: PETSWorldModel.from_preset("pets_s", 4, 1, member_propagation="tsinf"),
+    "pets_ts1": lambda: PETSWorldModel.from_preset("pets_s", 4, 1, member_propagation="ts1"),
 }
 
 

@@ -34,7 +34,7 @@ def fitted(model, n=64, seed=0):
 def models():
     return {
         "cady": fitted(CADYWorldModel(**NAMES)),
-        "pets": fitted(PETSWorldModel(2, 1, ensemble_size=2, hidden_sizes=(8,))),
+        "pets": fitted(PETSWorldModel(2, 1, members=2, hidden_sizes=(8,))),
         "partial": PartialStateModel(fitted(CADYWorldModel(**NAMES)), 3, [0, 1]),
     }
 
@@ -282,7 +282,7 @@ def test_an_unfitted_model_warns_once_and_a_fitted_or_loaded_one_never():
         CEMPlanner(model, reward, None, spec(), population=10, horizon=2, iterations=1).plan(torch.zeros(2))
     assert len(record) == 1
     for make in (lambda: CADYWorldModel(**NAMES, structure=CausalStructure.full(**NAMES)),
-                 lambda: PETSWorldModel(2, 1, ensemble_size=2, hidden_sizes=(4,))):
+                 lambda: PETSWorldModel(2, 1, members=2, hidden_sizes=(4,))):
         with pytest.warns(UnfittedModelWarning):  # planning and estimating an unfitted model warn too
             m = make()
             if isinstance(m, CADYWorldModel):
@@ -304,7 +304,7 @@ def test_an_unfitted_model_warns_once_and_a_fitted_or_loaded_one_never():
 def test_hidden_widths_are_positive_integers_or_refused_by_name(sizes):
     good = all(not isinstance(h, bool) and h == h and float(h).is_integer() and h >= 1 for h in sizes)
     for make in (lambda: CADYWorldModel(**NAMES, hidden_sizes=sizes),
-                 lambda: PETSWorldModel(2, 1, ensemble_size=1, hidden_sizes=sizes)):
+                 lambda: PETSWorldModel(2, 1, members=1, hidden_sizes=sizes)):
         if good:
             assert make().hidden_sizes == tuple(int(h) for h in sizes)
         else:

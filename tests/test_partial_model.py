@@ -154,7 +154,7 @@ def test_module_plumbing():
 
 def test_pets_inner_model():
     torch.manual_seed(0)
-    inner = PETSWorldModel(2, 1, ensemble_size=3, hidden_sizes=(16, 16), propagation="tsinf")
+    inner = PETSWorldModel(2, 1, members=3, hidden_sizes=(16, 16), member_propagation="tsinf")
     model = PartialStateModel(inner, 4, MODELLED)
     assert getattr(model, "structure", None) is None  # planners then draw no masks
     data = synthetic(256)

@@ -12,7 +12,7 @@ def _members_used(model: PETSWorldModel, x: torch.Tensor) -> torch.Tensor:
     with torch.no_grad():
         mean, _ = model.normalized_forward(x)
         every, _ = model.member_forward(x)
-    gap = (every - mean.unsqueeze(0)).abs().amax(-1).reshape(model.ensemble_size, -1)
+    gap = (every - mean.unsqueeze(0)).abs().amax(-1).reshape(model.members, -1)
     assert torch.all(gap.min(0).values < 1e-5), "an output matches no member"
     return gap.argmin(0)
 
@@ -32,7 +32,7 @@ def test_cartpole_preset_has_the_papers_parameter_count():
 
 
 def test_log_variance_bounds_are_learnable_parameters_shared_by_the_members():
-    model = PETSWorldModel(3, 2, ensemble_size=4, hidden_sizes=(8,))
+    model = PETSWorldModel(3, 2, members=4, hidden_sizes=(8,))
     names = dict(model.named_parameters())
     assert names["max_logvar"].shape == names["min_logvar"].shape == (3,)
     assert torch.all(model.max_logvar == 0.5) and torch.all(model.min_logvar == -10.0)
@@ -41,14 +41,14 @@ def test_log_variance_bounds_are_learnable_parameters_shared_by_the_members():
 
 def test_shapes_and_input_checks():
     torch.manual_seed(0)
-    model = PETSWorldModel(3, 2, ensemble_size=4, hidden_sizes=(16, 16))
+    model = PETSWorldModel(3, 2, members=4, hidden_sizes=(16, 16))
     x = torch.randn(6, 7, 5)
     mean, logvar = model.member_forward(x)
     assert mean.shape == logvar.shape == (4, 6, 7, 3)
     mean, logvar = model.member_forward(torch.randn(4, 6, 5), per_member=True)
     assert mean.shape == (4, 6, 3)
     for propagation in ("ts1", "tsinf"):
-        model.propagation = propagation
+        model.member_propagation = propagation
         mean, logvar = model.normalized_forward(x)
         assert mean.shape == logvar.shape == (6, 7, 3)
         assert model.normalized_forward(torch.randn(5))[0].shape == (3,)
@@ -58,14 +58,14 @@ def test_shapes_and_input_checks():
     with pytest.raises(ValueError, match="members"):
         model.member_forward(torch.randn(3, 2, 5), per_member=True)
     with pytest.raises(ValueError, match="propagation"):
-        model.propagation = "ts2"
+        model.member_propagation = "ts2"
     with pytest.raises(ValueError, match="preset"):
         PETSWorldModel.from_preset("nope", 3, 2)
 
 
 def test_predict_under_no_grad():
     torch.manual_seed(0)
-    model = PETSWorldModel(4, 1, ensemble_size=5, hidden_sizes=(32, 32))
+    model = PETSWorldModel(4, 1, members=5, hidden_sizes=(32, 32))
     obs, act = torch.randn(50, 20, 4), torch.randn(50, 20, 1)
     with torch.no_grad():
         sample, loc, scale = model.predict(obs, act)
@@ -76,14 +76,14 @@ def test_predict_under_no_grad():
 
 def test_tsinf_keeps_the_member_of_every_element_and_ts1_redraws_it():
     torch.manual_seed(0)
-    model = PETSWorldModel(3, 1, ensemble_size=5, hidden_sizes=(16,), propagation="tsinf")
+    model = PETSWorldModel(3, 1, members=5, hidden_sizes=(16,), member_propagation="tsinf")
     x = torch.randn(8, 10, 4)
     first = _members_used(model, x)
     assert torch.equal(first, torch.arange(80) % 5)  # flat index i -> member i % E
     assert torch.equal(first.reshape(8, 10)[:, 3], torch.full((8,), 3))  # particle k keeps member k % E
     assert torch.equal(_members_used(model, torch.randn(8, 10, 4)), first)
 
-    model.propagation = "ts1"
+    model.member_propagation = "ts1"
     draws = torch.stack([_members_used(model, x) for _ in range(6)])
     assert (draws[1:] != draws[:-1]).any(1).all()  # a new assignment at every call
     assert torch.equal(torch.bincount(draws[0], minlength=5), torch.full((5,), 16))  # equal shares
@@ -93,7 +93,7 @@ def test_tsinf_keeps_the_member_of_every_element_and_ts1_redraws_it():
 
 def test_mask_is_ignored():
     torch.manual_seed(0)
-    model = PETSWorldModel(3, 1, ensemble_size=2, hidden_sizes=(8,), propagation="tsinf")
+    model = PETSWorldModel(3, 1, members=2, hidden_sizes=(8,), member_propagation="tsinf")
     obs, act = torch.randn(6, 3), torch.randn(6, 1)
     without = model.predict(obs, act, generator=torch.Generator().manual_seed(1))
     masked = model.predict(obs, act, torch.zeros(6, 4, 3), generator=torch.Generator().manual_seed(1))
@@ -102,7 +102,7 @@ def test_mask_is_ignored():
 
 
 def test_bound_penalty_and_its_gradient():
-    model = PETSWorldModel(4, 1, ensemble_size=2, hidden_sizes=(8,))
+    model = PETSWorldModel(4, 1, members=2, hidden_sizes=(8,))
     penalty = model.bound_penalty()
     torch.testing.assert_close(penalty, torch.tensor(0.01 * 4 * (0.5 + 10.0)))
     penalty.backward()
@@ -118,7 +118,7 @@ def test_bound_penalty_and_its_gradient():
 
 def test_log_variance_stays_within_the_bounds():
     torch.manual_seed(0)
-    model = PETSWorldModel(3, 2, ensemble_size=3, hidden_sizes=(16,))
+    model = PETSWorldModel(3, 2, members=3, hidden_sizes=(16,))
     with torch.no_grad():
         model.max_logvar.copy_(torch.tensor([0.5, -1.0, 2.0]))
         model.min_logvar.copy_(torch.tensor([-10.0, -3.0, -0.5]))
@@ -137,7 +137,7 @@ def test_log_variance_stays_within_the_bounds():
 
 def test_members_train_on_their_own_bootstrap():
     torch.manual_seed(0)
-    model = PETSWorldModel(2, 1, ensemble_size=3, hidden_sizes=(8,))
+    model = PETSWorldModel(2, 1, members=3, hidden_sizes=(8,))
     obs, act = torch.randn(3, 20, 2), torch.randn(3, 20, 1)
 
     def member_grads(next_obs):
@@ -165,7 +165,7 @@ def test_it_learns_a_linear_system():
     act = torch.rand(512, 1, generator=g) * 2 - 1
     next_obs = obs @ a_mat.T + act @ b_mat.T + 0.01 * torch.randn(512, 3, generator=g)
     data = TensorDict({"observation": obs, "action": act, ("next", "observation"): next_obs}, [512])
-    model = PETSWorldModel(3, 1, ensemble_size=3, hidden_sizes=(32, 32))
+    model = PETSWorldModel(3, 1, members=3, hidden_sizes=(32, 32))
     result = fit_world_model(model, data, epochs=25, batch_size=64, lr=3e-3, tol=0.0, progress=False, generator=g)
     assert result.epochs == 25 and result.train_losses[-1] < result.train_losses[0]
     test_obs = torch.randn(256, 3, generator=g)
@@ -179,12 +179,12 @@ def test_it_learns_a_linear_system():
 
 def test_tensordict_boundary():
     torch.manual_seed(0)
-    model = PETSWorldModel(4, 1, ensemble_size=2, hidden_sizes=(8,))
+    model = PETSWorldModel(4, 1, members=2, hidden_sizes=(8,))
     td = TensorDict({"observation": torch.randn(5, 3, 4), "action": torch.randn(5, 3, 1)}, [5, 3])
     out = model(td)
     for key in (("next", "observation"), ("next", "observation_loc"), ("next", "observation_scale")):
         assert out.get(key).shape == (5, 3, 4)
-    root = PETSWorldModel(4, 1, ensemble_size=2, hidden_sizes=(8,),
+    root = PETSWorldModel(4, 1, members=2, hidden_sizes=(8,),
                           out_keys=["observation", "observation_loc", "observation_scale"])
     before = td.get("observation").clone()
     root(td)

@@ -208,6 +208,9 @@ class GaussianWorldModel(WorldModelBase):
         state dict saved with other settings, naming each, before it changes anything."""
         return {}
 
+    #: Old name -> new name of a setting renamed since state dicts were saved with it.
+    _renamed_settings: dict[str, str] = {}
+
     def get_extra_state(self) -> dict:
         return {"settings": self.settings()}
 
@@ -218,6 +221,7 @@ class GaussianWorldModel(WorldModelBase):
         key = prefix + "_extra_state"
         if key in state_dict:
             saved, mine = dict(state_dict[key].get("settings", {})), self.settings()
+            saved = {self._renamed_settings.get(k, k): v for k, v in saved.items()}
             differ = [f"{k}: {saved.get(k, '(absent)')!r} in the state dict, {mine.get(k, '(absent)')!r} in this model"
                       for k in sorted(saved.keys() | mine.keys()) if saved.get(k) != mine.get(k)]
             if differ:

@@ -13,9 +13,33 @@ from torch.nn import functional as F
 from ..checks import as_dtype, check_finite, check_number  # noqa: F401  (re-exported: their old home)
 
 __all__ = ["Normalizer", "soft_clamp_logvar", "gaussian_nll", "check_finite", "check_number", "as_dtype",
-           "UnfittedModelWarning", "ACTIVATIONS", "Choice"]
+           "UnfittedModelWarning", "ACTIVATIONS", "Choice", "renamed_keyword"]
 
 ACTIVATIONS = {"silu": nn.SiLU, "relu": nn.ReLU, "tanh": nn.Tanh, "leaky_relu": nn.LeakyReLU, "elu": nn.ELU}
+
+
+def renamed_keyword(kwargs: dict, old: str, new: str, value, default, where: str):
+    """``value`` of keyword ``new``, or the value given under its old name ``old`` (popped from
+    ``kwargs``, with a DeprecationWarning naming the new one).
+
+    Raises:
+        TypeError: both names given.
+
+    Example:
+        >>> import warnings
+        >>> with warnings.catch_warnings(record=True) as caught:
+        ...     warnings.simplefilter("always")
+        ...     renamed_keyword({"ensemble_size": 3}, "ensemble_size", "members", 5, 5, "PETSWorldModel")
+        3
+        >>> str(caught[0].message)
+        'PETSWorldModel(ensemble_size=...) is renamed PETSWorldModel(members=...)'
+    """
+    if old not in kwargs:
+        return value
+    if value != default:
+        raise TypeError(f"{where} got {old}= and {new}=, two names of one setting: pass {new}= only")
+    warnings.warn(f"{where}({old}=...) is renamed {where}({new}=...)", DeprecationWarning, stacklevel=3)
+    return kwargs.pop(old)
 
 
 class Choice:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Sequence
 
 import torch
@@ -9,24 +10,21 @@ from torch import nn
 
 from ..checks import check_sizes
 from .base import GaussianWorldModel
-from .common import ACTIVATIONS, Choice, check_number, gaussian_nll, soft_clamp_logvar
+from .common import ACTIVATIONS, Choice, check_number, gaussian_nll, renamed_keyword, soft_clamp_logvar
 
-__all__ = ["PETSWorldModel", "PETS_PRESETS", "PROPAGATIONS"]
-
-#: How :meth:`PETSWorldModel.normalized_forward` deals batch elements out to members.
-PROPAGATIONS = ("ts1", "tsinf")
+__all__ = ["PETSWorldModel", "PETS_PRESETS"]
 
 #: Architectures of the baselines. Dimensions come from the env, not from here.
 PETS_PRESETS: dict[str, dict] = {
     # mbrl-lib's PETS tutorial, the paper's PETS: 416,048 parameters on cartpole (4 states, 1 action),
     # 5 x (1,200 + 2 x 40,200 + 1,608) + 8 bounds; 470,240 on Pusher (20 states, 7 actions).
-    "cartpole": {"ensemble_size": 5, "hidden_sizes": (200, 200, 200)},
+    "cartpole": {"members": 5, "hidden_sizes": (200, 200, 200)},
     # PETS (S), the paper's small PETS: 2 x (24 + 2 x 20 + 40) + 8 bounds = 216 parameters on
     # cartpole, about CADY's 230 there.
-    "pets_s": {"ensemble_size": 2, "hidden_sizes": (4, 4, 4)},
+    "pets_s": {"members": 2, "hidden_sizes": (4, 4, 4)},
     # mbrl-lib's default PETS config: 7 x (1,200 + 3 x 40,200 + 1,608) + 8 bounds = 863,864
-    # parameters on cartpole (REFERENCE section 4).
-    "mbrl_lib": {"ensemble_size": 7, "hidden_sizes": (200, 200, 200, 200)},
+    # parameters on cartpole.
+    "mbrl_lib": {"members": 7, "hidden_sizes": (200, 200, 200, 200)},
 }
 
 
@@ -50,7 +48,8 @@ class PETSWorldModel(GaussianWorldModel):
 
     Training (:meth:`loss`) runs every member on the batch (or on its own bootstrap, with
     ``per_member=True``); prediction (:meth:`normalized_forward`, hence :meth:`predict` and the
-    TensorDict call) runs **one member per batch element**, chosen by ``propagation``:
+    TensorDict call) runs **one member per batch element**, chosen by ``member_propagation``
+    (:attr:`member_propagations`):
 
     - ``"ts1"``: at every call a fresh random permutation of the flattened batch deals the
       elements out to the members in equal shares (the first ``B mod E`` members get one more), as
@@ -75,12 +74,13 @@ class PETSWorldModel(GaussianWorldModel):
         action_dim: ``p``, or the action variable names.
 
     Keyword Args:
-        ensemble_size: ``E``, the number of members.
+        members: ``E``, the number of members (formerly ``ensemble_size``, which still works for a
+            release, with a DeprecationWarning).
         hidden_sizes: hidden widths of every member (the paper's PETS: three layers of 200).
         activation: ``"silu"`` (mbrl-lib's PETS config) by default; also ``relu``, ``tanh``,
             ``leaky_relu`` (mbrl-lib's tutorial), ``elu``.
-        propagation: ``"ts1"`` or ``"tsinf"``, see above; can be changed later through the
-            attribute of the same name.
+        member_propagation: ``"ts1"`` or ``"tsinf"``, see above; settable later (formerly
+            ``propagation``, which still works for a release, with a DeprecationWarning).
         min_logvar, max_logvar: initial values of the learnable bounds of the normalised
             log-variance (mbrl-lib: -10 and 0.5).
         bound_penalty_weight: the weight of :meth:`bound_penalty` (mbrl-lib: 0.01).
@@ -100,24 +100,30 @@ class PETSWorldModel(GaussianWorldModel):
         torch.Size([5, 10, 4])
     """
 
-    propagation = Choice(PROPAGATIONS, '``"ts1"`` or ``"tsinf"``: how prediction picks a member per batch element.')
+    #: The :data:`~torchrl_cady.world_models.MEMBER_PROPAGATIONS` this model implements.
+    member_propagations = ("ts1", "tsinf")
+    member_propagation = Choice(member_propagations, "How prediction picks a member per batch element.")
+    _renamed_settings = {"ensemble_size": "members"}  # a state dict saved before the rename loads
 
     def __init__(
         self,
         state_dim: int | Sequence[str],
         action_dim: int | Sequence[str],
         *,
-        ensemble_size: int = 5,
+        members: int = 5,
         hidden_sizes: Sequence[int] = (200, 200, 200),
         activation: str = "silu",
-        propagation: str = "ts1",
+        member_propagation: str = "ts1",
         min_logvar: float = -10.0,
         max_logvar: float = 0.5,
         bound_penalty_weight: float = 0.01,
         **kwargs,
     ) -> None:
+        members = renamed_keyword(kwargs, "ensemble_size", "members", members, 5, "PETSWorldModel")
+        member_propagation = renamed_keyword(kwargs, "propagation", "member_propagation", member_propagation, "ts1",
+                                             "PETSWorldModel")
         super().__init__(_as_dim(state_dim, "state_dim"), _as_dim(action_dim, "action_dim"), **kwargs)
-        ensemble_size = check_number("ensemble_size", ensemble_size, low=1, integer=True)
+        members = check_number("members", members, low=1, integer=True)
         hidden_sizes = check_sizes("hidden_sizes", hidden_sizes)
         if activation not in ACTIVATIONS:
             raise ValueError(f"unknown activation {activation!r}; choose from {sorted(ACTIVATIONS)}")
@@ -125,12 +131,12 @@ class PETSWorldModel(GaussianWorldModel):
         if not min_logvar < max_logvar:
             raise ValueError(f"min_logvar ({min_logvar}) must be below max_logvar ({max_logvar})")
         check_number("bound_penalty_weight", bound_penalty_weight, low=0.0)
-        self.ensemble_size = ensemble_size  # an int: check_number(integer=True) returns one
+        self.members = members  # an int: check_number(integer=True) returns one
         self.hidden_sizes = hidden_sizes
         self.activation_name = activation
-        self.propagation = propagation
+        self.member_propagation = member_propagation
         self.bound_penalty_weight = float(bound_penalty_weight)
-        n, e = self.state_dim, self.ensemble_size
+        n, e = self.state_dim, self.members
         sizes = [n + self.action_dim, *self.hidden_sizes, 2 * n]
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
@@ -162,12 +168,33 @@ class PETSWorldModel(GaussianWorldModel):
         """
         if preset not in PETS_PRESETS:
             raise ValueError(f"unknown preset {preset!r}; choose from {sorted(PETS_PRESETS)}")
-        return cls(state_dim, action_dim, **{**PETS_PRESETS[preset], **overrides})
+        settings = {**PETS_PRESETS[preset], **overrides}
+        if "ensemble_size" in overrides and "members" not in overrides:  # the old name overrides the preset too
+            del settings["members"]
+        return cls(state_dim, action_dim, **settings)
 
     def settings(self) -> dict:
         """Saved with the weights and compared on load (the bounds are learned: they load as weights)."""
-        return {"activation": self.activation_name, "ensemble_size": self.ensemble_size,
-                "hidden_sizes": list(self.hidden_sizes)}
+        return {"activation": self.activation_name, "members": self.members, "hidden_sizes": list(self.hidden_sizes)}
+
+    @property
+    def ensemble_size(self) -> int:
+        """Deprecated name of :attr:`members`."""
+        warnings.warn("PETSWorldModel.ensemble_size is renamed PETSWorldModel.members", DeprecationWarning, stacklevel=2)
+        return self.members
+
+    @property
+    def propagation(self) -> str:
+        """Deprecated name of :attr:`member_propagation`."""
+        warnings.warn("PETSWorldModel.propagation is renamed PETSWorldModel.member_propagation", DeprecationWarning,
+                      stacklevel=2)
+        return self.member_propagation
+
+    @propagation.setter
+    def propagation(self, value: str) -> None:
+        warnings.warn("PETSWorldModel.propagation is renamed PETSWorldModel.member_propagation", DeprecationWarning,
+                      stacklevel=2)
+        self.member_propagation = value
 
     def bound_penalty(self) -> torch.Tensor:
         """``bound_penalty_weight * (sum max_logvar - sum min_logvar)``, mbrl-lib's term."""
@@ -203,12 +230,12 @@ class PETSWorldModel(GaussianWorldModel):
             per_member: whether the leading dimension of ``x`` indexes the members.
 
         Example:
-            >>> model = PETSWorldModel(2, 1, ensemble_size=3, hidden_sizes=(8,))
+            >>> model = PETSWorldModel(2, 1, members=3, hidden_sizes=(8,))
             >>> mean, logvar = model.member_forward(torch.zeros(3, 7, 3), per_member=True)
             >>> mean.shape, logvar.shape
             (torch.Size([3, 7, 2]), torch.Size([3, 7, 2]))
         """
-        d, e = self.state_dim + self.action_dim, self.ensemble_size
+        d, e = self.state_dim + self.action_dim, self.members
         if x.shape[-1] != d:
             raise ValueError(f"inputs must end in dimension {d}, got shape {list(x.shape)}")
         if per_member:
@@ -227,9 +254,9 @@ class PETSWorldModel(GaussianWorldModel):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Mean and log-variance ``[..., n]`` from one member per element of ``x`` ``[..., n + p]``.
 
-        The member follows :attr:`propagation` (see the class docstring); ``mask`` is ignored.
+        The member follows :attr:`member_propagation` (see the class docstring); ``mask`` is ignored.
         """
-        d, e = self.state_dim + self.action_dim, self.ensemble_size
+        d, e = self.state_dim + self.action_dim, self.members
         if x.shape[-1] != d:
             raise ValueError(f"inputs must end in dimension {d}, got shape {list(x.shape)}")
         batch, flat = x.shape[:-1], x.reshape(-1, d)
@@ -240,7 +267,7 @@ class PETSWorldModel(GaussianWorldModel):
         groups = min(e, size)
         rows = -(-size // groups)
         order, members = None, None
-        if self.propagation == "ts1":
+        if self.member_propagation == "ts1":
             order = torch.randperm(size, device=x.device)
             flat = flat[order]
             if groups < e:
@@ -277,7 +304,7 @@ class PETSWorldModel(GaussianWorldModel):
             per_member: whether the leading dimension of the data indexes the members.
 
         Example:
-            >>> model = PETSWorldModel(2, 1, ensemble_size=3, hidden_sizes=(8,))
+            >>> model = PETSWorldModel(2, 1, members=3, hidden_sizes=(8,))
             >>> obs, act = torch.randn(32, 2), torch.randn(32, 1)
             >>> idx = model.bootstrap_indices(32)
             >>> loss = model.loss(obs[idx], act[idx], obs[idx] + act[idx], per_member=True)
@@ -287,7 +314,7 @@ class PETSWorldModel(GaussianWorldModel):
         mean, logvar = self.member_forward(self.inputs(obs, action), per_member=per_member)
         target = self.output_normalizer.normalize(next_obs - obs)
         nll = gaussian_nll(mean, logvar, target)
-        return nll.reshape(self.ensemble_size, -1).mean(1).sum() + self.bound_penalty()
+        return nll.reshape(self.members, -1).mean(1).sum() + self.bound_penalty()
 
     def bootstrap_indices(self, num_samples: int, *, generator: torch.Generator | None = None) -> torch.Tensor:
         """``[E, num_samples]`` indices drawn with replacement: one bootstrap of the data per member.
@@ -299,10 +326,10 @@ class PETSWorldModel(GaussianWorldModel):
             generator: the RNG of the draw.
 
         Example:
-            >>> PETSWorldModel(2, 1, ensemble_size=4).bootstrap_indices(10).shape
+            >>> PETSWorldModel(2, 1, members=4).bootstrap_indices(10).shape
             torch.Size([4, 10])
         """
         if num_samples < 1:
             raise ValueError(f"num_samples must be >= 1, got {num_samples}")
-        return torch.randint(num_samples, (self.ensemble_size, num_samples), generator=generator,
+        return torch.randint(num_samples, (self.members, num_samples), generator=generator,
                              device=self.min_logvar.device)

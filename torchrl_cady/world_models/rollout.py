@@ -28,17 +28,25 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import nn
 
-__all__ = ["PROPAGATION_MODES", "RolloutMixin", "TensorDictPredictor", "as_world_model"]
+__all__ = ["MEMBER_PROPAGATIONS", "STATE_PROPAGATIONS", "RolloutMixin", "TensorDictPredictor", "as_world_model"]
 
-#: What a rollout steps to: the sampled next state or the predictive mean.
-PROPAGATION_MODES = ("sample", "mean")
+#: What a rollout step moves to (``rollout(..., propagation=)``, a planner's and a model env's
+#: ``propagation``): the model's sampled next state or its predictive mean.
+STATE_PROPAGATIONS = ("sample", "mean")
+
+#: How an ensemble's members make one prediction (a model's ``member_propagation``; each model
+#: lists those it implements in its ``member_propagations``): ``"moment"`` (the members' mixture,
+#: moment-matched, for every row), ``"ts1"`` (each row a member drawn at random at every call) or
+#: ``"tsinf"`` (row ``i`` always member ``i % members``: a planner's particle keeps its member over
+#: the whole rollout when ``particles`` is a multiple of ``members``), as in PETS (Chua et al., 2018).
+MEMBER_PROPAGATIONS = ("moment", "ts1", "tsinf")
 
 
 def check_propagation(propagation: str) -> int:
     """The index of ``predict``'s output that ``propagation`` steps to (0 sample, 1 mean)."""
-    if propagation not in PROPAGATION_MODES:
-        raise ValueError(f"propagation must be one of {PROPAGATION_MODES}, got {propagation!r}")
-    return PROPAGATION_MODES.index(propagation)
+    if propagation not in STATE_PROPAGATIONS:
+        raise ValueError(f"propagation must be one of {STATE_PROPAGATIONS}, got {propagation!r}")
+    return STATE_PROPAGATIONS.index(propagation)
 
 
 def check_rollout_shapes(obs: torch.Tensor, actions: torch.Tensor) -> None:

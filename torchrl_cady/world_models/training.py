@@ -15,7 +15,7 @@ from .base import GaussianWorldModel
 from ..checks import check_finite, check_number, transition_fields
 
 __all__ = ["as_transitions", "fit_world_model", "make_optimizer", "FitResult", "GaussianNLLLoss", "PATIENCE",
-           "LR_SCHEDULE", "LR_SCHEDULES"]
+           "LR_SCHEDULES"]
 
 NEXT_OBS = ("next", "observation")
 
@@ -26,8 +26,8 @@ PATIENCE = 5
 #: ``"cosine"`` (a half cosine from the learning rate down to 1% of it).
 LR_SCHEDULES = ("constant", "cosine")
 COSINE_FLOOR = 0.01
-#: Default ``lr_schedule`` of :func:`fit_world_model`: from-scratch fits settle 10-100x closer to
-#: deterministic dynamics, and Cartpole's weakest edge is found (docs/structure_quality.md, session 23).
+# fit_world_model's default lr_schedule, because from-scratch fits settle closer to deterministic
+# dynamics with it (docs/structure_quality.md); not exported (LR_SCHEDULES is the one export).
 LR_SCHEDULE = "cosine"
 
 
@@ -124,13 +124,13 @@ def fit_world_model(
         epochs: maximum number of passes over the training split.
         batch_size: minibatch size.
         lr, weight_decay: Adam's settings (:func:`make_optimizer`; ignored when ``optimizer`` is given).
-        lr_schedule: ``"cosine"`` (default :data:`LR_SCHEDULE`) or ``"constant"`` (the paper's).
+        lr_schedule: ``"cosine"`` (the default) or ``"constant"`` (the paper's), :data:`LR_SCHEDULES`.
             Under ``"cosine"`` epoch ``e`` of ``epochs`` runs at the starting rate times
             ``0.01 + 0.99 (1 + cos(pi e / epochs)) / 2``, so the last epochs take small steps and
             settle near a minimum instead of around it (an early stop ends the fit wherever the
             decay is). The starting rate is ``lr``, or a given ``optimizer``'s own, which it holds
             again when the fit returns. Short warm-started refits, as in the recipes, did better
-            with ``"constant"`` (docs/recipes.md, session 23).
+            with ``"constant"`` (docs/recipes.md).
         tol: early-stopping threshold on the change of the epoch loss.
         patience: consecutive epochs of a change below ``tol`` that stop the fit (1: the
             paper's rule; default :data:`PATIENCE`, measured in docs/structure_quality.md).
