@@ -3,7 +3,7 @@
 world_models -> causal (the structure type only); planners -> world_models (never causal);
 envs -> world_models (never planners); nothing in the library imports recipes, benchmarks or
 Hydra. Of the top-level modules, checks.py (the boundary checks) sits below every subpackage and
-imports none; procedure.py sits above them all.
+imports none; procedure.py sits above them all. One concern per file: none over 500 lines.
 """
 import ast
 import re
@@ -41,7 +41,7 @@ def internal_imports(path: Path) -> set[str]:
 
 @pytest.mark.parametrize("subpackage", SUBPACKAGES)
 def test_layering(subpackage):
-    for path in sorted((PACKAGE / subpackage).glob("*.py")):
+    for path in sorted((PACKAGE / subpackage).rglob("*.py")):  # a task package's modules too
         for name in internal_imports(path):
             target = name.split(".")[0]
             if target in (subpackage, "checks"):
@@ -55,7 +55,7 @@ def test_checks_import_nothing_of_the_library():
 
 
 def test_planners_know_no_model_internals():
-    for path in (PACKAGE / "planners").glob("*.py"):
+    for path in (PACKAGE / "planners").rglob("*.py"):
         code = re.sub(r'"""(.*?)"""', "", path.read_text(), flags=re.S)  # docstrings may name them
         code = "\n".join(line.split("#")[0] for line in code.splitlines())
         assert not re.search(r"structure|presample_masks|needs_noise|Causal|rollout_step", code), path.name
@@ -65,3 +65,8 @@ def test_library_never_imports_hydra_recipes_or_benchmarks():
     for path in PACKAGE.rglob("*.py"):
         text = path.read_text()
         assert not re.search(r"^\s*(import|from)\s+(hydra|omegaconf|recipes|benchmarks|utils_cady_mbrl)\b", text, re.M), path
+
+
+def test_no_library_file_is_over_500_lines():
+    sizes = {path.relative_to(PACKAGE): len(path.read_text().splitlines()) for path in PACKAGE.rglob("*.py")}
+    assert {path: n for path, n in sizes.items() if n > 500} == {}

@@ -505,3 +505,21 @@ def test_fused_rollout_scores_like_predict():
     with torch.no_grad():
         states = model.rollout(start[:1].expand(64, 4), actions, propagation="mean")
     torch.testing.assert_close(returns, -states[1:].square().sum(-1).sum(0))
+
+
+def test_a_non_finite_observation_is_refused_naming_its_entries():
+    """The planner refuses NaN / inf in the observation, naming each entry by batch index and variable."""
+    env = GymEnv(CARTPOLE_ENV_ID)
+    model = CADYWorldModel.from_preset("cartpole", ["x", "x_dot", "theta", "theta_dot"], ["force"])
+    planner = CEMPlanner(model, cartpole_reward, None, env.action_spec, population=10, horizon=2, iterations=1)
+    obs = torch.zeros(3, 4)
+    obs[1, 2], obs[2, 0], obs[2, 3] = math.nan, math.inf, -math.inf
+    with pytest.raises(ValueError, match=r"^observation contains 3 NaN or inf value\(s\): \[1\]: theta=nan; "
+                                         r"\[2\]: x=inf, theta_dot=-inf\. The planner plans from finite"):
+        planner.plan(obs)
+    with pytest.raises(ValueError, match=r"contains 1 NaN or inf value\(s\): x_dot=nan\."):  # one env: no index
+        planner(TensorDict({"observation": torch.tensor([0.0, math.nan, 0.0, 0.0])}, batch_size=[]))
+    unnamed = CEMPlanner(Integrator(4), lambda o, a, n: -n.pow(2).sum(-1), None, Bounded(-1.0, 1.0, shape=(4,)),
+                         population=10, horizon=2, iterations=1)
+    with pytest.raises(ValueError, match=r"\[0, 1\]: entry 3=nan"):  # a model without names: the entry's index
+        unnamed.plan(torch.tensor([[[0.0] * 4, [0.0, 0.0, 0.0, math.nan]]]))

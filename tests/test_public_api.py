@@ -1,7 +1,8 @@
 """The public API's contract: the call forms users write, inside torchrl's own machinery.
 
 The README's example runs verbatim in tests/test_tutorials.py; these are the other forms the
-docs promise. A name that moved keeps working here with a DeprecationWarning.
+docs promise. A name that moved or was renamed keeps working for a release with a
+DeprecationWarning; a removed one is gone.
 """
 import pytest
 import torch
@@ -62,14 +63,57 @@ def test_torchrls_own_planner_over_model_env():
     assert action.shape == (1,) and bool(action.abs().le(1).all())
 
 
-@pytest.mark.parametrize("name, new", [("TensorDictPredictor", "TensorDictPredictor"), ("as_predictor", "as_world_model")])
-def test_moved_names_still_work_with_a_warning(name, new):
-    import torchrl_cady.planners as planners
+@pytest.mark.parametrize("old, new, value", [
+    ("PROPAGATION_MODES", "STATE_PROPAGATIONS", ("sample", "mean")),
+    ("PROPAGATIONS", "PETSWorldModel.member_propagations", ("ts1", "tsinf")),
+    ("LR_SCHEDULE", "fit_world_model", "cosine"),
+])
+def test_renamed_world_model_names_still_work_with_a_warning(old, new, value):
     import torchrl_cady.world_models as world_models
 
-    with pytest.warns(DeprecationWarning, match=f"moved to torchrl_cady.world_models.{new}"):
-        old = getattr(planners, name)
-    assert old is getattr(world_models, new)
+    with pytest.warns(DeprecationWarning, match=f"world_models.{old} is renamed: use .*{new}"):
+        assert getattr(world_models, old) == value
+
+
+def test_renamed_pets_keywords_and_attributes_still_work_with_a_warning():
+    from torchrl_cady.world_models import PETSWorldModel
+
+    with pytest.warns(DeprecationWarning, match=r"ensemble_size=\.\.\.\) is renamed PETSWorldModel\(members="):
+        model = PETSWorldModel(4, 1, ensemble_size=3, hidden_sizes=(8,))
+    with pytest.warns(DeprecationWarning, match=r"propagation=\.\.\.\) is renamed .*member_propagation="):
+        tsinf = PETSWorldModel.from_preset("pets_s", 4, 1, propagation="tsinf")
+    assert model.members == 3 and tsinf.member_propagation == "tsinf" and tsinf.members == 2
+    with pytest.warns(DeprecationWarning, match="ensemble_size is renamed PETSWorldModel.members"):
+        assert model.ensemble_size == 3
+    with pytest.warns(DeprecationWarning, match="propagation is renamed PETSWorldModel.member_propagation"):
+        model.propagation = "tsinf"
+    assert model.member_propagation == "tsinf"
+    with pytest.raises(TypeError, match="pass members= only"):
+        PETSWorldModel(4, 1, members=2, ensemble_size=3)
+
+
+def test_per_task_names_left_the_envs_namespace_and_still_work_with_a_warning():
+    import importlib
+
+    import torchrl_cady.envs as envs
+
+    for name, module in envs._MOVED_TO.items():
+        home = importlib.import_module(f"torchrl_cady.envs.{module}")
+        assert name not in envs.__all__ and name in home.__all__, name
+        with pytest.warns(DeprecationWarning, match=f"envs.{name} moved to torchrl_cady.envs.{module}.{name}"):
+            assert getattr(envs, name) is getattr(home, name)
+
+
+@pytest.mark.parametrize("module, name", [
+    ("torchrl_cady.envs", "DiffDriveObjective"), ("torchrl_cady.envs", "PurePursuit"),
+    ("torchrl_cady.envs", "plot_mission"), ("torchrl_cady.planners", "TensorDictPredictor"),
+    ("torchrl_cady.planners", "as_predictor"), ("torchrl_cady.planners", "_refit"),
+])
+def test_removed_names_are_gone(module, name):
+    import importlib
+
+    with pytest.raises(AttributeError):
+        getattr(importlib.import_module(module), name)
 
 
 def test_every_public_name_is_importable():

@@ -24,8 +24,9 @@ import warnings
 
 import gymnasium
 
-from .cartpole import CARTPOLE_ENV_ID, CARTPOLE_MAX_EPISODE_STEPS, CARTPOLE_TASK
-from .diff_drive import DIFF_DRIVE_TASK, diff_drive_mission_task, register_diff_drive
+from . import cartpole, diff_drive
+from .cartpole import CARTPOLE_TASK
+from .diff_drive import DIFF_DRIVE_TASK, diff_drive_mission_task
 from .fetch import FETCH_REACH_TASK
 from .inverted_pendulum import INVERTED_PENDULUM_TASK
 from .model_env import ModelEnv
@@ -74,13 +75,13 @@ def __getattr__(name: str):
 
 
 def _register_envs() -> None:
-    if CARTPOLE_ENV_ID not in gymnasium.registry:
+    if cartpole.CARTPOLE_ENV_ID not in gymnasium.registry:
         gymnasium.register(
-            id=CARTPOLE_ENV_ID,
+            id=cartpole.CARTPOLE_ENV_ID,
             entry_point="torchrl_cady.envs.cartpole:ContinuousCartPoleEnv",
-            max_episode_steps=CARTPOLE_MAX_EPISODE_STEPS,
+            max_episode_steps=cartpole.CARTPOLE_MAX_EPISODE_STEPS,
         )
+    diff_drive.register_diff_drive()
 
 
 _register_envs()
-register_diff_drive()

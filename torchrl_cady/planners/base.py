@@ -1,9 +1,10 @@
-"""The sampling-based MPC loop that :class:`~torchrl_cady.planners.CEMPlanner` and :class:`~torchrl_cady.planners.MPPIPlanner` share.
+"""The sampling-based MPC loop that :class:`~torchrl_cady.planners.CEMPlanner` and
+:class:`~torchrl_cady.planners.MPPIPlanner` share.
 
 A planner keeps a Gaussian over action sequences ``[horizon, action_dim]``. Each iteration it
-samples a population of sequences, rolls every one out through the world model ``particles``
-times, scores them with the objective, and refits the Gaussian; subclasses differ only in that
-refit (:meth:`MPCPlanner._refit`). After the last iteration the first action of the mean is
+samples a population of sequences, has them scored (:func:`~torchrl_cady.planners.scoring.score_candidates`:
+``particles`` rollouts through the world model, the objective, termination and the exploration
+bonus), and refits the Gaussian; subclasses differ only in that refit (:meth:`MPCPlanner._refit`). After the last iteration the first action of the mean is
 executed and the mean, shifted by one step, is written back to the TensorDict as the warm start
 of the next call.
 
@@ -13,15 +14,12 @@ Conventions, said once:
   with ``mid = (high + low) / 2`` and ``half = (high - low) / 2``, so the bounds are ``[-1, 1]``
   and ``u = 0`` is the middle of the box. The stored plan uses these coordinates, which is why
   an all-zero plan (what the TensorDict primer writes at reset) means "no warm start".
-- Returns are undiscounted sums of ``reward_fn`` over the horizon, averaged over particles
-  (or their maximum, ``particle_reduction="max"``), plus, with ``exploration_weight > 0``, a
-  bonus for the particles' disagreement (``MPCPlanner``'s docstring).
-  The step on which ``termination_fn`` first fires keeps the reward ``reward_fn`` gives it (for
-  the cartpole that is ``0``, as in the env); every later step counts zero. A return that is
-  NaN (or a reward that is NaN before termination) ranks last: it is treated as ``-inf``.
-- Inputs follow the NaN/inf and dtype policy of :mod:`torchrl_cady.checks`: the
-  observation and the warm-start plan are checked once per call (NaN or inf is a ``ValueError``
-  naming them) and cast to the model's dtype; the imagined rollouts are never checked.
+- Scores follow :mod:`torchrl_cady.planners.scoring`'s rules (termination, particles, NaN ranks
+  last).
+- Inputs follow the NaN/inf and dtype policy of :mod:`torchrl_cady.checks`: the observation and
+  the warm-start plan are checked once per call (NaN or inf is a ``ValueError`` naming the
+  entries: batch index and variable names where the model has them) and cast to the model's
+  dtype; the imagined rollouts are never checked.
 - A planner times itself: ``MPCPlanner.timings`` counts every :meth:`~MPCPlanner.plan` call
   (one call plans one action for every env of the batch) and its wall milliseconds, measured
   around the call on the host with no synchronisation added. On CPU that is the planning time; on
@@ -35,9 +33,7 @@ import contextlib
 import itertools
 import math
 import time
-import warnings
-from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Sequence
 
 import torch
 from tensordict import TensorDictBase
@@ -47,13 +43,10 @@ from torch import nn
 
 from ..checks import as_dtype, check_finite, check_number
 from ..world_models.rollout import as_world_model, check_propagation
+from .diagnostics import PlannerTimings, TieCounter
+from .scoring import PARTICLE_REDUCTIONS, RewardFn, score_candidates
 
-__all__ = ["MPCPlanner", "PARTICLE_REDUCTIONS", "PlannerTimings", "TieCounter", "action_bounds"]
-
-#: How a candidate's particle returns make its score (``MPCPlanner(particle_reduction=...)``).
-PARTICLE_REDUCTIONS = ("mean", "max")
-
-RewardFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+__all__ = ["MPCPlanner", "action_bounds"]
 
 # Bounds of the standard normal truncated at two standard deviations, as CDF values mapped to
 # [-1, 1]: sqrt(2) * erfinv(u * _TRUNC) with u ~ U(-1, 1) is N(0, 1) truncated to [-2, 2].
@@ -103,69 +96,6 @@ def action_bounds(action_spec, action_key: NestedKey = "action") -> tuple[torch.
     if not (high > low).all():
         raise ValueError(f"action bounds must satisfy high > low, got low={low.tolist()} high={high.tolist()}")
     return low, high
-
-
-@dataclass
-class PlannerTimings:
-    """Wall time of a planner's calls since its last ``reset()`` (see ``MPCPlanner.timings``).
-
-    Example:
-        >>> timings = PlannerTimings()
-        >>> timings.add(2.0); timings.add(4.0)
-        >>> timings.calls, timings.total_ms, timings.last_ms, timings.mean_ms
-        (2, 6.0, 4.0, 3.0)
-    """
-
-    calls: int = 0
-    total_ms: float = 0.0
-    last_ms: float = math.nan
-
-    @property
-    def mean_ms(self) -> float:
-        """Milliseconds per call (NaN before the first)."""
-        return self.total_ms / self.calls if self.calls else math.nan
-
-    def add(self, ms: float) -> None:
-        self.calls += 1
-        self.total_ms += ms
-        self.last_ms = ms
-
-    def reset(self) -> None:
-        self.calls, self.total_ms, self.last_ms = 0, 0.0, math.nan
-
-
-class TieCounter:
-    """How flat a planner's objective is: the fraction of candidates that score the same as the
-    best one, averaged over every refit since the last ``reset()`` (see ``MPCPlanner.ties``).
-
-    Near 1 the objective cannot rank what the planner draws (a survival reward once survival is
-    easy: cartpole's 1 per step alive), and the refit keeps arbitrary candidates; on a graded
-    objective it is about ``1 / population``. The running sum stays on the device: only reading
-    :attr:`fraction` synchronises.
-
-    Example:
-        >>> ties = TieCounter()
-        >>> ties.add(torch.tensor([[15.0, 15.0, 15.0, 12.0]])); ties.add(torch.tensor([[1.0, 2.0, 3.0, 4.0]]))
-        >>> ties.fraction, ties.count
-        (0.5, 2)
-    """
-
-    def __init__(self) -> None:
-        self.reset()
-
-    def add(self, returns: torch.Tensor) -> None:
-        """Count one refit's candidate scores ``[N, K]``."""
-        fraction = (returns == returns.amax(-1, keepdim=True)).float().mean()
-        self._sum = fraction if self._sum is None else self._sum + fraction
-        self.count += 1
-
-    @property
-    def fraction(self) -> float:
-        """The mean fraction of candidates tied with the best (NaN before the first refit)."""
-        return math.nan if self._sum is None else self._sum.item() / self.count
-
-    def reset(self) -> None:
-        self._sum, self.count = None, 0
 
 
 def _positive_int(name: str, value, minimum: int = 1) -> int:
@@ -219,16 +149,10 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
             ``particles`` a multiple of the members, the candidate is scored by its most
             optimistic member, so plans the members disagree on are tried).
         exploration_weight: ``w >= 0``, the weight of a bonus for where the particles disagree
-            (default 0: none). A candidate's score gains ``w * sum_t spread_t``, where
-            ``spread_t = sqrt(sum_d var_j(s_{t,d}))`` is the root of the summed variance, over
-            its ``particles`` ``j``, of the imagined state entries ``d`` in
-            ``exploration_dims`` at steps ``t = 1..horizon`` (raw units: the particles' RMS
-            distance from their centre), counted while every particle is alive. Needs
-            ``particles >= 2``. What the spread measures is the model's: with an ensemble whose
-            particles keep their member (``tsinf``) and ``propagation="mean"``, the members'
-            disagreement alone (the epistemic part); with ``"sample"`` the sampled noise too.
-            Plans whose outcome the members do not agree on are then tried, rewarded in the
-            units of the entries chosen (pick entries the reward measures in the same units).
+            (default 0: none): a candidate's score gains ``w`` times the particles' spread
+            (:func:`~torchrl_cady.planners.scoring.particle_spread`, in the units of the entries
+            chosen). Needs ``particles >= 2``. With an ensemble whose particles keep their member
+            (``tsinf``) and ``propagation="mean"`` the spread is the members' disagreement alone.
         exploration_dims: the state entries ``d`` of the bonus (indices into the observation);
             ``None`` (the default) takes them all.
         initial_std: std of the sampling Gaussian at the start of a call, in normalised units
@@ -237,9 +161,9 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         propagation: ``"sample"`` (default) rolls out the model's sampled next state,
             ``"mean"`` its predictive mean.
         obs_key, action_key, plan_key, init_key: TensorDict keys.
-        num_threads: CPU threads while planning (torch's setting is restored afterwards). The
-            many small tensors of a rollout run fastest on one thread; two can be 10-50x slower
-            on a small, busy machine. ``None`` keeps torch's setting. Default 1.
+        num_threads: CPU threads while planning (torch's setting is restored afterwards), because
+            the many small tensors of a rollout run fastest on one. ``None`` keeps torch's
+            setting. Default 1.
 
     Example:
         A random-shooting planner, to show the one method a planner overrides: keep the best
@@ -436,7 +360,7 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         if plan is not None and tuple(plan.shape) != expected:
             raise ValueError(f"plan {self.plan_key!r} must have shape {list(expected)}, got {list(plan.shape)}")
         dtype = self._model_dtype()
-        check_finite("observation", as_dtype("observation", obs, dtype))
+        self._check_observation(as_dtype("observation", obs, dtype))
         if plan is not None:
             check_finite(f"plan {self.plan_key!r}", as_dtype(f"plan {self.plan_key!r}", plan, dtype))
         device = self.action_low.device  # the planner's (and its model's) device, not the env's
@@ -471,7 +395,7 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
                 f"got {list(actions.shape)}"
             )
         dtype = self._model_dtype()
-        check_finite("observation", as_dtype("observation", obs, dtype))
+        self._check_observation(as_dtype("observation", obs, dtype))
         check_finite("actions", as_dtype("actions", actions, dtype))
         device = self.action_low.device
         with torch.inference_mode(), self._threads(device):
@@ -524,53 +448,39 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
         return noise.mul_(std.unsqueeze(1)).add_(mean.unsqueeze(1)).clamp_(-1.0, 1.0)
 
     def _evaluate(self, actions: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
-        """Score ``[N, K]`` of normalised candidates ``[N, K, H, p]``: the return over particles (their
-        mean or max), plus the exploration bonus when ``exploration_weight > 0``.
+        """Scores ``[N, K]`` of normalised candidates ``[N, K, H, p]`` from the start states ``start``
+        ``[N * K * particles, n]`` (:func:`~torchrl_cady.planners.scoring.score_candidates`)."""
+        return score_candidates(
+            self.predictor, self.reward_fn, self.termination_fn, self.action_mid + self.action_scale * actions, start,
+            particles=self.particles, particle_reduction=self.particle_reduction,
+            exploration_weight=self.exploration_weight, exploration_dims=self.exploration_dims,
+            propagation=self.propagation,
+        )
 
-        ``start`` ``[N * K * particles, n]`` holds the start state of every rollout.
-        """
-        n_envs, population, horizon, p = actions.shape
-        rollouts = start.shape[0]
-        raw = (self.action_mid + self.action_scale * actions).permute(2, 0, 1, 3)  # [H, N, K, p], time-major
-        if self.particles > 1:
-            raw = raw.unsqueeze(3).expand(horizon, n_envs, population, self.particles, p)
-        raw = raw.reshape(horizon, rollouts, p)
-        states = self.predictor.rollout(start, raw, propagation=self.propagation)  # [H + 1, rollouts, n]
-        before, after = states[:-1], states[1:]
-        rewards = self._as_steps("reward_fn", self.reward_fn(before, raw, after), horizon, rollouts)
-        alive = None
-        if self.termination_fn is not None:
-            done = self._as_steps("termination_fn", self.termination_fn(before, raw, after), horizon, rollouts).bool()
-            # Alive before step t: no termination at any step < t. The terminating step keeps its reward.
-            alive = torch.ones_like(done)
-            alive[1:] = (~done[:-1]).cummin(0).values
-            rewards = torch.where(alive, rewards, torch.zeros((), dtype=rewards.dtype, device=rewards.device))
-        returns = rewards.sum(0).view(n_envs, population, self.particles)
-        returns = returns.mean(-1) if self.particle_reduction == "mean" else returns.amax(-1)
-        if self.exploration_weight > 0:
-            returns = returns + self.exploration_weight * self._spread(after, alive, n_envs, population)
-        return torch.nan_to_num(returns, nan=-math.inf, posinf=torch.finfo(returns.dtype).max)
-
-    def _spread(self, after: torch.Tensor, alive: torch.Tensor | None, n_envs: int, population: int) -> torch.Tensor:
-        """``sum_t spread_t`` ``[N, K]`` of imagined states ``[H, rollouts, n]`` (``exploration_weight``)."""
-        horizon = after.shape[0]
-        chosen = after if self.exploration_dims is None else after[..., self.exploration_dims]
-        chosen = chosen.reshape(horizon, n_envs, population, self.particles, chosen.shape[-1])
-        spread = chosen.var(-2, correction=0).sum(-1).sqrt()  # [H, N, K]
-        if alive is not None:
-            every = alive.reshape(horizon, n_envs, population, self.particles).all(-1)
-            spread = torch.where(every, spread, torch.zeros((), dtype=spread.dtype, device=spread.device))
-        return spread.sum(0)
-
-    @staticmethod
-    def _as_steps(name: str, value: torch.Tensor, horizon: int, rollouts: int) -> torch.Tensor:
-        value = torch.as_tensor(value)
-        if value.numel() != horizon * rollouts:
-            raise ValueError(
-                f"{name} must return one value per transition, shape [...] = {[horizon, rollouts]} here, "
-                f"got {list(value.shape)}"
-            )
-        return value.reshape(horizon, rollouts)
+    def _check_observation(self, obs: torch.Tensor) -> None:
+        """A ``ValueError`` naming every non-finite entry of ``obs`` ``[*B, n]``: its batch index and its
+        variable (the model's ``state_names`` where it has them, else the entry's index)."""
+        if obs.device.type == "meta" or bool(torch.isfinite(obs).all()):
+            return
+        names = getattr(self.predictor, "state_names", None)
+        names = list(names) if names is not None and len(names) == obs.shape[-1] else None
+        bad = ~torch.isfinite(obs.reshape(-1, obs.shape[-1]))
+        rows = bad.any(-1).nonzero().flatten().tolist()
+        batch = obs.shape[:-1]
+        parts = []
+        for row in rows[:5]:
+            index, rest = [], row
+            for size in reversed(batch):
+                rest, i = divmod(rest, size)
+                index.insert(0, i)
+            entries = ", ".join(f"{names[e] if names else f'entry {e}'}={obs.reshape(-1, obs.shape[-1])[row, e].item()}"
+                                for e in bad[row].nonzero().flatten().tolist())
+            parts.append(f"{list(index)}: {entries}" if batch else entries)
+        more = f"; and {len(rows) - 5} more" if len(rows) > 5 else ""
+        raise ValueError(
+            f"observation contains {int(bad.sum())} NaN or inf value(s): {'; '.join(parts)}{more}. The planner "
+            f"plans from finite observations only: cut the episode, or repair the observation, before planning"
+        )
 
     def extra_repr(self) -> str:
         return (
@@ -580,15 +490,3 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
             f"action_dim={self.action_dim}, plan_key={self.plan_key!r}"
         )
 
-
-
-def __getattr__(name: str):
-    # Names that moved to torchrl_cady.world_models in 0.2 keep working, with a warning.
-    moved = {"TensorDictPredictor": "TensorDictPredictor", "as_predictor": "as_world_model"}
-    if name in moved:
-        warnings.warn(f"torchrl_cady.planners.{name} moved to torchrl_cady.world_models.{moved[name]}",
-                      DeprecationWarning, stacklevel=2)
-        from ..world_models import rollout
-
-        return getattr(rollout, moved[name])
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
