@@ -177,7 +177,7 @@ def test_attributions_and_null_are_what_each_estimator_maps():
     """``attributions_and_null`` returns what ``estimate_causal_structure`` maps to p: the real
     inputs' mean |IG|, and per output no null (``paper``), f^C's predictive std (``noise_floor``) or
     the strongest shadow's attribution (``shadow``, drawn with the same generator)."""
-    from torchrl_cady.causal.estimation import SHADOW_SHARPNESS, SHADOW_THRESHOLD
+    from torchrl_cady.causal.probabilities import SHADOW_SHARPNESS, SHADOW_THRESHOLD
 
     torch.manual_seed(0)
     names = dict(state_names=["a", "b"], action_names=["u"])
@@ -315,7 +315,7 @@ def test_shadow_estimator_needs_a_model_fitted_with_shadows():
 @settings(max_examples=40, deadline=None)
 @given(n=st.integers(1, 4), p=st.integers(0, 3), copies=st.integers(1, 4))
 def test_shadow_names_are_read_back_from_any_model(n, p, copies):
-    from torchrl_cady.causal.estimation import _shadow_split
+    from torchrl_cady.causal.shadows import _shadow_split
 
     states, actions = [f"s{i}" for i in range(n)], [f"a{i}" for i in range(p)]
     structure = CausalStructure.full(state_names=states, action_names=[*actions, *shadow_names(states, actions, copies)])
