@@ -191,3 +191,14 @@ def test_tensordict_boundary():
     assert not torch.equal(td.get("observation"), before) and td.get("observation_scale").shape == (5, 3, 4)
     with pytest.raises(KeyError, match="action"):
         model(TensorDict({"observation": torch.randn(2, 4)}, [2]))
+
+
+def test_a_state_dict_saved_with_ensemble_size_loads():
+    """Settings saved before ``ensemble_size`` was renamed ``members`` still load (and still refuse a mismatch)."""
+    saved = PETSWorldModel(3, 1, members=2, hidden_sizes=(8,)).state_dict()
+    saved["_extra_state"] = {"settings": {"activation": "silu", "ensemble_size": 2, "hidden_sizes": [8]}}
+    model = PETSWorldModel(3, 1, members=2, hidden_sizes=(8,))
+    model.load_state_dict(saved)
+    assert torch.equal(model.weights[0], saved["weights.0"])
+    with pytest.raises(ValueError, match="members: 2 in the state dict, 3 in this model"):
+        PETSWorldModel(3, 1, members=3, hidden_sizes=(8,)).load_state_dict(saved)

@@ -1,7 +1,7 @@
 """The API reference, one page per package, generated from each package's ``__all__``.
 
-Nothing here lists a name: at every build this extension imports ``torchrl_cady`` and each of its
-public subpackages, and writes ``api/<package>.rst`` (not committed) with an autodoc entry for every
+Nothing here lists a name: at every build this extension imports ``torchrl_cady``, each of its
+public subpackages and each public module that exports more than its package (a task's module), and writes ``api/<package>.rst`` (not committed) with an autodoc entry for every
 name in that package's ``__all__``, then the docstrings of the package's modules. A name a package re-exports from a deeper one (the top-level
 ``torchrl_cady.CADYWorldModel`` is ``torchrl_cady.world_models.CADYWorldModel``) is documented once,
 in its home package, the deepest package whose ``__all__`` holds the same object; the re-exporting
@@ -36,13 +36,23 @@ MAX_VALUE_CHARS = 200
 
 
 def public_packages(root: str) -> list[str]:
-    """``root`` and every public subpackage below it, sorted."""
+    """``root``, every public subpackage below it, and every public module whose ``__all__`` holds a
+    name its package does not export (a task module's constants and functions), sorted."""
     package = importlib.import_module(root)
     names = [root]
     for info in pkgutil.walk_packages(package.__path__, prefix=root + "."):
-        if info.ispkg and not any(part.startswith("_") for part in info.name.split(".")):
+        if any(part.startswith("_") for part in info.name.split(".")):
+            continue
+        if info.ispkg or _exports_more_than_its_package(info.name):
             names.append(info.name)
     return sorted(names)
+
+
+def _exports_more_than_its_package(name: str) -> bool:
+    module = importlib.import_module(name)
+    parent = importlib.import_module(name.rpartition(".")[0])
+    shared = getattr(parent, "__all__", ())
+    return any(n not in shared or getattr(parent, n, None) is not getattr(module, n) for n in getattr(module, "__all__", ()))
 
 
 def exported(root: str) -> dict[str, list[tuple[str, object, str]]]:
@@ -120,12 +130,14 @@ def page(package: str, rows: list[tuple[str, object, str]]) -> str:
 
 
 def _modules(package: str) -> list[str]:
-    """The public modules (not packages) of ``package`` that have a docstring."""
-    path = importlib.import_module(package).__path__
+    """The public modules (not packages) of ``package`` that have a docstring and no page of their own."""
+    path = getattr(importlib.import_module(package), "__path__", None)
+    if path is None:  # a module with a page of its own
+        return []
     found = []
     for info in pkgutil.iter_modules(path, prefix=package + "."):
         if not info.ispkg and not info.name.rpartition(".")[2].startswith("_"):
-            if importlib.import_module(info.name).__doc__:
+            if importlib.import_module(info.name).__doc__ and not _exports_more_than_its_package(info.name):
                 found.append(info.name)
     return found
 

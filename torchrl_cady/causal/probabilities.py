@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["SHADOW_SHARPNESS", "SHADOW_THRESHOLD", "detection_probabilities", "edge_probabilities"]
+__all__ = ["detection_probabilities", "edge_probabilities"]
 
 #: ``estimator="shadow"``: p = 0.5 where an input's attribution is this many times the strongest
 #: shadow's, and the slope of the sigmoid in log r (chosen on synthetic systems with 3 shadow

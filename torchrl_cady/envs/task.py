@@ -34,12 +34,9 @@ class SteadyObjective:
     """A planning objective for a balancing task: its survival reward times
     ``1 - sum_k weight_k min(1, (next_obs[..., index_k] / scale_k)^2)``.
 
-    A survival reward (1 per step alive: Cartpole, InvertedPendulum) is the same for almost every
-    candidate a planner draws once balancing is easy: on Cartpole 93-100% of CEM's 500 tie at the
-    full horizon on a learned model (``planner.ties``), and the plan is the mean of arbitrary
-    survivors, under which the pole leans and the cart drifts to the end of the track
-    (docs/cartpole_ablation.md). This ranks the survivors by how still they keep the chosen
-    entries (each term saturates at its ``scale``). The weights sum to less than 1, so an alive
+    It ranks the survivors by how still they keep the chosen entries (each term saturates at its
+    ``scale``), because a survival reward (1 per step alive: Cartpole, InvertedPendulum) ties
+    almost every candidate once balancing is easy (docs/cartpole_ablation.md). The weights sum to less than 1, so an alive
     step is still worth at least ``1 - sum(weights) > 0`` and surviving one step longer beats any
     penalty. It is a variant of the task's objective, not the env's reward: returns and
     evaluations stay the env's.

@@ -51,9 +51,8 @@ def make_optimizer(model: torch.nn.Module, *, lr: float = 3e-3, weight_decay: fl
     """The Adam that :func:`fit_world_model` creates: PyTorch's fused kernel where it has one (CPU
     and CUDA parameters), one kernel per step for all parameters instead of a dozen per parameter.
 
-    The world models here have ten or so small parameter tensors, so the per-parameter loop of the
-    default Adam was a fifth to a third of a Cartpole training step (``benchmarks/fitting.py``,
-    docs/compute.md). Same update rule; its rounding differs from the default implementation's in
+    It is fused because the per-parameter loop of the default Adam is a large share of a small
+    model's training step (docs/compute.md). Same update rule; its rounding differs from the default implementation's in
     the last bits. The fused kernel writes the parameters without bumping their autograd version
     counters, which is how CADY's inference caches (the folded planning step, the block-diagonal
     decoders) notice new weights, so every step of this optimiser bumps them itself (a step

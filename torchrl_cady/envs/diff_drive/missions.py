@@ -11,7 +11,7 @@ from typing import Sequence
 
 import torch
 
-__all__ = ["MISSIONS", "Mission", "next_waypoint", "random_mission", "resolve_mission"]
+__all__ = ["MISSIONS", "Mission", "random_mission"]
 
 
 @dataclasses.dataclass(frozen=True)
