@@ -221,17 +221,20 @@ def drop_type_docstrings(app, what, name, obj, options, lines: list[str]) -> Non
 
 
 def doc_comments(app, what, name, obj, options, lines: list[str]) -> None:
-    """A constant's docstring is its ``#:`` comment in the submodule that defines it.
+    """A constant's docstring is its ``#:`` comment in the module that defines it.
 
     autodoc looks for ``#:`` comments only in the module it documents (``torchrl_cady.world_models``),
     not in the submodule the constant comes from (``world_models/cady.py``). Runs after napoleon,
     which would read ``Joint torques, in order: ...`` as a type and a description.
     """
-    if what != "data" or lines:
+    if what != "data":
         return
     package, _, short = name.rpartition(".")
     for modname, module in sorted(sys.modules.items()):
-        if modname.startswith(package + ".") and module is not None and getattr(module, short, None) is obj:
+        # the package's own modules, and the module itself where it has a page (napoleon has read
+        # its comment as a type there: the raw comment replaces it)
+        inside = modname == package or modname.startswith(package + ".")
+        if inside and module is not None and getattr(module, short, None) is obj:
             comment = ModuleAnalyzer.for_module(modname).find_attr_docs().get(("", short))
             if comment:
                 lines[:] = list(comment)

@@ -2,7 +2,7 @@
 :class:`~torchrl_cady.planners.MPPIPlanner` share.
 
 A planner keeps a Gaussian over action sequences ``[horizon, action_dim]``. Each iteration it
-samples a population of sequences, has them scored (:func:`~torchrl_cady.planners.scoring.score_candidates`:
+samples a population of sequences, has them scored (:func:`~torchrl_cady.planners.score_candidates`:
 ``particles`` rollouts through the world model, the objective, termination and the exploration
 bonus), and refits the Gaussian; subclasses differ only in that refit (:meth:`MPCPlanner._refit`). After the last iteration the first action of the mean is
 executed and the mean, shifted by one step, is written back to the TensorDict as the warm start
@@ -150,7 +150,7 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
             optimistic member, so plans the members disagree on are tried).
         exploration_weight: ``w >= 0``, the weight of a bonus for where the particles disagree
             (default 0: none): a candidate's score gains ``w`` times the particles' spread
-            (:func:`~torchrl_cady.planners.scoring.particle_spread`, in the units of the entries
+            (:func:`~torchrl_cady.planners.particle_spread`, in the units of the entries
             chosen). Needs ``particles >= 2``. With an ensemble whose particles keep their member
             (``tsinf``) and ``propagation="mean"`` the spread is the members' disagreement alone.
         exploration_dims: the state entries ``d`` of the bonus (indices into the observation);
@@ -449,7 +449,7 @@ class MPCPlanner(TensorDictModuleBase, metaclass=abc.ABCMeta):
 
     def _evaluate(self, actions: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
         """Scores ``[N, K]`` of normalised candidates ``[N, K, H, p]`` from the start states ``start``
-        ``[N * K * particles, n]`` (:func:`~torchrl_cady.planners.scoring.score_candidates`)."""
+        ``[N * K * particles, n]`` (:func:`~torchrl_cady.planners.score_candidates`)."""
         return score_candidates(
             self.predictor, self.reward_fn, self.termination_fn, self.action_mid + self.action_scale * actions, start,
             particles=self.particles, particle_reduction=self.particle_reduction,

@@ -476,7 +476,7 @@ class CADYWorldModel(GaussianWorldModel):
         return None if fused is None else _fused.row_major_step(fused, index)
 
     #: Inference on CPU runs the decoders as one block-diagonal product per layer up to this many
-    #: outputs (see :mod:`torchrl_cady.world_models._fused`).
+    #: outputs (the private ``world_models/_fused.py`` has the measurement).
     BLOCK_DIAGONAL_MAX_OUTPUTS = _fused.BLOCK_DIAGONAL_MAX_OUTPUTS
     #: ... and, in :meth:`rollout`, up to this many rows.
     BLOCK_DIAGONAL_MAX_ROWS = _fused.BLOCK_DIAGONAL_MAX_ROWS

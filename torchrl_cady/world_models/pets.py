@@ -179,7 +179,7 @@ class PETSWorldModel(GaussianWorldModel):
 
     @property
     def ensemble_size(self) -> int:
-        """Deprecated name of :attr:`members`."""
+        """Deprecated name of ``members``."""
         warnings.warn("PETSWorldModel.ensemble_size is renamed PETSWorldModel.members", DeprecationWarning, stacklevel=2)
         return self.members
 

@@ -1,7 +1,7 @@
 """Waypoint missions: a start pose, waypoints visited in order, a reach radius and a time limit.
 
 A waypoint is reached when the robot's true position is within ``reach_radius`` of it; the next
-one then becomes active (:func:`next_waypoint`, the one reach rule of the env and its objective).
+one then becomes active (``next_waypoint``, the one reach rule of the env and its objective).
 """
 from __future__ import annotations
 

@@ -12,7 +12,7 @@ from .objective import DIFF_DRIVE_TARGET_NAMES, diff_drive_target_reward, diff_d
 __all__ = ["DIFF_DRIVE_TASK", "diff_drive_mission_task"]
 
 #: The wheeled robot as a task, for system identification (the state is observed; a mission with its
-#: objective is :func:`diff_drive_mission_task`): the registry's ``"diff_drive"``.
+#: objective is :func:`~torchrl_cady.envs.diff_drive.diff_drive_mission_task`): the registry's ``"diff_drive"``.
 DIFF_DRIVE_TASK = TaskSpec(
     name="diff_drive", env_id=DIFF_DRIVE_ENV_ID, state_names=DIFF_DRIVE_STATE_NAMES,
     action_names=DIFF_DRIVE_ACTION_NAMES, true_graph=diff_drive_true_graph, preset="diff_drive",
