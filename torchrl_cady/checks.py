@@ -41,6 +41,13 @@ __all__ = ["check_finite", "check_number", "as_dtype", "transition_fields"]
 def check_finite(name: str, tensor: torch.Tensor) -> None:
     """Raise a ``ValueError`` naming ``name`` when ``tensor`` holds NaN or inf (the module's policy).
 
+    Args:
+        name: how the message names the tensor.
+        tensor: any tensor (on the meta device, nothing is checked).
+
+    Raises:
+        ValueError: NaN or inf in ``tensor``: their count and the first one's flat index.
+
     Example:
         >>> check_finite("observation", torch.tensor([0.0, float("nan")]))
         Traceback (most recent call last):
@@ -57,6 +64,17 @@ def check_finite(name: str, tensor: torch.Tensor) -> None:
 
 def as_dtype(name: str, tensor, dtype: torch.dtype) -> torch.Tensor:
     """``tensor`` as a tensor of ``dtype``: floating and integer inputs are cast; others refused.
+
+    Args:
+        name: how a message names the tensor.
+        tensor: the value given.
+        dtype: the model's dtype.
+
+    Returns:
+        the tensor, cast where needed.
+
+    Raises:
+        TypeError: not a tensor, or a bool or complex one.
 
     Example:
         >>> as_dtype("observation", torch.zeros(2, dtype=torch.float64), torch.float32).dtype
@@ -75,6 +93,21 @@ def check_number(name: str, value, *, low: float | None = None, high: float | No
                  high_open: bool = False, integer: bool = False, finite: bool = True):
     """``value`` if it is a real number (an integer with ``integer=True``) in the given range, else a
     ``ValueError`` naming ``name``. ``bool`` is not a number here, and NaN is never in range.
+
+    Args:
+        name: how the message names the setting.
+        value: the value given.
+
+    Keyword Args:
+        low, high: the bounds (None: unbounded); ``low_open`` / ``high_open`` exclude them.
+        integer: an integer is wanted (``2.0`` is taken as 2).
+        finite: inf is refused.
+
+    Returns:
+        ``value`` (an ``int`` with ``integer=True``).
+
+    Raises:
+        ValueError: not such a number, naming the setting, the rule and the value.
 
     Example:
         >>> check_number("alpha", 0.1, low=0.0, high=1.0, high_open=True)
@@ -119,7 +152,26 @@ def check_sizes(name: str, sizes) -> tuple[int, ...]:
 
 def transition_fields(data, keys) -> list[torch.Tensor]:
     """The entries ``keys`` of a TensorDict or a torchrl replay buffer of transitions, each flat
-    ``[N, dim]``: how fitting and estimation read the same data (values are not checked here)."""
+    ``[N, dim]``: how fitting and estimation read the same data (values are not checked here).
+
+    Args:
+        data: a TensorDict or a torchrl ``ReplayBuffer``.
+        keys: the entries to read.
+
+    Returns:
+        one ``[N, dim]`` tensor per key.
+
+    Raises:
+        ValueError: an empty buffer.
+        TypeError: neither a TensorDict nor a buffer.
+        KeyError: a missing key, listing those present.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> data = TensorDict({"observation": torch.zeros(2, 3, 4)}, [2, 3])
+        >>> transition_fields(data, ["observation"])[0].shape
+        torch.Size([6, 4])
+    """
     from tensordict import TensorDictBase
     from torchrl.data import ReplayBuffer
 

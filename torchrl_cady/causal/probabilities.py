@@ -31,6 +31,13 @@ def edge_probabilities(attributions: torch.Tensor, *, rho_min: float = 0.02, smo
         rho_min: the clip bound, in (0, 0.5).
         smoothing: ``"cbrt"`` (the paper's cube root) or ``"none"``.
 
+    Returns:
+        ``p`` ``[input, output]`` in ``[rho_min, 1 - rho_min]``.
+
+    Raises:
+        ValueError: ``rho_min`` outside (0, 0.5), other than 2-D or non-finite attributions, an
+            unknown smoothing.
+
     Example:
         >>> edge_probabilities(torch.tensor([[8.0, 0.0], [1.0, 0.0]]))
         tensor([[0.9800, 0.0200],
@@ -75,6 +82,13 @@ def detection_probabilities(
         sharpness: slope of the sigmoid in ``log r``; 2 puts ``p = 0.98`` at ``r = 7 threshold``
             and ``p = 0.02`` at ``r = threshold / 7``.
         rho_min: the clip bound, in (0, 0.5).
+
+    Returns:
+        ``p`` ``[input, output]`` in ``[rho_min, 1 - rho_min]``.
+
+    Raises:
+        ValueError: ``rho_min`` outside (0, 0.5), mismatched shapes, non-finite values, noise levels
+            not positive, or ``threshold`` / ``sharpness`` not positive.
 
     Example:
         >>> a = torch.tensor([[8.0, 0.001], [0.5, 0.002]])  # input 1 -> output 0 is 16x weaker, but real

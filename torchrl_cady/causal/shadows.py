@@ -109,6 +109,12 @@ def shadow_copies(structure) -> int:
     """How many shadow copies of each variable a structure's inputs hold (its trailing action
     names, :func:`shadow_names`).
 
+    Args:
+        structure: a :class:`~torchrl_cady.causal.CausalStructure`.
+
+    Returns:
+        the number of copies.
+
     Raises:
         ValueError: a structure without shadows, saying how to build one.
 

@@ -174,6 +174,9 @@ def cartpole_true_graph() -> torch.Tensor:
     ``d theta_dot <- theta, theta_dot, force``. The two ``theta_dot -> velocity`` edges
     (:data:`CARTPOLE_WEAK_EDGES`) are real but tiny near upright.
 
+    Returns:
+        a bool tensor ``[5, 4]`` indexed ``[input, output]``.
+
     Example:
         >>> graph = cartpole_true_graph()
         >>> graph.shape, int(graph.sum())

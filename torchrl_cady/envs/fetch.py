@@ -39,6 +39,13 @@ FETCH_SUCCESS_DISTANCE = 0.05
 def fetch_reach_reward(obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
     """The dense reward ``-||gripper - goal||`` of ``next_obs`` ``[..., 13]``, batched.
 
+    Args:
+        obs, action, next_obs: a batch of transitions ``[..., dim]`` (only those the function reads
+            need be given).
+
+    Returns:
+        the reward ``[...]``.
+
     Example:
         >>> next_obs = torch.zeros(1, 13)
         >>> next_obs[:, 10:13] = torch.tensor([0.3, 0.0, 0.4])

@@ -33,6 +33,13 @@ INVERTED_PENDULUM_MAX_EPISODE_STEPS: int = gymnasium.spec(INVERTED_PENDULUM_ENV_
 def inverted_pendulum_termination(obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
     """The env's termination: ``|theta| > 0.2`` after the step, or a non-finite ``next_obs``.
 
+    Args:
+        obs, action, next_obs: a batch of transitions ``[..., dim]`` (only those the function reads
+            need be given).
+
+    Returns:
+        a bool tensor ``[...]``.
+
     Example:
         >>> next_obs = torch.tensor([[0.0, 0.1, 0.0, 0.0], [0.0, -0.3, 0.0, 0.0]])
         >>> inverted_pendulum_termination(None, None, next_obs)
@@ -43,6 +50,13 @@ def inverted_pendulum_termination(obs: torch.Tensor, action: torch.Tensor, next_
 
 def inverted_pendulum_reward(obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
     """The env's reward: 1 for a step that does not terminate, else 0, in ``next_obs``'s dtype.
+
+    Args:
+        obs, action, next_obs: a batch of transitions ``[..., dim]`` (only those the function reads
+            need be given).
+
+    Returns:
+        the reward ``[...]``.
 
     Example:
         >>> inverted_pendulum_reward(None, None, torch.tensor([[0.0, 0.1, 0.0, 0.0], [0.0, 0.3, 0.0, 0.0]]))
@@ -59,6 +73,9 @@ def inverted_pendulum_true_graph() -> torch.Tensor:
     the cart position reaches none (the dynamics are translation invariant away from the rail's
     ends at ``|x| = 1``). 16 of 20 edges; the two weakest (``x_dot -> d theta``, ``theta_dot -> d x``,
     about 1e-4 per unit) are :data:`INVERTED_PENDULUM_TASK`'s ``weak_edges``.
+
+    Returns:
+        a bool tensor ``[5, 4]`` indexed ``[input, output]``.
 
     Example:
         >>> inverted_pendulum_true_graph().sum(0).tolist()

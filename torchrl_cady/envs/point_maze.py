@@ -53,6 +53,13 @@ _BALL_RADIUS = 0.1
 def point_maze_reward(obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
     """The dense reward ``exp(-||(x, y) - goal||)`` of ``next_obs`` ``[..., 6]``, batched.
 
+    Args:
+        obs, action, next_obs: a batch of transitions ``[..., dim]`` (only those the function reads
+            need be given).
+
+    Returns:
+        the reward ``[...]``.
+
     Example:
         >>> point_maze_reward(None, None, torch.tensor([[0.0, 0.0, 0.0, 0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0, 0.0, 0.0]]))
         tensor([1.0000, 0.3679])
@@ -67,6 +74,9 @@ def point_mass_true_graph() -> torch.Tensor:
     position moves by the new velocity), per axis, and nothing across axes. 8 of 24 edges; the
     damping edges ``v -> d v`` (0.0024 per unit velocity against 0.24 per unit force, measured by
     finite differences of the env's step) are the task's ``weak_edges``.
+
+    Returns:
+        a bool tensor ``[6, 4]`` indexed ``[input, output]``.
 
     Example:
         >>> point_mass_true_graph().int().tolist()
@@ -92,6 +102,15 @@ def away_from_walls(obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Ten
 
     Contact adds edges the free-space graph lacks (a wall stops a velocity depending on the
     position); a step moves the ball by at most 0.05 (velocity clipped to 5, 0.01 s).
+
+    Args:
+        obs, action, next_obs: a batch of transitions ``[..., 6]`` (``action`` is not read).
+
+    Keyword Args:
+        clearance: the least distance from every wall, before and after the step.
+
+    Returns:
+        a bool tensor ``[...]``.
 
     Example:
         >>> obs = torch.tensor([[0.0, 1.0, 0.0, 0.0, 0.0, 0.0], [0.0, 1.35, 0.0, 0.0, 0.0, 0.0]])

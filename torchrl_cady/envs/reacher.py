@@ -37,6 +37,15 @@ def reacher_reward(
     The distance is read from ``next_obs`` (the env scores the state after the step); the default
     weights are the env's ``reward_dist_weight`` and ``reward_control_weight``.
 
+    Args:
+        obs, action, next_obs: a batch of transitions (``obs`` is not read).
+
+    Keyword Args:
+        dist_weight, control_weight: the two terms' weights.
+
+    Returns:
+        the reward ``[...]``.
+
     Example:
         >>> next_obs = torch.zeros(1, 10)
         >>> next_obs[:, 8:10] = torch.tensor([0.3, 0.4])

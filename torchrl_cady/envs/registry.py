@@ -28,6 +28,19 @@ TASKS: dict[str, TaskSpec] = {task.name: task for task in (
 def register_task(task: TaskSpec, *, replace: bool = False) -> TaskSpec:
     """Add ``task`` to :data:`TASKS` under its name (``replace=True`` to overwrite one).
 
+    Args:
+        task: the spec.
+
+    Keyword Args:
+        replace: overwrite a task of the same name.
+
+    Returns:
+        ``task``.
+
+    Raises:
+        TypeError: ``task`` not a ``TaskSpec``.
+        ValueError: the name is registered already and ``replace`` is False.
+
     Example:
         >>> spec = TaskSpec("my_cartpole", CARTPOLE_TASK.env_id, CARTPOLE_TASK.state_names, CARTPOLE_TASK.action_names)
         >>> register_task(spec) is get_task("my_cartpole")
@@ -44,6 +57,15 @@ def register_task(task: TaskSpec, *, replace: bool = False) -> TaskSpec:
 
 def get_task(task: str | TaskSpec) -> TaskSpec:
     """The spec of a registered task name, or ``task`` itself when it is a spec already.
+
+    Args:
+        task: a name in :data:`TASKS`, or a :class:`~torchrl_cady.envs.TaskSpec`.
+
+    Returns:
+        the spec.
+
+    Raises:
+        KeyError: an unknown name, listing the registered ones.
 
     Example:
         >>> get_task("cartpole").state_names

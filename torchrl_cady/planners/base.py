@@ -2,11 +2,10 @@
 :class:`~torchrl_cady.planners.MPPIPlanner` share.
 
 A planner keeps a Gaussian over action sequences ``[horizon, action_dim]``. Each iteration it
-samples a population of sequences, has them scored (:func:`~torchrl_cady.planners.score_candidates`:
-``particles`` rollouts through the world model, the objective, termination and the exploration
-bonus), and refits the Gaussian; subclasses differ only in that refit (:meth:`MPCPlanner._refit`). After the last iteration the first action of the mean is
-executed and the mean, shifted by one step, is written back to the TensorDict as the warm start
-of the next call.
+samples a population of sequences, has them scored (:func:`~torchrl_cady.planners.score_candidates`)
+and refits the Gaussian; subclasses differ only in that refit (:meth:`MPCPlanner._refit`). After
+the last iteration the first action of the mean is executed and the mean, shifted by one step, is
+written back to the TensorDict as the warm start of the next call.
 
 Conventions, said once:
 
@@ -21,10 +20,8 @@ Conventions, said once:
   entries: batch index and variable names where the model has them) and cast to the model's
   dtype; the imagined rollouts are never checked.
 - A planner times itself: ``MPCPlanner.timings`` counts every :meth:`~MPCPlanner.plan` call
-  (one call plans one action for every env of the batch) and its wall milliseconds, measured
-  around the call on the host with no synchronisation added. On CPU that is the planning time; on
-  a GPU the call already waits for its result (the action is copied to the observation's device),
-  except when the observation lives on that GPU too, where the last kernels may still be running.
+  (one action for every env of the batch) and its wall milliseconds, measured on the host with no
+  synchronisation added (on a GPU, the last kernels may still run when the observation is there too).
 """
 from __future__ import annotations
 
@@ -62,6 +59,14 @@ def action_bounds(action_spec, action_key: NestedKey = "action") -> tuple[torch.
     Args:
         action_spec: the spec.
         action_key: its key inside a Composite.
+
+    Returns:
+        ``(low, high)``, float32 ``[action_dim]``.
+
+    Raises:
+        TypeError: no spec.
+        KeyError: a Composite without ``action_key``.
+        ValueError: unbounded, infinite, inverted or batch-dependent bounds.
 
     Example:
         >>> from torchrl.data import Bounded

@@ -41,6 +41,12 @@ DIFF_DRIVE_ACTION_NAMES = ("v", "omega")
 def wrap_angle(angle):
     """Map angles (float, numpy or torch) to ``[-pi, pi)``.
 
+    Args:
+        angle: a float, a numpy array or a tensor.
+
+    Returns:
+        the wrapped angle, of the same type.
+
     Example:
         >>> round(wrap_angle(3 * math.pi / 2), 6)
         -1.570796
@@ -74,6 +80,9 @@ def terrain_speed_factor(
         x, y: positions (any matching shapes).
         terrain: strength in ``[0, 1]``; 0 is flat ground (factor 1 everywhere).
         wavelength: period ``L`` of the pattern in metres.
+
+    Returns:
+        the factor, of the shape of ``x`` and ``y`` broadcast.
 
     Example:
         >>> terrain_speed_factor(torch.tensor(0.0), torch.tensor(0.0), 0.4)
@@ -152,6 +161,9 @@ def diff_drive_true_graph(*, terrain: bool = False) -> torch.Tensor:
 
     Args:
         terrain: the graph of the env with terrain on.
+
+    Returns:
+        a bool tensor ``[5, 3]`` indexed ``[input, output]``.
 
     Example:
         >>> graph = diff_drive_true_graph()

@@ -196,6 +196,9 @@ def register_diff_drive() -> None:
     No ``max_episode_steps``: each mission carries its own time limit, which the env applies.
     Keyword arguments of ``gymnasium.make`` reach :class:`DiffDriveEnv` (e.g. ``mission="mission2"``).
 
+    Returns:
+        None.
+
     Example:
         >>> register_diff_drive(); register_diff_drive()
         >>> gymnasium.make(DIFF_DRIVE_ENV_ID, mission="mission2").unwrapped.max_steps
@@ -217,6 +220,9 @@ def make_mission_env(
     Keyword Args:
         device: the env's device.
         **env_kwargs: further keywords of :class:`DiffDriveEnv` (``observe_target``, ``slip``...).
+
+    Returns:
+        a :class:`~torchrl.envs.GymEnv` of :class:`DiffDriveEnv`.
 
     Example:
         >>> env = make_mission_env("mission1", observe_target=True)

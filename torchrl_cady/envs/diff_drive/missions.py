@@ -91,6 +91,9 @@ def random_mission(
         min_gap: the least distance between consecutive waypoints (the first from the origin).
         reach_radius, max_steps: as in :class:`Mission`.
 
+    Returns:
+        the :class:`Mission`, named ``random<seed>``.
+
     Example:
         >>> mission = random_mission(0, waypoints=3, arena=2.0, min_gap=1.0)
         >>> len(mission.waypoints), mission.name, mission == random_mission(0, waypoints=3, arena=2.0, min_gap=1.0)

@@ -32,6 +32,12 @@ def diff_drive_mission_task(mission: str | Mission = "mission1", **env_kwargs) -
         mission: a name in :data:`MISSIONS` or a :class:`Mission`.
         **env_kwargs: further keywords of :class:`DiffDriveEnv` (``terrain`` also sets the graph).
 
+    Returns:
+        a :class:`~torchrl_cady.envs.TaskSpec` named ``diff_drive_<mission name>``.
+
+    Raises:
+        ValueError: an unknown mission name.
+
     Example:
         >>> task = diff_drive_mission_task("mission2")
         >>> task.modelled_index, task.termination_fn.keywords
