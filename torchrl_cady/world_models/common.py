@@ -22,6 +22,15 @@ def renamed_keyword(kwargs: dict, old: str, new: str, value, default, where: str
     """``value`` of keyword ``new``, or the value given under its old name ``old`` (popped from
     ``kwargs``, with a DeprecationWarning naming the new one).
 
+    Args:
+        kwargs: the caller's extra keywords.
+        old, new: the keyword's old and new names.
+        value, default: the value given under ``new`` and its default.
+        where: the callable, as the messages name it.
+
+    Returns:
+        the value to use.
+
     Raises:
         TypeError: both names given.
 
@@ -129,6 +138,18 @@ def soft_clamp_logvar(raw: torch.Tensor, min_logvar: torch.Tensor, max_logvar: t
     ``max - softplus(max - raw)`` then ``min + softplus(. - min)``: differentiable everywhere,
     never below ``min`` and above ``max`` by at most ``log(1 + exp(min - max))`` (2.8e-5 for
     PETS's [-10, 0.5]), so the predicted variance can neither collapse nor explode.
+
+    Args:
+        raw: the raw log-variance ``[..., n]``.
+        min_logvar, max_logvar: the bounds ``[n]``.
+
+    Returns:
+        the bounded log-variance, of ``raw``'s shape.
+
+    Example:
+        >>> bound = soft_clamp_logvar(torch.tensor([-50.0, 0.0, 50.0]), torch.tensor(-10.0), torch.tensor(0.5))
+        >>> bound.round(decimals=3)
+        tensor([-10.0000,  -0.4740,   0.5000])
     """
     logvar = max_logvar - F.softplus(max_logvar - raw)
     return min_logvar + F.softplus(logvar - min_logvar)
@@ -138,5 +159,15 @@ def gaussian_nll(mean: torch.Tensor, logvar: torch.Tensor, target: torch.Tensor)
     """Per-sample Gaussian negative log-likelihood (constants dropped), averaged over features.
 
     ``(mean - target)^2 * exp(-logvar) + logvar``, the form PETS uses (twice the usual NLL).
+
+    Args:
+        mean, logvar, target: ``[..., n]`` each.
+
+    Returns:
+        the NLL ``[...]``.
+
+    Example:
+        >>> gaussian_nll(torch.zeros(1, 2), torch.zeros(1, 2), torch.ones(1, 2))
+        tensor([1.])
     """
     return ((mean - target).pow(2) * torch.exp(-logvar) + logvar).mean(-1)

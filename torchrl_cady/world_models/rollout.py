@@ -169,6 +169,12 @@ def as_world_model(world_model: nn.Module) -> nn.Module:
             or a TensorDict module reading ``observation`` / ``action`` and writing
             ``("next", "observation")`` (wrapped in a :class:`TensorDictPredictor`).
 
+    Returns:
+        a module with ``predict`` and ``rollout``.
+
+    Raises:
+        TypeError: neither a ``predict`` method nor a TensorDict module.
+
     Example:
         >>> from torchrl_cady.world_models import CADYWorldModel
         >>> model = CADYWorldModel.from_preset("cartpole", 4, 1)

@@ -11,7 +11,27 @@ __all__ = ["mission_figure"]
 
 
 def mission_figure(trajectory_xy, mission: Mission, *, pose=None, title: str | None = None, size=(6.0, 6.0), dpi=100):
-    """A matplotlib Figure (no pyplot, no global backend) with the mission and a path."""
+    """A matplotlib Figure (no pyplot, no global backend) with the mission and a path.
+
+    Args:
+        trajectory_xy: positions ``[T, 2]`` (numpy-like; ``T`` may be 0).
+        mission: the :class:`~torchrl_cady.envs.diff_drive.Mission`: start, numbered waypoints
+            and their reach circles.
+
+    Keyword Args:
+        pose: the robot's pose ``(x, y, theta)`` to mark, or None.
+        title: default the mission's name.
+        size, dpi: the figure's size in inches and resolution.
+
+    Returns:
+        a ``matplotlib.figure.Figure``.
+
+    Example:
+        >>> from torchrl_cady.envs.diff_drive import MISSIONS
+        >>> figure = mission_figure([[0.0, 0.0], [1.0, 0.5]], MISSIONS["mission1"])
+        >>> figure.axes[0].get_title()
+        'mission1'
+    """
     from matplotlib.figure import Figure
     from matplotlib.patches import Circle
 
