@@ -168,9 +168,9 @@ def add_aliases(app: Sphinx, env) -> None:
 def resolve_in_module(app: Sphinx, env, node, contnode):
     """A name in a module's docstring means what it means in that module's code.
 
-    ``:func:`cartpole_reward``` in the docstring of ``torchrl_cady.envs.cartpole`` names the
-    function that module defines, documented as ``torchrl_cady.envs.cartpole_reward``; Sphinx
-    looks only for ``torchrl_cady.envs.cartpole.cartpole_reward``. When the first part of an
+    ``:class:`GaussianWorldModel``` in the docstring of ``torchrl_cady.world_models.cady`` names the
+    class that module imports, documented as ``torchrl_cady.world_models.GaussianWorldModel``;
+    Sphinx looks only for ``torchrl_cady.world_models.cady.GaussianWorldModel``. When the first part of an
     unresolved target is a name of the module the reference sits in, and that object is
     documented under the same name, the reference goes there; any other stays unresolved.
     """
