@@ -93,7 +93,7 @@ def test_smoke_every_task_and_model_then_a_rerun_runs_nothing(tmp_path, capsys):
                "--records-root", str(tmp_path / "records"), "--claims", str(tmp_path / "claims.md")]
     first = grid.main(["--smoke", "--jobs", "2", *folders])
     assert first["smoke"] == "ok" and first["failed"] == [] and first["missing"] == {}
-    assert first["units_run"] == 6 * 3  # six plannable tasks x cady, full, pets
+    assert first["units_run"] == 6 * 3 + 1  # six plannable tasks x cady, full, pets; the interventions
     loaded = records.load_records(tmp_path / "records")
     assert {r["task"] for r in loaded if r["family"] == "task_return"} == set(grid.T.plannable_tasks())
     assert {r["model"] for r in loaded if r["family"] == "robustness"} == {"cady", "cady_fixed", "full", "pets"}
