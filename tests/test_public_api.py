@@ -11,6 +11,7 @@ from torchrl.envs import TransformedEnv
 from torchrl.modules import CEMPlanner as TorchRLCEMPlanner
 
 import torchrl_cady
+import torchrl_cady.adaptation
 from torchrl_cady import CADYWorldModel, CausalStructure, estimate_causal_structure, fit_world_model
 from torchrl_cady.envs import ModelEnv, get_task
 from torchrl_cady.planners import CEMPlanner
@@ -73,6 +74,7 @@ def test_moved_names_still_work_with_a_warning(name, new):
 
 
 def test_every_public_name_is_importable():
-    for module in (torchrl_cady, torchrl_cady.world_models, torchrl_cady.causal, torchrl_cady.planners, torchrl_cady.envs):
+    for module in (torchrl_cady, torchrl_cady.world_models, torchrl_cady.causal, torchrl_cady.planners, torchrl_cady.envs,
+                   torchrl_cady.adaptation):
         for name in module.__all__:
             assert getattr(module, name) is not None, f"{module.__name__}.{name}"

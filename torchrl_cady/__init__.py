@@ -10,15 +10,18 @@ Where things live:
 - :mod:`torchrl_cady.envs`: tasks as data (:class:`~torchrl_cady.envs.TaskSpec` and the
   registry), the continuous cartpole, Pusher's reward, the differential-drive robot,
   perturbation transforms and the model-based env :class:`~torchrl_cady.envs.ModelEnv`;
-- :func:`fit_cady`: the two-phase procedure (f^C, the structure, f^D) in one call.
+- :func:`fit_cady`: the two-phase procedure (f^C, the structure, f^D) in one call;
+- :mod:`torchrl_cady.adaptation`: :class:`ChangeDetector` and :func:`adapt_cady`, the same procedure online.
 """
 from .causal import CausalMaskSampler, CausalStructure, estimate_causal_structure
 from .procedure import CADYFit, fit_cady
 from .world_models import CADYWorldModel, GaussianNLLLoss, PETSWorldModel, fit_world_model
+from .adaptation import ChangeDetector  # last: it builds on the names above
 
 __all__ = [
     "CADYFit",
     "CADYWorldModel",
+    "ChangeDetector",
     "CausalMaskSampler",
     "CausalStructure",
     "GaussianNLLLoss",
