@@ -1,4 +1,5 @@
-"""The change detector on streams with a known change point."""
+"""The change detector on streams with a known change point, and the online re-estimation on a
+system whose graph changes."""
 import math
 import statistics
 
@@ -6,8 +7,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from torchrl_cady import CADYWorldModel, fit_world_model
-from torchrl_cady.adaptation import ChangeDetector, cusum_threshold
+from torchrl_cady import CADYWorldModel, CausalStructure, fit_cady, fit_world_model
+from torchrl_cady.adaptation import ChangeDetector, adapt_cady, cusum_threshold, window_with_history
 
 NAMES = dict(state_names=["x", "v"], action_names=["u"])
 
@@ -167,3 +168,36 @@ def test_detector_refuses_a_batch_of_streams_and_nan_transitions(fitted_model):
         detector(data)
 
 
+# --- online re-estimation ----------------------------------------------------------------------
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_removed_edge_p_falls_and_the_planners_model_changes_in_place(seed):
+    torch.manual_seed(seed)
+    g = torch.Generator().manual_seed(seed)
+    f_c = CADYWorldModel(**NAMES, structure=CausalStructure.full(**NAMES))
+    f_d = CADYWorldModel(**NAMES)
+    estimate = dict(estimator="noise_floor")
+    before = fit_cady(f_c, f_d, linear_system(256, 1.0, g), fit=dict(epochs=8), estimate=estimate, generator=g)
+    u_v = (2, 1)  # input u, output v
+    assert before.structure.probs[u_v] > 0.8
+    window = linear_system(64, 1.0, g, u_moves_v=0.0)  # the edge u -> v removed
+    obs, actions = window["observation"][:4], window["action"][:4].expand(3, 4, 1)  # [H, R, p]
+    rolled_before = f_d.rollout(obs, actions, propagation="mean")
+    after = adapt_cady(f_c, f_d, window, estimate=estimate, generator=g)
+    assert after.structure.probs[u_v] < 0.1
+    assert after.structure.probs[0, 1] > 0.5 and after.structure.probs[2, 0] > 0.9  # x -> v and u -> x stay
+    assert torch.equal(f_d.structure.probs, after.structure.probs)
+    assert not torch.allclose(f_d.rollout(obs, actions, propagation="mean"), rolled_before)
+
+
+def test_history_is_mixed_in_at_its_share_and_bad_windows_are_refused():
+    g = torch.Generator().manual_seed(0)
+    window, history = linear_system(30, 1.0, g), linear_system(500, 1.0, g)
+    assert window_with_history(window, history, 0.0) is window
+    assert window_with_history(window, history, 0.5, generator=g).numel() == 60
+    with pytest.raises(ValueError, match=r"history_fraction must lie in \[0, 1\)"):
+        window_with_history(window, history, 1.0)
+    f_c = CADYWorldModel(**NAMES, structure=CausalStructure.full(**NAMES))
+    with pytest.raises(ValueError, match="the window holds no transitions"):
+        adapt_cady(f_c, CADYWorldModel(**NAMES), window[:0])
+    with pytest.raises(ValueError, match="estimator='shadow'"):
+        adapt_cady(f_c, CADYWorldModel(**NAMES), window, estimate=dict(estimator="shadow"))

@@ -16,7 +16,7 @@ Where things live:
 from .causal import CausalMaskSampler, CausalStructure, estimate_causal_structure
 from .procedure import CADYFit, fit_cady
 from .world_models import CADYWorldModel, GaussianNLLLoss, PETSWorldModel, fit_world_model
-from .adaptation import ChangeDetector  # last: it builds on the names above
+from .adaptation import ChangeDetector, adapt_cady  # last: it builds on the names above
 
 __all__ = [
     "CADYFit",
@@ -26,6 +26,7 @@ __all__ = [
     "CausalStructure",
     "GaussianNLLLoss",
     "PETSWorldModel",
+    "adapt_cady",
     "estimate_causal_structure",
     "fit_cady",
     "fit_world_model",

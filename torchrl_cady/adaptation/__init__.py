@@ -1,4 +1,5 @@
 """Adaptation within an episode: detect a change in the dynamics, re-estimate the structure online."""
 from .detector import ChangeDetector, cusum_threshold, transition_nll
+from .online import ADAPT_FIT, adapt_cady, window_with_history
 
-__all__ = ["ChangeDetector", "cusum_threshold", "transition_nll"]
+__all__ = ["ADAPT_FIT", "ChangeDetector", "adapt_cady", "cusum_threshold", "transition_nll", "window_with_history"]
