@@ -24,6 +24,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
+import adaptation as A
 import run_folder as RF
 import utils_cady_mbrl as U
 from config_check import KEYS_ADDED_LATER, check_config, setting
@@ -47,6 +48,7 @@ def train(cfg: DictConfig) -> dict:
     """Run (or resume) the recipe in ``cfg.run_dir``: the config checked before anything is
     written, the folder locked for the run's life (a second run there refuses)."""
     check_config(cfg)
+    A.settings(cfg)  # the adapt block
     # an unknown task, planning objective or exploration variable fails here too, before the folder exists
     task = U.resolve_task(cfg)
     task.objective(setting(cfg, "planner.objective"))
@@ -69,7 +71,7 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
     rows, start_trial, wall_before, logger_state = [], 0, 0.0, None
 
     # None for a new run; refuses a folder holding another run, or a resume with other settings
-    ckpt = folder.open(OmegaConf.to_container(cfg, resolve=True), resume=cfg.resume, absent_means=KEYS_ADDED_LATER)
+    ckpt = folder.open(OmegaConf.to_container(cfg, resolve=True), resume=cfg.resume, absent_means={**KEYS_ADDED_LATER, **A.ABSENT_MEANS})
     if ckpt is not None:
         if f_c is not None:
             f_c.load_state_dict(ckpt["f_c"])
@@ -130,6 +132,7 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
                     row["causal/auroc_identifiable"] = scored.auroc(truth, task.identifiable_edges())
                 row["causal/shd"] = scored.shd(truth)
             planner = U.make_planner(cfg, f_d, task, env.action_spec)
+            adapter = A.episode_adapter(cfg, f_c, f_d, buffer, generator)  # None unless adapt.enabled
             with tqdm(total=cfg.task.max_steps, desc=f"trial {trial} steps", leave=False, disable=not cfg.progress) as bar:
                 def between(steps):
                     buffer.extend(steps)
@@ -137,9 +140,11 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
                     refit(generator)
 
                 episode = U.collect_episode(env, planner, cfg.task.max_steps, cfg.collect_chunk, bar,
-                                            every=every, between=between)
+                                            every=every, between=between, watch=adapter)
                 if added:
                     row["model/refits_within_trial"] = len(added)
+                if adapter is not None:
+                    row.update(adapter.metrics())
             plan_ms = planner.timings.mean_ms  # the planner's own time per action, not the collector's
             row["planner/tied_fraction"] = planner.ties.fraction  # near 1: the objective cannot rank the candidates
             row.update(evaluate(f_d, episode))

@@ -126,8 +126,12 @@ def collect_random(env, steps: int):
     return data.reshape(-1)
 
 
-def collect_episode(env, policy, max_steps: int, chunk: int, bar=None, every: int | None = None, between=None):
+def collect_episode(env, policy, max_steps: int, chunk: int, bar=None, every: int | None = None, between=None,
+                    watch=None):
     """One episode (until done or ``max_steps``) with ``policy`` through a Collector.
+
+    ``watch(batch)``, when given, sees every batch of the episode in order as it arrives
+    (``adapt.enabled``: the change detector, which may refit the policy's model in place).
 
     With ``every``, ``between(steps)`` is called after each ``every`` steps of an episode that goes
     on, with the steps collected since its last call (the recipe adds them to the replay buffer and
@@ -144,6 +148,8 @@ def collect_episode(env, policy, max_steps: int, chunk: int, bar=None, every: in
         batch = batch[: max_steps - steps]
         pieces.append(batch)
         steps += batch.numel()
+        if watch is not None:
+            watch(batch)
         if bar is not None:
             bar.update(batch.numel())
         if done.numel() or steps >= max_steps:

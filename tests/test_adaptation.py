@@ -53,7 +53,7 @@ def test_delay_after_a_one_sigma_shift_is_short_and_before_it_alarms_are_rare():
     delays, early = [], 0
     for _ in range(40):
         detector.reset()
-        _, _, alarm = detector.update(stream(700, 500, 1.0, g))
+        _, _, alarm, _ = detector.update(stream(700, 500, 1.0, g))
         early += int(alarm[:500].sum())
         after = alarm[500:].nonzero()
         delays.append(int(after[0]) + 1 if after.numel() else math.inf)
@@ -70,12 +70,9 @@ def test_the_onset_estimate_is_the_change_point():
     errors = []
     for _ in range(20):
         detector.reset()
-        z = stream(700, 500, 2.0, g)
-        for t in range(700):
-            detector.update(z[t : t + 1])
-            if t >= 500 and detector.steps_since_alarm == 0:
-                errors.append(t - int(detector.onset_steps_ago) - 500)
-                break
+        _, _, alarm, onset = detector.update(stream(700, 500, 2.0, g))
+        t = int(alarm[500:].nonzero()[0]) + 500
+        errors.append(t - int(onset[t]) - 500)
     assert len(errors) == 20 and statistics.median(abs(e) for e in errors) <= 2, errors
 
 
@@ -83,7 +80,7 @@ def test_a_single_outlier_cannot_raise_an_alarm_alone():
     detector = calibrated(1e-3, block=1)
     z = torch.zeros(50)
     z[10] = 1e6  # clipped to 5 standard deviations
-    _, statistic, alarm = detector.update(z)
+    _, statistic, alarm, _ = detector.update(z)
     assert not alarm.any() and statistic.max().item() == pytest.approx(4.5)
 
 
@@ -91,12 +88,12 @@ def test_state_round_trips_through_state_dict():
     g = torch.Generator().manual_seed(3)
     z = stream(600, 300, 1.0, g)
     whole = calibrated(1e-3)
-    _, stat_whole, alarm_whole = whole.update(z)
+    _, stat_whole, alarm_whole, _ = whole.update(z)
     first = calibrated(1e-3)
     first.update(z[:320])
     second = ChangeDetector(None, false_alarm_rate=1e-3)
     second.load_state_dict(first.state_dict())
-    _, stat_rest, alarm_rest = second.update(z[320:])
+    _, stat_rest, alarm_rest, _ = second.update(z[320:])
     torch.testing.assert_close(stat_rest, stat_whole[320:])
     assert torch.equal(alarm_rest, alarm_whole[320:])
     assert second.alarms == whole.alarms and second.steps_since_alarm == whole.steps_since_alarm

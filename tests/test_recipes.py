@@ -392,3 +392,35 @@ def test_shadow_estimator_fits_f_c_with_shadow_inputs_at_f_d_s_widths(tmp_path):
     result = fit_cady(f_c, f_d, data, fit=dict(epochs=1), estimate=dict(estimator="shadow", max_samples=32, steps=2),
                       generator=g)
     assert result.structure.probs.shape == (n + p, n) and result.structure.action_names == task.action_names
+
+
+@pytest.mark.parametrize("model, method", [("cady", "reestimate"), ("pets", "finetune")])
+def test_adaptation_within_planner_trials_logs_its_alarms_and_refits(tmp_path, model, method):
+    """adapt.enabled: the detector watches each collector batch; at a rate this high it alarms,
+    and an alarm's window (5 steps) is refitted on within the episode when the episode goes on."""
+    extra = ["model=pets", "model.preset=pets_s", "planner.particles=2", "fit.epochs=1"] if model == "pets" else []
+    cfg = config(tmp_path, *extra, "logger.backend=none", "collect_chunk=5", "adapt.enabled=true",
+                 f"adapt.method={method}", "adapt.window=5", "adapt.false_alarm_rate=0.3", "adapt.epochs=2",
+                 "adapt.calibration_steps=40", "adapt.block=5")
+    rows = cady_mbrl.train(cfg)["rows"]
+    for row in rows[1:]:
+        assert row["adapt/adaptations"] <= row["adapt/alarms"]
+        assert (row["adapt/fit_seconds"] > 0) == (row["adapt/adaptations"] > 0)
+    assert sum(row["adapt/adaptations"] for row in rows[1:]) >= 1
+    assert "adapt/alarms" not in rows[0]  # the random trial plans nothing
+
+
+@pytest.mark.parametrize("override, message", [
+    ("adapt.false_alarm_rate=1.5", r"adapt.false_alarm_rate: must lie in \(0, 1\)"),
+    ("adapt.window=0", "adapt.window: must be an integer >= 1"),
+    ("adapt.method=guess", "adapt.method: must be one of"),
+])
+def test_bad_adapt_settings_are_refused_before_anything_is_written(tmp_path, override, message):
+    with pytest.raises(ValueError, match=message):
+        cady_mbrl.train(config(tmp_path / "run", override))
+    assert not (tmp_path / "run").exists()
+
+
+def test_reestimation_needs_cady(tmp_path):
+    with pytest.raises(ValueError, match="adapt.method: reestimate needs CADY's f"):
+        cady_mbrl.train(config(tmp_path / "run", "model=pets", "adapt.enabled=true"))

@@ -51,3 +51,17 @@ eval:
   episodes: 5          # fixed-seed evaluation episodes with the planner after every planner trial (0: none)
   seed: 1000000        # their env seeds are seed, seed + 1, ...: the same starts in every trial, run and model
   render: false        # render one evaluation episode after the last trial (MuJoCo and robotics task configs)
+
+adapt:                 # follow a change within a planner trial (recipes/adaptation.py, docs/adaptation.md)
+  enabled: false
+  method: reestimate   # after an alarm: reestimate (CADY: f^C, p and f^D refitted on the window) | finetune
+                       # (f^D alone, its structure kept: the paper's Q3, and how PETS adapts)
+  window: 50           # transitions after the change's estimated onset that the adaptation fits on
+  false_alarm_rate: 1.0e-3  # the detector's false alarms per step on in-distribution data, in (0, 1)
+  drift: 0.5           # CUSUM allowance, in standard deviations of the score
+  clip: 5.0            # upper clip of the standardised score (> drift): one outlier alone raises no alarm
+  block: 20            # block length of the threshold's calibration bootstrap
+  calibration_steps: 200  # the buffer's latest transitions the detector is calibrated on, each trial
+  epochs: 20           # epochs of each refit on the window
+  lr: 1.0e-2           # their Adam rate (3e-3 left a removed edge's p higher: torchrl_cady.adaptation.ADAPT_FIT)
+  history_fraction: 0.0  # share of older buffer transitions mixed into the refits, in [0, 1)

@@ -168,8 +168,9 @@ class ChangeDetector(TensorDictModuleBase):
     A TensorDict-in, TensorDict-out module over one stream of transitions in time order (a
     collector's batch ``[T]``, or one transition ``[]``): it reads ``observation``, ``action``
     and ``("next", "observation")`` and writes per step ``change_score`` (the standardised
-    score), ``change_statistic`` (the CUSUM statistic after the step) and ``change_alarm``
-    (``True`` at an alarm). Call :meth:`calibrate` on in-distribution transitions first (it sets
+    score), ``change_statistic`` (the CUSUM statistic after the step), ``change_alarm``
+    (``True`` at an alarm) and ``change_onset`` (at an alarm, the estimated onset in steps
+    before it; ``-1`` elsewhere). Call :meth:`calibrate` on in-distribution transitions first (it sets
     the standardisation and the threshold), and :meth:`reset` at an episode's start.
 
     Buffers (saved by ``state_dict``): ``score_mean``, ``score_std``, ``threshold``,
@@ -192,7 +193,7 @@ class ChangeDetector(TensorDictModuleBase):
             (``threshold / (clip - drift)`` steps at least). Default 5.
         block: block length of the calibration bootstrap (:func:`cusum_threshold`). Default 20.
         obs_key, action_key, next_obs_key: the transition's keys.
-        prefix: the written keys are ``prefix + "_score"``, ``"_statistic"``, ``"_alarm"``.
+        prefix: the written keys are ``prefix + "_score"``, ``"_statistic"``, ``"_alarm"``, ``"_onset"``.
             Default ``"change"``.
 
     Raises:
@@ -240,7 +241,7 @@ class ChangeDetector(TensorDictModuleBase):
         object.__setattr__(self, "model", model)  # not a submodule: the model's weights are not the detector's state
         self.obs_key, self.action_key, self.next_obs_key = obs_key, action_key, next_obs_key
         self.in_keys = [obs_key, action_key, next_obs_key]
-        self.out_keys = [f"{prefix}_score", f"{prefix}_statistic", f"{prefix}_alarm"]
+        self.out_keys = [f"{prefix}_score", f"{prefix}_statistic", f"{prefix}_alarm", f"{prefix}_onset"]
         for name, value, dtype in (
                 ("score_mean", 0.0, torch.float32), ("score_std", 1.0, torch.float32),
                 ("threshold", float("nan"), torch.float32), ("statistic", 0.0, torch.float32),
@@ -287,19 +288,26 @@ class ChangeDetector(TensorDictModuleBase):
                             ("onset_steps_ago", -1), ("alarms", 0), ("steps", 0)):
             getattr(self, name).fill_(value)
 
+    def reset_statistic(self) -> None:
+        """Restart the test from 0 (e.g. after the model was adapted), keeping alarms and counters."""
+        self.statistic.zero_()
+        self.excursion.zero_()
+
     # --- the test -------------------------------------------------------------------------------
     def standardise(self, raw: torch.Tensor) -> torch.Tensor:
         """Raw scores to the standardised, clipped ``z`` the test adds up."""
         return ((raw - self.score_mean.cpu()) / self.score_std.cpu()).clamp_max(self.clip)
 
     @torch.no_grad()
-    def update(self, raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Run the test over raw scores ``[T]`` in time order; returns ``(z, statistic, alarm)``,
-        each ``[T]``. The plain-tensor step under :meth:`forward`."""
+    def update(self, raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Run the test over raw scores ``[T]`` in time order; returns ``(z, statistic, alarm,
+        onset)``, each ``[T]``: ``onset`` is, at an alarm, the estimated change onset in steps
+        before that step (``-1`` elsewhere). The plain-tensor step under :meth:`forward`."""
         if not torch.isfinite(self.threshold):
             raise RuntimeError("the detector has no threshold yet: call calibrate(in-distribution data) first")
         z = self.standardise(_check_scores(raw, "change scores"))
         statistic, alarm = torch.empty_like(z), torch.zeros(z.shape, dtype=torch.bool)
+        onsets = torch.full(z.shape, -1, dtype=torch.int64)
         s, excursion, h = self.statistic.item(), int(self.excursion), self.threshold.item()
         since, onset, alarms = int(self.steps_since_alarm), int(self.onset_steps_ago), int(self.alarms)
         for t, value in enumerate(z.tolist()):
@@ -308,6 +316,7 @@ class ChangeDetector(TensorDictModuleBase):
             since = since + 1 if since >= 0 else since
             if s > h:
                 alarm[t], alarms, since, onset = True, alarms + 1, 0, excursion - 1
+                onsets[t] = onset
                 s, excursion = 0.0, 0
             statistic[t] = s
         self.statistic.fill_(s)
@@ -317,16 +326,15 @@ class ChangeDetector(TensorDictModuleBase):
         self.alarms.fill_(alarms)
         self.alarmed.fill_(alarms > 0)
         self.steps.add_(z.numel())
-        return z, statistic, alarm
+        return z, statistic, alarm, onsets
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         if tensordict.batch_dims > 1:
             raise ValueError(f"ChangeDetector follows one stream in time order: batch size [] or [T], got "
                              f"{list(tensordict.batch_size)} (one detector per env)")
         flat = tensordict.reshape(-1)
-        z, statistic, alarm = self.update(self.raw_scores(flat))
         device = flat.device
-        for key, value in zip(self.out_keys, (z, statistic, alarm)):
+        for key, value in zip(self.out_keys, self.update(self.raw_scores(flat))):
             tensordict.set(key, value.to(device).reshape(tensordict.batch_size))
         return tensordict
 

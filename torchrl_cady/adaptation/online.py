@@ -1,6 +1,8 @@
 """Online re-estimation after a change: the two-phase procedure again, warm, on a recent window."""
 from __future__ import annotations
 
+import time
+from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 import torch
@@ -9,12 +11,20 @@ from tensordict import TensorDictBase
 from torchrl_cady import CADYFit, estimate_causal_structure, fit_world_model
 from torchrl_cady.world_models import as_transitions
 
-__all__ = ["ADAPT_FIT", "adapt_cady", "window_with_history"]
+__all__ = ["ADAPT_FIT", "AdaptationFit", "adapt_cady", "window_with_history"]
 
 #: The refits' defaults: a fixed number of epochs (no early stop on a few dozen transitions) at a
 #: rate above the recipes' 3e-3, which left a removed edge's p at 0.33-0.82 after 20 epochs where
 #: 1e-2 took it to 0.22-0.42 (paper's map) and 0.02-0.03 (noise_floor), 5 seeds (tests' system).
 ADAPT_FIT = dict(epochs=20, batch_size=8, lr=1e-2, tol=0.0, lr_schedule="constant")
+
+
+@dataclass
+class AdaptationFit(CADYFit):
+    """What :func:`adapt_cady` did: :class:`~torchrl_cady.CADYFit`'s fields, and the wall seconds
+    of each phase (``"fit_c"``, ``"estimate"``, ``"fit_d"``)."""
+
+    seconds: dict[str, float] = field(default_factory=dict)
 
 
 def window_with_history(window: TensorDictBase, history: TensorDictBase | None, history_fraction: float, *,
@@ -50,7 +60,7 @@ def adapt_cady(
     estimate: Mapping[str, Any] | None = None,
     optimizers: tuple[torch.optim.Optimizer | None, torch.optim.Optimizer | None] = (None, None),
     generator: torch.Generator | None = None,
-) -> CADYFit:
+) -> AdaptationFit:
     """Refit ``f^C`` warm on ``window``, re-estimate ``p`` from it, refit ``f^D`` warm under the new ``p``.
 
     The counterpart of :func:`~torchrl_cady.fit_cady` for a change seen in the last transitions:
@@ -83,7 +93,7 @@ def adapt_cady(
         generator: the RNG of the history draw, the shuffling and the attributed subset.
 
     Returns:
-        a :class:`~torchrl_cady.CADYFit`: the new structure and both fits.
+        an :class:`AdaptationFit`: the new structure, both fits and each phase's seconds.
 
     Raises:
         ValueError: an empty window, a ``history_fraction`` outside ``[0, 1)``, the shadow
@@ -118,10 +128,14 @@ def adapt_cady(
     window = window.reshape(-1)
     as_transitions(window)  # NaN or inf refused here, with the field named
     data = window_with_history(window, history, history_fraction, generator=generator)
+    seconds, t0 = {}, time.perf_counter()
     contribution = fit_world_model(contribution_model, data, optimizer=optimizers[0], fit_normalizers=True,
                                    generator=generator, progress=False, **fit)
+    seconds["fit_c"], t0 = time.perf_counter() - t0, time.perf_counter()
     structure = estimate_causal_structure(contribution_model, window, generator=generator, **estimate)
     dynamics_model.structure.set_probs(structure)
+    seconds["estimate"], t0 = time.perf_counter() - t0, time.perf_counter()
     dynamics = fit_world_model(dynamics_model, data, optimizer=optimizers[1], fit_normalizers=False,
                                generator=generator, progress=False, **fit_d)
-    return CADYFit(structure, contribution, dynamics)
+    seconds["fit_d"] = time.perf_counter() - t0
+    return AdaptationFit(structure, contribution, dynamics, seconds)

@@ -1,0 +1,149 @@
+"""``adapt.enabled``: follow a change within a planner trial (the ``adapt:`` block of base.yaml).
+
+A :class:`~torchrl_cady.adaptation.ChangeDetector` on f^D, calibrated on the buffer's latest
+transitions, scores each real transition as the collector hands it over. After an alarm, once
+``adapt.window`` transitions since the change's estimated onset are in, the model is adapted on
+the last ``window`` transitions: ``adapt.method=reestimate`` (CADY) refits f^C, re-estimates p
+and refits f^D (:func:`~torchrl_cady.adaptation.adapt_cady`); ``finetune`` refits f^D alone
+with its structure kept (the paper's Q3, and the way PETS adapts). Both change f^D in place, so
+the planner, which only calls its ``rollout``, plans with the new model at its next action.
+The collector waits while the model refits (``adapt/fit_seconds``); no env step is skipped.
+Results: docs/adaptation.md.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import torch
+from tensordict import TensorDictBase
+
+from torchrl_cady.adaptation import ADAPT_FIT, ChangeDetector, adapt_cady
+from torchrl_cady.world_models import fit_world_model
+
+METHODS = ("reestimate", "finetune")
+#: The ``adapt`` settings that a run made before them had: adaptation off.
+ABSENT_MEANS = {"adapt.enabled": False, "adapt.method": "reestimate", "adapt.window": 50,
+                "adapt.false_alarm_rate": 1e-3, "adapt.drift": 0.5, "adapt.clip": 5.0, "adapt.block": 20,
+                "adapt.calibration_steps": 200, "adapt.epochs": ADAPT_FIT["epochs"], "adapt.lr": ADAPT_FIT["lr"],
+                "adapt.history_fraction": 0.0}
+_TRANSITION_KEYS = ("observation", "action", ("next", "observation"))
+
+
+def settings(cfg) -> dict:
+    """The ``adapt`` block as plain values (an older config's absent keys: :data:`ABSENT_MEANS`),
+    every value checked: a ``ValueError`` names each bad key."""
+    block = cfg.get("adapt") or {}
+    values = {key.split(".")[1]: block.get(key.split(".")[1], default) for key, default in ABSENT_MEANS.items()}
+    problems = []
+
+    def bad(key, rule):
+        problems.append(f"adapt.{key}: {rule}, got {values[key]!r}")
+
+    number = lambda v: type(v) in (int, float) and math.isfinite(v)  # noqa: E731
+    if type(values["enabled"]) is not bool:
+        bad("enabled", "must be true or false")
+    if values["method"] not in METHODS:
+        bad("method", f"must be one of {list(METHODS)}")
+    for key in ("window", "block", "calibration_steps", "epochs"):
+        if type(values[key]) is not int or values[key] < 1:
+            bad(key, "must be an integer >= 1")
+    if not (number(values["false_alarm_rate"]) and 0 < values["false_alarm_rate"] < 1):
+        bad("false_alarm_rate", "must lie in (0, 1) (false alarms per step)")
+    if not (number(values["drift"]) and values["drift"] >= 0):
+        bad("drift", "must be a finite number >= 0")
+    if not (number(values["clip"]) and number(values["drift"]) and values["clip"] > values["drift"]):
+        bad("clip", "must be a finite number above adapt.drift")
+    if not (number(values["lr"]) and values["lr"] > 0):
+        bad("lr", "must be a finite number > 0")
+    if not (number(values["history_fraction"]) and 0 <= values["history_fraction"] < 1):
+        bad("history_fraction", "must lie in [0, 1)")
+    if values["enabled"] and values["method"] == "reestimate" and cfg.model.name != "cady":
+        problems.append(f"adapt.method: reestimate needs CADY's f^C; model {cfg.model.name!r} adapts with "
+                        "adapt.method=finetune")
+    if problems:
+        raise ValueError("invalid adapt settings (nothing was written):\n  " + "\n  ".join(problems))
+    return values
+
+
+class EpisodeAdapter:
+    """Watches one episode's transitions (a collector's batches, in order) and adapts ``f_d`` after an alarm.
+
+    Args:
+        detector: a calibrated :class:`~torchrl_cady.adaptation.ChangeDetector` on ``f_d``.
+        f_c: CADY's contribution model (``method="reestimate"``), else ``None``.
+        f_d: the planner's model, changed in place.
+
+    Keyword Args:
+        method: ``"reestimate"`` or ``"finetune"``.
+        window: transitions the adaptation fits on (the last ones when it runs).
+        fit: keyword arguments of the refits (``fit_world_model``'s).
+        estimate: those of the structure estimate.
+        history, history_fraction: older transitions mixed into the refits, and their share.
+        generator: RNG of the refits.
+    """
+
+    def __init__(self, detector: ChangeDetector, f_c, f_d, *, method: str, window: int, fit: dict,
+                 estimate: dict | None = None, history: TensorDictBase | None = None, history_fraction: float = 0.0,
+                 generator: torch.Generator | None = None) -> None:
+        if method == "reestimate" and f_c is None:
+            raise ValueError("method='reestimate' needs f^C (CADY); use method='finetune'")
+        self.detector, self.f_c, self.f_d = detector, f_c, f_d
+        self.method, self.window, self.fit, self.estimate = method, window, fit, dict(estimate or {})
+        self.history, self.history_fraction, self.generator = history, history_fraction, generator
+        self.seen: list[TensorDictBase] = []
+        self.steps, self.due = 0, None  # steps seen; the step count at which to adapt (None: nothing pending)
+        self.alarm_steps: list[int] = []  # episode steps of the alarms (0-based)
+        self.adaptations: list[dict] = []  # per adaptation: step, seconds, p after (reestimate)
+        detector.reset()
+
+    def __call__(self, batch: TensorDictBase) -> None:
+        batch = batch.reshape(-1).select(*_TRANSITION_KEYS)
+        out = self.detector(batch.clone())
+        for t in out["change_alarm"].nonzero().flatten().tolist():
+            self.alarm_steps.append(self.steps + t)
+            if self.due is None:  # the window starts at the change's estimated onset
+                onset = self.steps + t - int(out["change_onset"][t])
+                self.due = max(self.steps + t + 1, onset + self.window)
+        self.seen.append(batch)
+        self.steps += batch.numel()
+        if self.due is not None and self.steps >= self.due:
+            self.adapt()
+
+    def adapt(self) -> None:
+        window = torch.cat(self.seen)[-self.window:]
+        t0 = time.perf_counter()
+        if self.method == "reestimate":
+            result = adapt_cady(self.f_c, self.f_d, window, history=self.history, history_fraction=self.history_fraction,
+                                fit=self.fit, estimate=self.estimate, generator=self.generator)
+            seconds, probs = result.seconds, result.structure.probs.tolist()
+        else:
+            fit_world_model(self.f_d, window, fit_normalizers=False, generator=self.generator, progress=False,
+                            **{**ADAPT_FIT, **self.fit})
+            seconds, probs = {"fit_d": time.perf_counter() - t0}, None
+        self.adaptations.append({"step": self.steps, "seconds": time.perf_counter() - t0, "phases": seconds,
+                                 "probs": probs})
+        self.due = None
+        self.detector.reset_statistic()
+
+    def metrics(self) -> dict:
+        """``adapt/alarms``, ``adapt/adaptations`` and ``adapt/fit_seconds`` (the collector's wait) of the episode."""
+        return {"adapt/alarms": len(self.alarm_steps), "adapt/adaptations": len(self.adaptations),
+                "adapt/fit_seconds": sum(a["seconds"] for a in self.adaptations)}
+
+
+def episode_adapter(cfg, f_c, f_d, buffer, generator: torch.Generator) -> EpisodeAdapter | None:
+    """The recipe's adapter for one planner trial (``None`` unless ``adapt.enabled``), its detector
+    calibrated on the buffer's last ``adapt.calibration_steps`` transitions."""
+    a = settings(cfg)
+    if not a["enabled"]:
+        return None
+    detector = ChangeDetector(f_d, false_alarm_rate=a["false_alarm_rate"], drift=a["drift"], clip=a["clip"],
+                              block=min(a["block"], a["calibration_steps"]))
+    detector.calibrate(buffer[max(0, len(buffer) - a["calibration_steps"]):], generator=generator)
+    estimate = dict(steps=cfg.model.ig_steps, rho_min=cfg.model.rho_min, max_samples=cfg.model.ig_samples,
+                    estimator=cfg.model.get("estimator", "paper")) if cfg.model.name == "cady" else None
+    return EpisodeAdapter(detector, f_c if a["method"] == "reestimate" else None, f_d, method=a["method"],
+                          window=a["window"], fit=dict(epochs=a["epochs"], lr=a["lr"]), estimate=estimate,
+                          history=buffer[:] if a["history_fraction"] > 0 else None,
+                          history_fraction=a["history_fraction"], generator=generator)
