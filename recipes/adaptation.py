@@ -5,7 +5,8 @@ transitions, scores each real transition as the collector hands it over. After a
 ``adapt.window`` transitions since the change's estimated onset are in, the model is adapted on
 the last ``window`` transitions: ``adapt.method=reestimate`` (CADY) refits f^C, re-estimates p
 and refits f^D (:func:`~torchrl_cady.adaptation.adapt_cady`); ``finetune`` refits f^D alone
-with its structure kept (the paper's Q3, and the way PETS adapts). Both change f^D in place, so
+with its structure kept (the paper's Q3, and the way PETS adapts); ``detect`` only logs the
+alarms. The first two change f^D in place, so
 the planner, which only calls its ``rollout``, plans with the new model at its next action.
 The collector waits while the model refits (``adapt/fit_seconds``); no env step is skipped.
 Results: docs/adaptation.md.
@@ -21,7 +22,7 @@ from tensordict import TensorDictBase
 from torchrl_cady.adaptation import ADAPT_FIT, ChangeDetector, adapt_cady
 from torchrl_cady.world_models import fit_world_model
 
-METHODS = ("reestimate", "finetune")
+METHODS = ("reestimate", "finetune", "detect")
 #: The ``adapt`` settings that a run made before them had: adaptation off.
 ABSENT_MEANS = {"adapt.enabled": False, "adapt.method": "reestimate", "adapt.window": 50,
                 "adapt.false_alarm_rate": 1e-3, "adapt.drift": 0.5, "adapt.clip": 5.0, "adapt.block": 20,
@@ -75,7 +76,7 @@ class EpisodeAdapter:
         f_d: the planner's model, changed in place.
 
     Keyword Args:
-        method: ``"reestimate"`` or ``"finetune"``.
+        method: ``"reestimate"``, ``"finetune"`` or ``"detect"`` (alarms recorded, the model kept).
         window: transitions the adaptation fits on (the last ones when it runs).
         fit: keyword arguments of the refits (``fit_world_model``'s).
         estimate: those of the structure estimate.
@@ -108,8 +109,13 @@ class EpisodeAdapter:
         self.seen.append(batch)
         self.steps += batch.numel()
         if self.due is not None and self.steps >= self.due:
-            self.adapt()
+            if self.method == "detect":
+                self.due = None
+                self.detector.reset_statistic()
+            else:
+                self.adapt()
 
+    @torch.enable_grad()  # the watcher may be called from a loop under no_grad
     def adapt(self) -> None:
         window = torch.cat(self.seen)[-self.window:]
         t0 = time.perf_counter()

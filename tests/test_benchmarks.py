@@ -67,6 +67,13 @@ def pets_run_written(result, out):
     assert result["auroc_identifiable_trials"] is None
 
 
+def adaptation_figure_written(result, out):
+    assert (out / "adaptation_episode.png").stat().st_size > 0
+    assert set(result["recovery"]) == {f"{c}.{m}" for c in ("frozen_x_dot", "frozen_theta_dot", "force_halved",
+                                                           "force_reversed")
+                                       for m in ("none", "finetune", "pets_finetune", "reestimate")}
+
+
 def plot_written(result, out):
     assert (out / "runs.png").stat().st_size > 0
     assert len(result["returns_median_by_trial"]) == 3
@@ -98,6 +105,9 @@ SMOKES = {
     "pusher_ceiling.py": (["--save", "{out}"], ["returns", "mean_return", "zero_action_returns", "terms.near", "terms.dist",
                                "terms.control", "object_goal_start", "object_goal_end", "ms_per_action", "seconds"],
                           terms_add_up),
+    "adaptation.py": (["--out", "{out}"], ["false_alarms_per_1000.cady", "false_alarms_per_1000.pets",
+                                          "detection_delay_median", "recovery", "compute", "frozen_p", "seconds"],
+                      adaptation_figure_written),
     "plot_runs.py": (["--out", "{out}/runs.png", "--target", "20"], ["returns_median_by_trial", "window_mean", "trial_s",
                                                    "plan_ms_median"], plot_written),
 }
