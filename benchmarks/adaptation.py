@@ -2,10 +2,13 @@
 
     python benchmarks/adaptation.py --seeds 3 [--trials 3] [--out runs/bench_adaptation]
     python benchmarks/adaptation.py --smoke       # CI: 1 seed, tiny models, one short episode per cell
+    for k in 0 1 2; do python benchmarks/adaptation.py --only-seed $k ... & done; wait
+    python benchmarks/adaptation.py --summarise ...   # the same options: the tables of every seed run
 
 Models come from the recipe (``recipes/cady_mbrl.py``, ``--trials`` planner trials, the run
 folders under ``--out`` reused when there): CADY with the cartpole config, PETS with
-``model=pets`` at :data:`PETS_PLANNER` (5 x 3 x 200 ensemble). Per seed, each model's detector is
+``model=pets`` at :data:`PETS_PLANNER` (``--pets-preset``: the 5 x 3 x 200 ensemble, or the
+paper's PETS (S), ``pets_s``). Per seed, each model's detector is
 calibrated on one unchanged planner episode of its own, then every method runs the same episodes
 (env seeds and change step shared): :data:`CHANGES` from step ``--change-at`` on, applied by
 the library's transforms (:class:`~torchrl_cady.envs.FrozenSensor`,
@@ -64,13 +67,15 @@ SMOKE = ["task.random_steps=40", "task.max_steps=20", "planner.horizon=4", "plan
 SMOKE_CADY = ["model.ig_samples=100", "model.ig_steps=4"]
 
 
-def trained(kind: str, seed: int, trials: int, out: Path, smoke: bool):
+def trained(kind: str, seed: int, args, out: Path):
     """``(config, task, f^C or None, f^D)`` of a recipe run (trained now unless already there)."""
-    overrides = [f"seed={seed}", f"trials={trials}", "eval.episodes=0"]
+    overrides, name = [f"seed={seed}", f"trials={args.trials}", "eval.episodes=0"], f"{kind}_seed{seed}"
     if kind == "pets":
-        overrides += ["model=pets", *(["model.preset=pets_s", "planner.particles=2"] if smoke else PETS_PLANNER)]
-    overrides += (SMOKE + (SMOKE_CADY if kind == "cady" else [])) if smoke else []
-    run_dir = R.train_with_recipe("cartpole", overrides, out / f"{kind}_seed{seed}", torch.device("cpu"))
+        overrides += ["model=pets", f"model.preset={args.pets_preset}",
+                      *(["planner.particles=2"] if args.smoke else PETS_PLANNER)]
+        name = f"pets_{args.pets_preset}_seed{seed}"
+    overrides += (SMOKE + (SMOKE_CADY if kind == "cady" else [])) if args.smoke else []
+    run_dir = R.train_with_recipe("cartpole", overrides, out / name, torch.device("cpu"))
     ckpt = RF.load_checkpoint(run_dir / "checkpoint.pt")
     cfg = OmegaConf.create(ckpt["config"])
     task = U.resolve_task(cfg)
@@ -285,6 +290,10 @@ def main(argv=None) -> dict:
     parser.add_argument("--unchanged", type=int, default=5, help="unchanged CADY episodes per seed (PETS: 1)")
     parser.add_argument("--lr-pets", type=float, default=1e-3, help="PETS's fine-tuning rate (its fits: 7.5e-4)")
     parser.add_argument("--figure", default=None, help="the episode figure (default OUT/adaptation_episode.png)")
+    parser.add_argument("--pets-preset", default="cartpole", help="cartpole: 5 x 3 x 200; pets_s: the paper's PETS (S)")
+    parser.add_argument("--only-seed", type=int, default=None,
+                        help="run this seed alone into OUT/rows_seed<k>.json (seeds in parallel processes)")
+    parser.add_argument("--summarise", action="store_true", help="summarise OUT/rows_seed*.json, run nothing")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     if args.smoke:
@@ -294,8 +303,9 @@ def main(argv=None) -> dict:
     if args.smoke:
         args.detector["block"] = 5
     started, rows = time.perf_counter(), []
-    for seed in range(args.seeds):
-        models = {kind: trained(kind, seed, args.trials, out, args.smoke) for kind in ("cady", "pets")}
+    seeds = [] if args.summarise else [args.only_seed] if args.only_seed is not None else range(args.seeds)
+    for seed in seeds:
+        models = {kind: trained(kind, seed, args, out) for kind in ("cady", "pets")}
         states = {kind: calibration_state(model, 10_000 + 100 * seed, args) for kind, model in models.items()}
         episode_seeds = [20_000 + 100 * seed + i for i in range(args.unchanged)]
         for i, ep_seed in enumerate(episode_seeds):  # unchanged: CADY every one, PETS the first
@@ -309,11 +319,18 @@ def main(argv=None) -> dict:
                 rows.append({"seed": seed, "episode_seed": episode_seeds[0], "change": change, "method": method, **row})
             print(f"seed {seed} {change}: " + ", ".join(f"{r['method']} {r['return_after']:.0f}" for r in rows[-4:]),
                   flush=True)
+        (out / f"rows_seed{seed}.json").write_text(json.dumps([r for r in rows if r["seed"] == seed]))
+    if args.only_seed is not None:
+        return {}
+    if args.summarise:
+        rows = [r for path in sorted(out.glob("rows_seed*.json")) for r in json.loads(path.read_text())]
+        args.seeds = len({r["seed"] for r in rows})
     summary = summarise(rows, args)
     plot_episode(rows, args, Path(args.figure) if args.figure else out / "adaptation_episode.png")
     summary.update({"seconds": time.perf_counter() - started, "settings": {
         "seeds": args.seeds, "trials": args.trials, "change_at": args.change_at, "max_steps": args.max_steps,
-        "window": args.window, "detector": args.detector, "lr_pets": args.lr_pets, "pets_planner": PETS_PLANNER}})
+        "window": args.window, "detector": args.detector, "lr_pets": args.lr_pets, "pets_planner": PETS_PLANNER,
+        "pets_preset": args.pets_preset, "unchanged": args.unchanged}})
     (out / "adaptation.json").write_text(json.dumps({"summary": summary, "rows": rows}))
     print(json.dumps(summary))
     return summary

@@ -56,7 +56,7 @@ adapt:                 # follow a change within a planner trial (recipes/adaptat
   enabled: false
   method: reestimate   # after an alarm: reestimate (CADY: f^C, p and f^D refitted on the window) | finetune
                        # (f^D alone, its structure kept: the paper's Q3, and how PETS adapts) | detect (alarms only)
-  window: 50           # transitions after the change's estimated onset that the adaptation fits on
+  window: 30           # transitions after the change's estimated onset that the adaptation fits on
   false_alarm_rate: 1.0e-3  # the detector's false alarms per step on in-distribution data, in (0, 1)
   drift: 0.5           # CUSUM allowance, in standard deviations of the score
   clip: 5.0            # upper clip of the standardised score (> drift): one outlier alone raises no alarm
