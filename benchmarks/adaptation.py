@@ -118,12 +118,16 @@ def stepped(env, planner, max_steps: int, watch=None):
     return torch.stack(steps)
 
 
-def calibration_state(model, seed: int, args) -> dict:
-    """A detector on ``model``'s f^D calibrated on one unchanged planner episode: its state dict."""
-    env, planner, _, f_d = plan_episode(model, None, seed, args)
-    rollout = stepped(env, planner, args.max_steps)
-    detector = ChangeDetector(f_d, **args.detector)
-    detector.calibrate(rollout, generator=torch.Generator().manual_seed(seed))
+def calibration_state(model, seed: int, args, least: int = 100) -> dict:
+    """A detector on ``model``'s f^D calibrated on unchanged planner episodes (env seeds ``seed``,
+    ``seed + 1``, ...: as many as give ``least`` transitions, at most 10): its state dict."""
+    episodes, count = [], 0
+    while count < least and len(episodes) < 10:
+        env, planner, _, f_d = plan_episode(model, None, seed + len(episodes), args)
+        episodes.append(stepped(env, planner, args.max_steps))
+        count += episodes[-1].numel()
+    detector = ChangeDetector(model[3], **args.detector)
+    detector.calibrate(torch.cat(episodes), generator=torch.Generator().manual_seed(seed))
     return detector.state_dict()
 
 
