@@ -118,9 +118,11 @@ def stepped(env, planner, max_steps: int, watch=None):
     return torch.stack(steps)
 
 
-def calibration_state(model, seed: int, args, least: int = 100) -> dict:
+def calibration_state(model, seed: int, args, least: int | None = None) -> dict:
     """A detector on ``model``'s f^D calibrated on unchanged planner episodes (env seeds ``seed``,
-    ``seed + 1``, ...: as many as give ``least`` transitions, at most 10): its state dict."""
+    ``seed + 1``, ...: as many as give ``least`` transitions, default ``--calibration-steps``, at
+    most 10): its state dict."""
+    least = args.calibration_steps if least is None else least
     episodes, count = [], 0
     while count < least and len(episodes) < 10:
         env, planner, _, f_d = plan_episode(model, None, seed + len(episodes), args)
@@ -150,9 +152,7 @@ def run_episode(model, change: str | None, method: str, seed: int, args, detecto
     reward[:steps] = upright(theta) * (~rollout["next", "terminated"].reshape(-1)).float()
     return {"steps": steps, "return": rollout["next", "reward"].sum().item(), "reward": reward.tolist(),
             "return_after": rollout["next", "reward"][args.change_at:].sum().item(),
-            "alarms": adapter.alarm_steps, "adaptations": [
-                {k: v for k, v in a.items() if k != "probs"} for a in adapter.adaptations],
-            "p_before": p_before, "p_after": adapter.adaptations[0]["probs"] if adapter.adaptations else None,
+            "alarms": adapter.alarm_steps, "adaptations": adapter.adaptations, "p_before": p_before,
             "wall_s": time.perf_counter() - t0}
 
 
@@ -217,10 +217,13 @@ def summarise(rows: list[dict], args) -> dict:
             recovery_table[f"{change}.{method}"] = {"return_after": returns, "recovery_steps": [num(v) for v in rec]}
             cells.append(f"{spread(returns)} | {spread(rec)}")
             for r in mine:
-                compute += [{"method": method, **a} for a in r["adaptations"]]
-                if method == "reestimate" and change in FROZEN and r["p_after"] is not None:
+                compute += [{"method": method, **{key: v for key, v in a.items() if key != "probs"}}
+                            for a in r["adaptations"]]
+                # p after the first adaptation whose window lies wholly after the change
+                after = next((a["probs"] for a in r["adaptations"] if a["step"] - args.window >= k), None)
+                if method == "reestimate" and change in FROZEN and after is not None:
                     row = FROZEN[change]
-                    structure.setdefault(change, []).append({"before": r["p_before"][row], "after": r["p_after"][row]})
+                    structure.setdefault(change, []).append({"before": r["p_before"][row], "after": after[row]})
         print(f"{change:<18}" + "".join(f"  {c:>32}" for c in cells))
     print("\ncompute per adaptation (seconds, median [min, max]; the planner waits that long, "
           "= steps of a 50 Hz system):")
@@ -273,7 +276,8 @@ def plot_episode(rows: list[dict], args, path: Path, change: str = "frozen_x_dot
     names = ["x", "x_dot", "theta", "theta_dot", "force"]
     for i, (key, title) in enumerate((("p_before", "p before"), ("p_after", "p after re-estimation"))):
         axh = fig.add_axes([0.62 + 0.19 * i, 0.14, 0.16, 0.76])
-        probs = (reest or {}).get(key)
+        probs = (reest or {}).get("p_before") if key == "p_before" else next(
+            (a["probs"] for a in (reest or {}).get("adaptations", []) if a["step"] - args.window >= args.change_at), None)
         if probs is not None:
             axh.imshow(probs, vmin=0, vmax=1, cmap="viridis")
             for (a, b), v in __import__("numpy").ndenumerate(__import__("numpy").array(probs)):
@@ -294,6 +298,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--unchanged", type=int, default=5, help="unchanged CADY episodes per seed (PETS: 1)")
     parser.add_argument("--lr-pets", type=float, default=1e-3, help="PETS's fine-tuning rate (its fits: 7.5e-4)")
     parser.add_argument("--figure", default=None, help="the episode figure (default OUT/adaptation_episode.png)")
+    parser.add_argument("--calibration-steps", type=int, default=600,
+                        help="unchanged transitions each detector is calibrated on (whole episodes)")
     parser.add_argument("--pets-preset", default="cartpole", help="cartpole: 5 x 3 x 200; pets_s: the paper's PETS (S)")
     parser.add_argument("--only-seed", type=int, default=None,
                         help="run this seed alone into OUT/rows_seed<k>.json (seeds in parallel processes)")
@@ -302,6 +308,7 @@ def main(argv=None) -> dict:
     torch.set_num_threads(1)
     if args.smoke:
         args.seeds, args.trials, args.change_at, args.max_steps, args.window, args.unchanged = 1, 1, 8, 20, 6, 1
+        args.calibration_steps = 20
     out = Path(args.out or ("runs/bench_adaptation" if not args.smoke else tempfile.mkdtemp()))
     args.detector = {key: A.ABSENT_MEANS[f"adapt.{key}"] for key in ("false_alarm_rate", "drift", "clip", "block")}
     if args.smoke:
@@ -334,7 +341,8 @@ def main(argv=None) -> dict:
     summary.update({"seconds": time.perf_counter() - started, "settings": {
         "seeds": args.seeds, "trials": args.trials, "change_at": args.change_at, "max_steps": args.max_steps,
         "window": args.window, "detector": args.detector, "lr_pets": args.lr_pets, "pets_planner": PETS_PLANNER,
-        "pets_preset": args.pets_preset, "unchanged": args.unchanged}})
+        "pets_preset": args.pets_preset, "unchanged": args.unchanged,
+        "calibration_steps": args.calibration_steps}})
     (out / "adaptation.json").write_text(json.dumps({"summary": summary, "rows": rows}))
     print(json.dumps(summary))
     return summary
