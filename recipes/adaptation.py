@@ -26,7 +26,7 @@ METHODS = ("reestimate", "finetune", "detect")
 #: The ``adapt`` settings that a run made before them had: adaptation off.
 ABSENT_MEANS = {"adapt.enabled": False, "adapt.method": "reestimate", "adapt.window": 30,
                 "adapt.false_alarm_rate": 1e-3, "adapt.drift": 0.5, "adapt.clip": 5.0, "adapt.block": 20,
-                "adapt.calibration_steps": 200, "adapt.epochs": ADAPT_FIT["epochs"], "adapt.lr": ADAPT_FIT["lr"],
+                "adapt.calibration_steps": 600, "adapt.epochs": ADAPT_FIT["epochs"], "adapt.lr": ADAPT_FIT["lr"],
                 "adapt.history_fraction": 0.0}
 _TRANSITION_KEYS = ("observation", "action", ("next", "observation"))
 

@@ -61,7 +61,8 @@ adapt:                 # follow a change within a planner trial (recipes/adaptat
   drift: 0.5           # CUSUM allowance, in standard deviations of the score
   clip: 5.0            # upper clip of the standardised score (> drift): one outlier alone raises no alarm
   block: 20            # block length of the threshold's calibration bootstrap
-  calibration_steps: 200  # the buffer's latest transitions the detector is calibrated on, each trial
+  calibration_steps: 600  # the buffer's latest transitions the detector is calibrated on, each trial (150 gave
+                          # 18.5 false alarms per 1,000 steps on Cartpole, 600 gave 0.4: docs/adaptation.md)
   epochs: 20           # epochs of each refit on the window
   lr: 1.0e-2           # their Adam rate (3e-3 left a removed edge's p higher: torchrl_cady.adaptation.ADAPT_FIT)
   history_fraction: 0.0  # share of older buffer transitions mixed into the refits, in [0, 1)
