@@ -70,6 +70,8 @@ def settings(cfg) -> dict:
 class EpisodeAdapter:
     """Watches one episode's transitions (a collector's batches, in order) and adapts ``f_d`` after an alarm.
 
+    Transitions with a NaN or inf entry (faults of the world) are skipped: steps count the rest.
+
     Args:
         detector: a calibrated :class:`~torchrl_cady.adaptation.ChangeDetector` on ``f_d``.
         f_c: CADY's contribution model (``method="reestimate"``), else ``None``.
@@ -100,6 +102,10 @@ class EpisodeAdapter:
 
     def __call__(self, batch: TensorDictBase) -> None:
         batch = batch.reshape(-1).select(*_TRANSITION_KEYS)
+        finite = torch.stack([torch.isfinite(batch.get(k)).reshape(batch.numel(), -1).all(-1) for k in _TRANSITION_KEYS])
+        batch = batch[finite.all(0)]  # a fault of the world (world_faults.py) says nothing about the dynamics
+        if batch.numel() == 0:
+            return
         out = self.detector(batch.clone())
         for t in out["change_alarm"].nonzero().flatten().tolist():
             self.alarm_steps.append(self.steps + t)

@@ -1,6 +1,7 @@
 """Pieces of the robustness experiments (``recipes/robustness.py``): cells on disk, trained models,
-episodes on perturbed envs, the wheeled robot's data and models (its env, missions, controller
-and kinematics are the library's, in ``torchrl_cady.envs.diff_drive``). The reports are in
+episodes on perturbed envs, the wheeled robot's data and models (its env, missions and kinematics
+are the library's, in ``torchrl_cady.envs.diff_drive``; its controller is ``diff_drive_tools.py``'s).
+The reports are in
 ``robustness_reports.py``.
 
 Every experiment is a grid of *cells* (one episode, or one fine-tuning run). Each cell's result is
@@ -25,6 +26,8 @@ from torchrl.envs import Compose, TransformedEnv
 import run_folder as RF
 import utils_cady_mbrl as U
 import torchrl_cady.envs as envs
+from diff_drive_tools import PurePursuit
+from torchrl_cady.envs import diff_drive
 from torchrl_cady import CADYWorldModel, CausalStructure, PETSWorldModel, fit_cady, fit_world_model
 
 
@@ -112,7 +115,7 @@ def with_transforms(env, *transforms):
 
 
 # --- the wheeled robot -------------------------------------------------------------------------
-DIFF_DRIVE_NAMES = dict(state_names=envs.DIFF_DRIVE_STATE_NAMES, action_names=envs.DIFF_DRIVE_ACTION_NAMES)
+DIFF_DRIVE_NAMES = dict(state_names=diff_drive.DIFF_DRIVE_STATE_NAMES, action_names=diff_drive.DIFF_DRIVE_ACTION_NAMES)
 
 
 def nominal_data(cfg: DictConfig, seeds: Sequence[int]) -> TensorDictBase:
@@ -120,18 +123,18 @@ def nominal_data(cfg: DictConfig, seeds: Sequence[int]) -> TensorDictBase:
     d = cfg.diff_drive
     pieces = []
     for seed in seeds:
-        env = envs.make_mission_env(envs.random_mission(seed, max_steps=d.episode_steps, **d.mission))
-        pieces.append(run_episode(env, envs.PurePursuit(**d.controller, seed=seed), d.episode_steps, seed))
+        env = diff_drive.make_mission_env(diff_drive.random_mission(seed, max_steps=d.episode_steps, **d.mission))
+        pieces.append(run_episode(env, PurePursuit(**d.controller, seed=seed), d.episode_steps, seed))
     return torch.cat(pieces)
 
 
-def make_diff_drive_model(kind: str) -> nn.Module:
-    """``cady``: the paper's Jackal CADY (theta, v, omega in, 1,638 parameters; masks sampled, as the
-    paper's experiments (c) and (d) ran); ``pets``: 5 x 3 x 200; ``pets_s``: PETS (S), 2 x 3 x 4."""
+def make_diff_drive_model(kind: str, cady_mask_mode: str = "sample") -> nn.Module:
+    """``cady``: the paper's Jackal CADY (theta, v, omega in, 1,638 parameters; masks sampled by
+    default, as the paper's experiments (c) and (d) ran); ``pets``: 5 x 3 x 200; ``pets_s``: PETS (S), 2 x 3 x 4."""
     if kind == "cady":
-        return CADYWorldModel.from_preset("diff_drive", *DIFF_DRIVE_NAMES.values(), mask_mode="sample")
+        return CADYWorldModel.from_preset("diff_drive", *DIFF_DRIVE_NAMES.values(), mask_mode=cady_mask_mode)
     if kind in ("pets", "pets_s"):
-        return PETSWorldModel.from_preset("cartpole" if kind == "pets" else "pets_s", 3, 2, propagation="ts1")
+        return PETSWorldModel.from_preset("cartpole" if kind == "pets" else "pets_s", 3, 2, member_propagation="ts1")
     raise ValueError(f"unknown diff-drive model {kind!r}; choose cady, pets or pets_s")
 
 
@@ -142,7 +145,7 @@ def fit_diff_drive_model(
     fit = OmegaConf.to_container(cfg.diff_drive.fit[kind])
     g = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
-    model = make_diff_drive_model(kind).to(device)
+    model = make_diff_drive_model(kind, cfg.diff_drive.get("cady_mask_mode", "sample")).to(device)
     data = data.to(device)
     if kind == "cady":
         f_c = CADYWorldModel.from_preset("diff_drive", *DIFF_DRIVE_NAMES.values(),
@@ -169,7 +172,7 @@ def diff_drive_models(cfg: DictConfig, kinds: Sequence[str], device: torch.devic
     models = {}
     for kind in kinds:
         path = root / f"{kind}.pt"
-        model = make_diff_drive_model(kind)
+        model = make_diff_drive_model(kind, cfg.diff_drive.get("cady_mask_mode", "sample"))
         state = _cached(path)
         if state is not None:
             model.load_state_dict(state)

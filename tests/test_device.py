@@ -9,7 +9,8 @@ import torch
 from torchrl.data import Bounded
 
 from torchrl_cady import CADYWorldModel, PETSWorldModel
-from torchrl_cady.envs import cartpole_reward, cartpole_termination, pusher_reward
+from torchrl_cady.envs.cartpole import cartpole_reward, cartpole_termination
+from torchrl_cady.envs.pusher import pusher_reward
 from torchrl_cady.planners import CEMPlanner, MPPIPlanner
 from torchrl_cady.world_models import PartialStateModel
 
@@ -17,8 +18,8 @@ MODELS = {
     "cady_fused": lambda: CADYWorldModel.from_preset("cartpole", 4, 1),
     "cady_most_likely": lambda: CADYWorldModel.from_preset("cartpole", 4, 1, mask_mode="most_likely"),
     "cady_members": lambda: CADYWorldModel.from_preset("cartpole", 4, 1, members=3),  # predict path
-    "pets_tsinf": lambda: PETSWorldModel.from_preset("pets_s", 4, 1, propagation="tsinf"),
-    "pets_ts1": lambda: PETSWorldModel.from_preset("pets_s", 4, 1, propagation="ts1"),
+    "pets_tsinf": lambda: PETSWorldModel.from_preset("pets_s", 4, 1, member_propagation="tsinf"),
+    "pets_ts1": lambda: PETSWorldModel.from_preset("pets_s", 4, 1, member_propagation="ts1"),
 }
 
 

@@ -1,7 +1,7 @@
 """The API reference, one page per package, generated from each package's ``__all__``.
 
-Nothing here lists a name: at every build this extension imports ``torchrl_cady`` and each of its
-public subpackages, and writes ``api/<package>.rst`` (not committed) with an autodoc entry for every
+Nothing here lists a name: at every build this extension imports ``torchrl_cady``, each of its
+public subpackages and each public module that exports more than its package (a task's module), and writes ``api/<package>.rst`` (not committed) with an autodoc entry for every
 name in that package's ``__all__``, then the docstrings of the package's modules. A name a package re-exports from a deeper one (the top-level
 ``torchrl_cady.CADYWorldModel`` is ``torchrl_cady.world_models.CADYWorldModel``) is documented once,
 in its home package, the deepest package whose ``__all__`` holds the same object; the re-exporting
@@ -36,13 +36,23 @@ MAX_VALUE_CHARS = 200
 
 
 def public_packages(root: str) -> list[str]:
-    """``root`` and every public subpackage below it, sorted."""
+    """``root``, every public subpackage below it, and every public module whose ``__all__`` holds a
+    name its package does not export (a task module's constants and functions), sorted."""
     package = importlib.import_module(root)
     names = [root]
     for info in pkgutil.walk_packages(package.__path__, prefix=root + "."):
-        if info.ispkg and not any(part.startswith("_") for part in info.name.split(".")):
+        if any(part.startswith("_") for part in info.name.split(".")):
+            continue
+        if info.ispkg or _exports_more_than_its_package(info.name):
             names.append(info.name)
     return sorted(names)
+
+
+def _exports_more_than_its_package(name: str) -> bool:
+    module = importlib.import_module(name)
+    parent = importlib.import_module(name.rpartition(".")[0])
+    shared = getattr(parent, "__all__", ())
+    return any(n not in shared or getattr(parent, n, None) is not getattr(module, n) for n in getattr(module, "__all__", ()))
 
 
 def exported(root: str) -> dict[str, list[tuple[str, object, str]]]:
@@ -120,12 +130,14 @@ def page(package: str, rows: list[tuple[str, object, str]]) -> str:
 
 
 def _modules(package: str) -> list[str]:
-    """The public modules (not packages) of ``package`` that have a docstring."""
-    path = importlib.import_module(package).__path__
+    """The public modules (not packages) of ``package`` that have a docstring and no page of their own."""
+    path = getattr(importlib.import_module(package), "__path__", None)
+    if path is None:  # a module with a page of its own
+        return []
     found = []
     for info in pkgutil.iter_modules(path, prefix=package + "."):
         if not info.ispkg and not info.name.rpartition(".")[2].startswith("_"):
-            if importlib.import_module(info.name).__doc__:
+            if importlib.import_module(info.name).__doc__ and not _exports_more_than_its_package(info.name):
                 found.append(info.name)
     return found
 
@@ -156,9 +168,9 @@ def add_aliases(app: Sphinx, env) -> None:
 def resolve_in_module(app: Sphinx, env, node, contnode):
     """A name in a module's docstring means what it means in that module's code.
 
-    ``:func:`cartpole_reward``` in the docstring of ``torchrl_cady.envs.cartpole`` names the
-    function that module defines, documented as ``torchrl_cady.envs.cartpole_reward``; Sphinx
-    looks only for ``torchrl_cady.envs.cartpole.cartpole_reward``. When the first part of an
+    ``:class:`GaussianWorldModel``` in the docstring of ``torchrl_cady.world_models.cady`` names the
+    class that module imports, documented as ``torchrl_cady.world_models.GaussianWorldModel``;
+    Sphinx looks only for ``torchrl_cady.world_models.cady.GaussianWorldModel``. When the first part of an
     unresolved target is a name of the module the reference sits in, and that object is
     documented under the same name, the reference goes there; any other stays unresolved.
     """
@@ -209,17 +221,20 @@ def drop_type_docstrings(app, what, name, obj, options, lines: list[str]) -> Non
 
 
 def doc_comments(app, what, name, obj, options, lines: list[str]) -> None:
-    """A constant's docstring is its ``#:`` comment in the submodule that defines it.
+    """A constant's docstring is its ``#:`` comment in the module that defines it.
 
     autodoc looks for ``#:`` comments only in the module it documents (``torchrl_cady.world_models``),
     not in the submodule the constant comes from (``world_models/cady.py``). Runs after napoleon,
     which would read ``Joint torques, in order: ...`` as a type and a description.
     """
-    if what != "data" or lines:
+    if what != "data":
         return
     package, _, short = name.rpartition(".")
     for modname, module in sorted(sys.modules.items()):
-        if modname.startswith(package + ".") and module is not None and getattr(module, short, None) is obj:
+        # the package's own modules, and the module itself where it has a page (napoleon has read
+        # its comment as a type there: the raw comment replaces it)
+        inside = modname == package or modname.startswith(package + ".")
+        if inside and module is not None and getattr(module, short, None) is obj:
             comment = ModuleAnalyzer.for_module(modname).find_attr_docs().get(("", short))
             if comment:
                 lines[:] = list(comment)

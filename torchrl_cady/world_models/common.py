@@ -13,9 +13,42 @@ from torch.nn import functional as F
 from ..checks import as_dtype, check_finite, check_number  # noqa: F401  (re-exported: their old home)
 
 __all__ = ["Normalizer", "soft_clamp_logvar", "gaussian_nll", "check_finite", "check_number", "as_dtype",
-           "UnfittedModelWarning", "ACTIVATIONS", "Choice"]
+           "UnfittedModelWarning", "ACTIVATIONS", "Choice", "renamed_keyword"]
 
 ACTIVATIONS = {"silu": nn.SiLU, "relu": nn.ReLU, "tanh": nn.Tanh, "leaky_relu": nn.LeakyReLU, "elu": nn.ELU}
+
+
+def renamed_keyword(kwargs: dict, old: str, new: str, value, default, where: str):
+    """``value`` of keyword ``new``, or the value given under its old name ``old`` (popped from
+    ``kwargs``, with a DeprecationWarning naming the new one).
+
+    Args:
+        kwargs: the caller's extra keywords.
+        old, new: the keyword's old and new names.
+        value, default: the value given under ``new`` and its default.
+        where: the callable, as the messages name it.
+
+    Returns:
+        the value to use.
+
+    Raises:
+        TypeError: both names given.
+
+    Example:
+        >>> import warnings
+        >>> with warnings.catch_warnings(record=True) as caught:
+        ...     warnings.simplefilter("always")
+        ...     renamed_keyword({"ensemble_size": 3}, "ensemble_size", "members", 5, 5, "PETSWorldModel")
+        3
+        >>> str(caught[0].message)
+        'PETSWorldModel(ensemble_size=...) is renamed PETSWorldModel(members=...)'
+    """
+    if old not in kwargs:
+        return value
+    if value != default:
+        raise TypeError(f"{where} got {old}= and {new}=, two names of one setting: pass {new}= only")
+    warnings.warn(f"{where}({old}=...) is renamed {where}({new}=...)", DeprecationWarning, stacklevel=3)
+    return kwargs.pop(old)
 
 
 class Choice:
@@ -105,6 +138,18 @@ def soft_clamp_logvar(raw: torch.Tensor, min_logvar: torch.Tensor, max_logvar: t
     ``max - softplus(max - raw)`` then ``min + softplus(. - min)``: differentiable everywhere,
     never below ``min`` and above ``max`` by at most ``log(1 + exp(min - max))`` (2.8e-5 for
     PETS's [-10, 0.5]), so the predicted variance can neither collapse nor explode.
+
+    Args:
+        raw: the raw log-variance ``[..., n]``.
+        min_logvar, max_logvar: the bounds ``[n]``.
+
+    Returns:
+        the bounded log-variance, of ``raw``'s shape.
+
+    Example:
+        >>> bound = soft_clamp_logvar(torch.tensor([-50.0, 0.0, 50.0]), torch.tensor(-10.0), torch.tensor(0.5))
+        >>> bound.round(decimals=3)
+        tensor([-10.0000,  -0.4740,   0.5000])
     """
     logvar = max_logvar - F.softplus(max_logvar - raw)
     return min_logvar + F.softplus(logvar - min_logvar)
@@ -114,5 +159,15 @@ def gaussian_nll(mean: torch.Tensor, logvar: torch.Tensor, target: torch.Tensor)
     """Per-sample Gaussian negative log-likelihood (constants dropped), averaged over features.
 
     ``(mean - target)^2 * exp(-logvar) + logvar``, the form PETS uses (twice the usual NLL).
+
+    Args:
+        mean, logvar, target: ``[..., n]`` each.
+
+    Returns:
+        the NLL ``[...]``.
+
+    Example:
+        >>> gaussian_nll(torch.zeros(1, 2), torch.zeros(1, 2), torch.ones(1, 2))
+        tensor([1.])
     """
     return ((mean - target).pow(2) * torch.exp(-logvar) + logvar).mean(-1)

@@ -15,7 +15,7 @@ from .base import GaussianWorldModel
 from ..checks import check_finite, check_number, transition_fields
 
 __all__ = ["as_transitions", "fit_world_model", "make_optimizer", "FitResult", "GaussianNLLLoss", "PATIENCE",
-           "LR_SCHEDULE", "LR_SCHEDULES"]
+           "LR_SCHEDULES"]
 
 NEXT_OBS = ("next", "observation")
 
@@ -26,9 +26,13 @@ PATIENCE = 5
 #: ``"cosine"`` (a half cosine from the learning rate down to 1% of it).
 LR_SCHEDULES = ("constant", "cosine")
 COSINE_FLOOR = 0.01
-#: Default ``lr_schedule`` of :func:`fit_world_model`: from-scratch fits settle 10-100x closer to
-#: deterministic dynamics, and Cartpole's weakest edge is found (docs/structure_quality.md, session 23).
+# fit_world_model's default lr_schedule, because from-scratch fits settle closer to deterministic
+# dynamics with it (docs/structure_quality.md); not exported (LR_SCHEDULES is the one export).
 LR_SCHEDULE = "cosine"
+
+
+#: ``nonfinite`` options of :func:`fit_world_model` and ``fit_cady``.
+_NONFINITE = ("raise", "drop")
 
 
 def _lr_factor(schedule: str, epoch: int, epochs: int) -> float:
@@ -47,13 +51,50 @@ def as_transitions(data: TensorDictBase | ReplayBuffer, *, obs_key="observation"
     return obs, action, next_obs
 
 
+def _entry_names(model, kind: str, dim: int) -> list[str]:
+    """The model's names of ``dim`` state or action entries (``kind``), else ``kind[i]``."""
+    names = getattr(model, f"{kind}_names", None)
+    if names is not None and len(names) == dim:
+        return list(names)
+    return [f"{kind}[{i}]" for i in range(dim)]
+
+
+def _finite_transitions(data: TensorDictBase | ReplayBuffer, *, nonfinite: str, model=None) -> TensorDictBase:
+    """``data`` as one flat TensorDict, refused (``nonfinite="raise"``: the first non-finite
+    transition's index and entries, named by ``model``, the count and the option) or without its
+    non-finite transitions (``"drop"``)."""
+    if nonfinite not in _NONFINITE:
+        raise ValueError(f"nonfinite must be one of {_NONFINITE}, got {nonfinite!r}")
+    if isinstance(data, ReplayBuffer) and len(data):
+        data = data[:]
+    fields = transition_fields(data, ("observation", "action", NEXT_OBS))
+    data = data.reshape(-1)
+    bad = torch.stack([~torch.isfinite(t).all(-1) for t in fields]).any(0)
+    if not bad.any():
+        return data
+    count, first = int(bad.sum()), int(bad.nonzero()[0])
+    if nonfinite == "drop":
+        if data.numel() != bad.numel():
+            raise ValueError(f"nonfinite='drop' needs data whose batch dimensions hold the {bad.numel()} transitions, "
+                             f"got batch size {tuple(data.batch_size)}")
+        if count == bad.numel():
+            raise ValueError(f"all {count} transitions hold NaN or inf values: nothing is left to fit on")
+        return data[~bad]
+    obs, action, next_obs = fields
+    states, actions = _entry_names(model, "state", obs.shape[-1]), _entry_names(model, "action", action.shape[-1])
+    where = [f"{field} {', '.join(names[i] for i in (~torch.isfinite(t[first])).nonzero().flatten().tolist())}"
+             for field, t, names in (("observation", obs, states), ("action", action, actions),
+                                     ("next observation", next_obs, states)) if not torch.isfinite(t[first]).all()]
+    raise ValueError(f"{count} of {bad.numel()} transitions hold NaN or inf values, the first at index {first} "
+                     f"({'; '.join(where)}); fix the data, or pass nonfinite='drop' to fit on the finite transitions only")
+
+
 def make_optimizer(model: torch.nn.Module, *, lr: float = 3e-3, weight_decay: float = 0.0) -> torch.optim.Adam:
     """The Adam that :func:`fit_world_model` creates: PyTorch's fused kernel where it has one (CPU
     and CUDA parameters), one kernel per step for all parameters instead of a dozen per parameter.
 
-    The world models here have ten or so small parameter tensors, so the per-parameter loop of the
-    default Adam was a fifth to a third of a Cartpole training step (``benchmarks/fitting.py``,
-    docs/compute.md). Same update rule; its rounding differs from the default implementation's in
+    It is fused because the per-parameter loop of the default Adam is a large share of a small
+    model's training step (docs/compute.md). Same update rule; its rounding differs from the default implementation's in
     the last bits. The fused kernel writes the parameters without bumping their autograd version
     counters, which is how CADY's inference caches (the folded planning step, the block-diagonal
     decoders) notice new weights, so every step of this optimiser bumps them itself (a step
@@ -107,6 +148,7 @@ def fit_world_model(
     fit_normalizers: bool = True,
     generator: torch.Generator | None = None,
     progress: bool = True,
+    nonfinite: str = "raise",
 ) -> FitResult:
     """Fit ``model`` by minibatch Gaussian NLL: Adam 3e-3, batch 8, <= 64 epochs (the paper's), a decaying rate.
 
@@ -124,13 +166,13 @@ def fit_world_model(
         epochs: maximum number of passes over the training split.
         batch_size: minibatch size.
         lr, weight_decay: Adam's settings (:func:`make_optimizer`; ignored when ``optimizer`` is given).
-        lr_schedule: ``"cosine"`` (default :data:`LR_SCHEDULE`) or ``"constant"`` (the paper's).
+        lr_schedule: ``"cosine"`` (the default) or ``"constant"`` (the paper's), :data:`LR_SCHEDULES`.
             Under ``"cosine"`` epoch ``e`` of ``epochs`` runs at the starting rate times
             ``0.01 + 0.99 (1 + cos(pi e / epochs)) / 2``, so the last epochs take small steps and
             settle near a minimum instead of around it (an early stop ends the fit wherever the
             decay is). The starting rate is ``lr``, or a given ``optimizer``'s own, which it holds
             again when the fit returns. Short warm-started refits, as in the recipes, did better
-            with ``"constant"`` (docs/recipes.md, session 23).
+            with ``"constant"`` (docs/recipes.md).
         tol: early-stopping threshold on the change of the epoch loss.
         patience: consecutive epochs of a change below ``tol`` that stop the fit (1: the
             paper's rule; default :data:`PATIENCE`, measured in docs/structure_quality.md).
@@ -139,6 +181,8 @@ def fit_world_model(
         fit_normalizers: refit input/output statistics on the training split first.
         generator: RNG for the split and the shuffling.
         progress: show a tqdm bar over epochs.
+        nonfinite: ``"raise"`` (default) refuses data holding NaN or inf, naming the transition,
+            its entries and the count; ``"drop"`` fits on the finite transitions only.
 
     Example:
         >>> from torchrl_cady.world_models import CADYWorldModel
@@ -159,6 +203,7 @@ def fit_world_model(
         raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got {lr_schedule!r}")
     if not 0.0 <= val_fraction < 1.0:
         raise ValueError(f"val_fraction must lie in [0, 1), got {val_fraction}")
+    data = _finite_transitions(data, nonfinite=nonfinite, model=model)
     device, dtype = model.input_normalizer.mean.device, model.input_normalizer.mean.dtype
     obs, action, next_obs = (t.to(device, dtype) for t in as_transitions(data))
     n = obs.shape[0]
