@@ -424,3 +424,36 @@ def test_bad_adapt_settings_are_refused_before_anything_is_written(tmp_path, ove
 def test_reestimation_needs_cady(tmp_path):
     with pytest.raises(ValueError, match="adapt.method: reestimate needs CADY's f"):
         cady_mbrl.train(config(tmp_path / "run", "model=pets", "adapt.enabled=true"))
+
+
+def test_the_adapter_skips_faults_of_the_world_and_refits_the_window_after_an_alarm():
+    """A transition with a NaN (a sensor dropout, cut from the buffer by world_faults) is no evidence
+    about the dynamics: the detector never sees it. After an alarm, f^D is refitted in place once
+    ``window`` transitions from the estimated onset are in."""
+    import adaptation as A
+    from torchrl_cady import CADYWorldModel, fit_world_model
+    from torchrl_cady.adaptation import ChangeDetector
+
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(0)
+
+    def transitions(n, gain):
+        obs, act = torch.randn(n, 2, generator=g), torch.randn(n, 1, generator=g)
+        return TensorDict({"observation": obs, "action": act,
+                           ("next", "observation"): obs + 0.1 * gain * act + 0.01 * torch.randn(n, 2, generator=g)}, [n])
+
+    f_d = CADYWorldModel(state_names=["x", "v"], action_names=["u"])
+    fit_world_model(f_d, transitions(400, 1.0), epochs=8, progress=False, generator=g)
+    detector = ChangeDetector(f_d, false_alarm_rate=1e-3)
+    detector.calibrate(transitions(600, 1.0), generator=g)
+    adapter = A.EpisodeAdapter(detector, None, f_d, method="finetune", window=20, fit=dict(epochs=2), generator=g)
+    calm = transitions(30, 1.0)
+    calm["next", "observation"][5, 1] = float("nan")
+    adapter(calm)
+    assert adapter.steps == 29 and not adapter.adaptations
+    before = [p.detach().clone() for p in f_d.parameters()]
+    for chunk in transitions(60, -1.0).split(10):  # the gain reversed from here
+        adapter(chunk)
+    assert adapter.alarm_steps and adapter.alarm_steps[0] >= 29
+    assert len(adapter.adaptations) >= 1 and adapter.adaptations[0]["step"] >= adapter.alarm_steps[0] + 1
+    assert any(not torch.equal(a, b) for a, b in zip(before, f_d.parameters()))
