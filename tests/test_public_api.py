@@ -12,6 +12,7 @@ from torchrl.envs import TransformedEnv
 from torchrl.modules import CEMPlanner as TorchRLCEMPlanner
 
 import torchrl_cady
+import torchrl_cady.adaptation
 from torchrl_cady import CADYWorldModel, CausalStructure, estimate_causal_structure, fit_world_model
 from torchrl_cady.envs import ModelEnv, get_task
 from torchrl_cady.planners import CEMPlanner
@@ -117,6 +118,7 @@ def test_removed_names_are_gone(module, name):
 
 
 def test_every_public_name_is_importable():
-    for module in (torchrl_cady, torchrl_cady.world_models, torchrl_cady.causal, torchrl_cady.planners, torchrl_cady.envs):
+    for module in (torchrl_cady, torchrl_cady.world_models, torchrl_cady.causal, torchrl_cady.planners, torchrl_cady.envs,
+                   torchrl_cady.adaptation):
         for name in module.__all__:
             assert getattr(module, name) is not None, f"{module.__name__}.{name}"
