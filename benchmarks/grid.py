@@ -483,23 +483,24 @@ def robustness_records(task: str, model: str, by: dict, base: dict) -> list[dict
 
 
 def intervention_records(group: list[dict]) -> list[dict]:
-    """Per model and gain schedule: the one-step MSE after the intervention over the MSE before it,
-    fine-tuned on the recent trajectory (and, ``...,not_finetuned``, without), per training seed
-    the mean over its episodes."""
+    """Per model and gain schedule: the one-step MSE after the intervention over the MSE before it
+    (per training seed, the ratio of their means over its episodes), fine-tuned on the recent
+    trajectory and (``...,not_finetuned``) without."""
     by: dict = {}
     for c in group:
         for row in c["rows"]:
             for key, suffix in (("mse_finetuned", ""), ("mse_after", ",not_finetuned")):
-                entry = by.setdefault((row["model"], row["gains"], suffix), {})
-                entry.setdefault(str(c["seed"]), []).append(row[key] / row["mse_before"])
+                entry = by.setdefault((row["model"], row["gains"], suffix), {}).setdefault(str(c["seed"]), ([], []))
+                entry[0].append(row[key])
+                entry[1].append(row["mse_before"])
     out = []
-    for (model, gains, suffix), episodes in sorted(by.items()):
+    for (model, gains, suffix), seeds in sorted(by.items()):
         v, w = gains.split("x")
         out.append({"family": "intervention", "task": "diff_drive", "model": model, "page": "results.md",
                     "condition": f"gain:v={v},omega={w}{suffix}", "higher_is_better": False,
                     "metric": "one-step MSE " + ("without fine-tuning" if suffix else "after fine-tuning")
                               + " / before the intervention",
-                    "values": {s: statistics.fmean(e) for s, e in episodes.items()}, "episodes": episodes,
+                    "values": {s: statistics.fmean(a) / statistics.fmean(b) for s, (a, b) in seeds.items()},
                     "overrides": list(INTERVENTION),
                     "depends_on": {"robustness:intervention.finetune.lr_schedule": "constant",
                                    "library:CADYWorldModel.mask_mode": "expected"} if model == "cady" else
