@@ -108,9 +108,9 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
                   initial=start_trial, total=cfg.trials + 1)
     for trial in trials:
         # One explicit seeding point per trial: a resumed run replays exactly what it skipped.
-        U.seed_everything(cfg.seed * 1_000_003 + trial)
-        generator = torch.Generator().manual_seed(cfg.seed * 1_000_003 + trial)
-        env = task.make_env(device=cfg.device, seed=cfg.seed * 1_000_003 + trial)
+        U.seed_everything(U.trial_seed(cfg.seed, trial))
+        generator = torch.Generator().manual_seed(U.trial_seed(cfg.seed, trial))
+        env = task.make_env(device=cfg.device, seed=U.trial_seed(cfg.seed, trial))
         t0 = time.perf_counter()
         row = {"trial": trial}
         added = []  # steps the refits within the episode already put in the buffer (fit.every_steps)
@@ -124,7 +124,7 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
             if epochs_c is not None:
                 row["model/fit_epochs_c"] = epochs_c
             if f_c is not None and truth is not None:
-                scored = U.structure_to_score(task, f_c, f_d, buffer, cfg, seed=cfg.seed * 1_000_003 + trial)
+                scored = U.structure_to_score(task, f_c, f_d, buffer, cfg, seed=U.trial_seed(cfg.seed, trial))
                 row["causal/auroc"] = scored.auroc(truth)
                 if task.weak_edges:  # true edges too small to identify (e.g. near upright)
                     row["causal/auroc_identifiable"] = scored.auroc(truth, task.identifiable_edges())

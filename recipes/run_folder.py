@@ -23,6 +23,7 @@ import socket
 import tempfile
 import time
 import warnings
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -75,12 +76,22 @@ class RunFolderBusyError(RunFolderError):
 
 
 # --- resume ------------------------------------------------------------------------------------
-def _flat(node, prefix: str = "") -> dict:
-    if not isinstance(node, dict):
-        return {prefix[:-1]: node}
+def flatten(node, sep: str = ".") -> dict:
+    """A nested mapping as one level of joined keys; a leaf keeps its value, an empty mapping
+    leaves no key.
+
+    Example:
+        >>> flatten({"seed": 0, "planner": {"horizon": 15, "noise": {"std": 0.4}}, "fit": {}})
+        {'seed': 0, 'planner.horizon': 15, 'planner.noise.std': 0.4}
+        >>> flatten({"planner": {"horizon": 15}}, sep="/")
+        {'planner/horizon': 15}
+    """
     out = {}
     for key, value in node.items():
-        out.update(_flat(value, f"{prefix}{key}."))
+        if isinstance(value, Mapping):
+            out.update({f"{key}{sep}{inner}": leaf for inner, leaf in flatten(value, sep).items()})
+        else:
+            out[key] = value
     return out
 
 
@@ -104,7 +115,7 @@ def changed_settings(saved: dict, now: dict, absent_means: dict | None = None) -
         >>> changed_settings({"seed": 0}, {"seed": 0, "mode": "mean"}, absent_means={"mode": "sample"})
         ["mode: 'sample' (absent) in the checkpoint -> 'mean' now"]
     """
-    before, after, missing = _flat(saved), _flat(now), "(absent)"
+    before, after, missing = flatten(saved), flatten(now), "(absent)"
     assumed = {key: value for key, value in (absent_means or {}).items() if key not in before}
     out = []
     for key in sorted(before.keys() | after.keys()):

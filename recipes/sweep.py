@@ -33,6 +33,7 @@ from omegaconf import DictConfig, OmegaConf
 import cady_mbrl
 import utils_cady_mbrl as U
 from ray_loopback import ray_session
+from run_folder import flatten
 
 
 # --- the grid ----------------------------------------------------------------------------------
@@ -57,17 +58,10 @@ def grid_points(grid: dict) -> list[list[str]]:
     >>> grid_points({"model": ["cady", "pets"], "fit": {"epochs": [8]}})
     [['model=cady', 'fit.epochs=8'], ['model=pets', 'fit.epochs=8']]
     """
-    def axes(node, prefix=""):
-        for key, value in node.items():
-            if isinstance(value, dict):
-                yield from axes(value, f"{prefix}{key}.")
-            else:
-                yield f"{prefix}{key}", value if isinstance(value, list) else [value]
-
     def as_override(value):
         return "null" if value is None else str(value).lower() if isinstance(value, bool) else str(value)
 
-    named = dict(axes(grid))
+    named = {key: value if isinstance(value, list) else [value] for key, value in flatten(grid).items()}
     return [[f"{k}={as_override(v)}" for k, v in zip(named, values)] for values in itertools.product(*named.values())]
 
 
@@ -96,18 +90,11 @@ def check_same_settings(run: Run) -> None:
     path = run.run_dir / "config.yaml"
     if not path.exists():
         return
-    before, now = _flat(OmegaConf.to_container(OmegaConf.load(path))), _flat(run.config)
+    before, now = flatten(OmegaConf.to_container(OmegaConf.load(path))), flatten(run.config)
     differ = sorted(k for k in before.keys() | now.keys() if k != "resume" and before.get(k) != now.get(k))
     if differ:
         raise ValueError(f"{run.run_dir} holds a run with other settings ({', '.join(differ[:5])}): "
                          "choose another sweep_dir, or remove that folder to start it again")
-
-
-def _flat(node: dict, prefix: str = "") -> dict:
-    out = {}
-    for key, value in node.items():
-        out.update(_flat(value, f"{prefix}{key}.") if isinstance(value, dict) else {f"{prefix}{key}": value})
-    return out
 
 
 # --- one run: the body of a Ray task -----------------------------------------------------------

@@ -20,7 +20,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs.utils import RandomPolicy
 
 from config_check import setting
-from run_folder import atomic_write_text
+from run_folder import atomic_write_text, flatten
 from torchrl_cady import CADYWorldModel, CausalStructure, PETSWorldModel, estimate_causal_structure
 from torchrl_cady.causal import shadow_names
 from torchrl_cady.envs import TaskSpec, get_task
@@ -185,13 +185,7 @@ def make_logger(cfg, run_dir: Path, state: dict | None = None):
 def log_hparams(logger, config: dict) -> None:
     """TensorBoard's ``add_hparams`` takes flat scalars only: nested keys become ``planner/horizon``."""
     if type(logger).__name__ == "TensorboardLogger":
-        def flat(d, prefix=""):
-            for k, v in d.items():
-                if isinstance(v, dict):
-                    yield from flat(v, f"{prefix}{k}/")
-                else:
-                    yield f"{prefix}{k}", v if isinstance(v, (int, float, str, bool)) else str(v)
-        config = dict(flat(config))
+        config = {k: v if isinstance(v, (int, float, str, bool)) else str(v) for k, v in flatten(config, sep="/").items()}
     logger.log_hparams(config)
 
 
@@ -247,6 +241,12 @@ def estimate_kwargs(cfg) -> dict:
     """The keyword arguments of CADY's structure estimate (``fit_cady``'s ``estimate``), from ``cfg.model``."""
     return dict(steps=cfg.model.ig_steps, rho_min=cfg.model.rho_min, max_samples=cfg.model.ig_samples,
                 estimator=setting(cfg, "model.estimator"))
+
+
+def trial_seed(seed: int, trial: int) -> int:
+    """The seed of trial ``trial`` of a run seeded ``seed``: its RNGs, its env and its structure
+    estimate; distinct for every (seed, trial) with trial < 1,000,003."""
+    return seed * 1_000_003 + trial
 
 
 def seed_everything(seed: int) -> None:
