@@ -24,9 +24,9 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
+import config_schema as S
 import run_folder as RF
 import utils_cady_mbrl as U
-from config_check import KEYS_ADDED_LATER, check_config, setting
 from evaluation import evaluate_planner
 from torchrl_cady import fit_cady, fit_world_model
 from torchrl_cady.world_models import as_transitions, make_optimizer
@@ -46,11 +46,7 @@ def evaluate(model, data) -> dict:
 def train(cfg: DictConfig) -> dict:
     """Run (or resume) the recipe in ``cfg.run_dir``: the config checked before anything is
     written, the folder locked for the run's life (a second run there refuses)."""
-    check_config(cfg)
-    # an unknown task, planning objective or exploration variable fails here too, before the folder exists
-    task = U.resolve_task(cfg)
-    task.objective(setting(cfg, "planner.objective"))
-    U.exploration_dims(setting(cfg, "planner.exploration_variables"), task)
+    cfg = S.checked(cfg)  # an unknown task, planning objective or exploration variable too, before the folder exists
     with RF.RunFolder(cfg.run_dir) as folder:
         return _train(cfg, folder)
 
@@ -69,7 +65,7 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
     rows, start_trial, wall_before, logger_state = [], 0, 0.0, None
 
     # None for a new run; refuses a folder holding another run, or a resume with other settings
-    ckpt = folder.open(OmegaConf.to_container(cfg, resolve=True), resume=cfg.resume, absent_means=KEYS_ADDED_LATER)
+    ckpt = folder.open(OmegaConf.to_container(cfg, resolve=True), resume=cfg.resume, absent_means=S.keys_added_later(cfg.model.name))
     if ckpt is not None:
         if f_c is not None:
             f_c.load_state_dict(ckpt["f_c"])
@@ -96,13 +92,13 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
             return fit_d, None
         # CADY: fit f^C, estimate p from its attributions, then fit f^D
         # model.ig_data=random: attribute trial 0's random-action transitions only
-        attribute = buffer[: cfg.task.random_steps] if setting(cfg, "model.ig_data") == "random" else None
+        attribute = buffer[: cfg.task.random_steps] if cfg.model.ig_data == "random" else None
         result = fit_cady(f_c, f_d, buffer, fit=fit_kw, dynamics_fit=dynamics_fit, estimate=U.estimate_kwargs(cfg),
                           attribute=attribute, optimizers=(fits["c"], fits["d"]), generator=generator)
         fits["c"], fits["d"] = result.contribution.optimizer, result.dynamics.optimizer
         return result.dynamics, result.contribution.epochs
 
-    every = setting(cfg, "fit.every_steps")  # null: refit once per trial
+    every = cfg.fit.every_steps  # null: refit once per trial
     started = time.perf_counter()
     trials = tqdm(range(start_trial, cfg.trials + 1), desc=f"{cfg.task.name} trials", disable=not cfg.progress,
                   initial=start_trial, total=cfg.trials + 1)

@@ -19,7 +19,7 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs.utils import RandomPolicy
 
-from config_check import setting
+import config_schema  # noqa: F401  (registers the recipe's schema with Hydra before compose_recipe)
 from run_folder import atomic_write_text, flatten
 from torchrl_cady import CADYWorldModel, CausalStructure, PETSWorldModel, estimate_causal_structure
 from torchrl_cady.causal import shadow_names
@@ -61,20 +61,20 @@ def make_world_models(cfg, task: TaskSpec):
     preset = cfg.task.get("preset")
     # preset null (the new tasks): the class defaults, exercised as a user would get them
     make = partial(CADYWorldModel.from_preset, preset) if preset is not None else CADYWorldModel
-    members = setting(cfg, "model.contribution_members")
-    f_c_encoder = setting(cfg, "model.contribution_encoder") or cfg.model.encoder
+    members = cfg.model.contribution_members
+    f_c_encoder = cfg.model.contribution_encoder or cfg.model.encoder
     f_c_kwargs = dict(kwargs)
-    if setting(cfg, "model.contribution_hidden_sizes") is not None:  # null: f^D's widths (the paper's f^C is a copy of f^D)
+    if cfg.model.contribution_hidden_sizes is not None:  # null: f^D's widths (the paper's f^C is a copy of f^D)
         f_c_kwargs["hidden_sizes"] = tuple(cfg.model.contribution_hidden_sizes)
     f_c_names = names
-    if setting(cfg, "model.estimator") == "shadow":  # f^C reads shadow inputs too, at f^D's widths
+    if cfg.model.estimator == "shadow":  # f^C reads shadow inputs too, at f^D's widths
         f_c_kwargs.setdefault("hidden_sizes", make(*names.values()).hidden_sizes)
         f_c_names = dict(names, action_names=(*task.action_names, *shadow_names(*names.values())))
     f_c = make(*f_c_names.values(), structure=CausalStructure.full(**f_c_names), members=members,
                encoder=f_c_encoder, **f_c_kwargs)
-    mask_mode = setting(cfg, "model.mask_mode")
-    f_d = make(*names.values(), mask_mode=mask_mode, encoder=cfg.model.encoder, members=setting(cfg, "model.members"),
-               member_propagation=setting(cfg, "model.member_propagation"), **kwargs)
+    mask_mode = cfg.model.mask_mode
+    f_d = make(*names.values(), mask_mode=mask_mode, encoder=cfg.model.encoder, members=cfg.model.members,
+               member_propagation=cfg.model.member_propagation, **kwargs)
     return task.wrap_model(f_c).to(cfg.device), task.wrap_model(f_d).to(cfg.device)
 
 
@@ -95,20 +95,20 @@ def exploration_dims(names, task: TaskSpec) -> list[int] | None:
 
 def make_planner(cfg, model, task: TaskSpec, action_spec):
     p = cfg.planner
-    reward_fn = task.objective(setting(cfg, "planner.objective"))  # "reward": the env's own
+    reward_fn = task.objective(cfg.planner.objective)  # "reward": the env's own
     common = dict(horizon=p.horizon, population=p.population, iterations=p.iterations, particles=p.particles,
-                  particle_reduction=setting(cfg, "planner.particle_reduction"),
-                  exploration_weight=setting(cfg, "planner.exploration_weight"),
-                  exploration_dims=exploration_dims(setting(cfg, "planner.exploration_variables"), task),
-                  propagation=setting(cfg, "planner.propagation"))
-    if "noise_correlation" in p:  # either planner's own default otherwise (CEM 0, MPPI 0.4)
+                  particle_reduction=cfg.planner.particle_reduction,
+                  exploration_weight=cfg.planner.exploration_weight,
+                  exploration_dims=exploration_dims(cfg.planner.exploration_variables, task),
+                  propagation=cfg.planner.propagation)
+    if p.get("noise_correlation") is not None:  # either planner's own default otherwise (CEM 0, MPPI 0.4)
         common["noise_correlation"] = p.noise_correlation
     if p.name == "cem":
         return CEMPlanner(model, reward_fn, task.termination_fn, action_spec,
                           elite_ratio=p.elite_ratio, alpha=p.alpha, min_std=p.min_std, **common)
     if p.name == "mppi":
         return MPPIPlanner(model, reward_fn, task.termination_fn, action_spec,
-                           **{k: p[k] for k in MPPI_KEYS if k in p}, **common)
+                           **{k: p[k] for k in MPPI_KEYS if p.get(k) is not None}, **common)
     raise ValueError(f"unknown planner {p.name!r}; choose cem or mppi")
 
 
@@ -231,16 +231,16 @@ def fit_kwargs(cfg) -> tuple[dict, dict | None]:
     """``(fit, dynamics_fit)``: the keyword arguments of every refit (``fit_world_model``'s, and
     ``fit_cady``'s ``fit``) and those of f^D's fit that differ (``None``: none), from ``cfg.fit``."""
     fit = dict(epochs=cfg.fit.epochs, batch_size=cfg.fit.batch_size, lr=cfg.fit.lr,
-               lr_schedule=setting(cfg, "fit.lr_schedule"), tol=cfg.fit.tol, patience=cfg.fit.patience,
+               lr_schedule=cfg.fit.lr_schedule, tol=cfg.fit.tol, patience=cfg.fit.patience,
                weight_decay=cfg.fit.weight_decay)
-    dynamics_decay = setting(cfg, "fit.dynamics_weight_decay")  # null: f^C's
+    dynamics_decay = cfg.fit.dynamics_weight_decay  # null: f^C's
     return fit, None if dynamics_decay is None else dict(weight_decay=dynamics_decay)
 
 
 def estimate_kwargs(cfg) -> dict:
     """The keyword arguments of CADY's structure estimate (``fit_cady``'s ``estimate``), from ``cfg.model``."""
     return dict(steps=cfg.model.ig_steps, rho_min=cfg.model.rho_min, max_samples=cfg.model.ig_samples,
-                estimator=setting(cfg, "model.estimator"))
+                estimator=cfg.model.estimator)
 
 
 def trial_seed(seed: int, trial: int) -> int:

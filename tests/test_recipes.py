@@ -12,7 +12,7 @@ from tensordict import TensorDict
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 sys.path.insert(0, str(RECIPES))
 import cady_mbrl  # noqa: E402
-import config_check  # noqa: E402
+import config_schema  # noqa: E402
 import run_folder as RF  # noqa: E402
 from evaluation import gl_backend  # noqa: E402
 
@@ -51,8 +51,8 @@ def test_an_unknown_planning_objective_is_refused_before_anything_is_written(tmp
 
 def test_cartpole_ranks_its_candidates_by_default_and_the_robustness_runs_keep_the_paper_setting():
     # Cartpole's recipe plans on the ranked objective and attributes trial 0's random transitions
-    # (docs/cartpole_ablation.md, session 10); other tasks keep the env's reward and every
-    # transition; the robustness experiments train the paper's setting, PETS without CADY's key.
+    # (docs/cartpole_ablation.md); other tasks keep the env's reward and every transition; the
+    # robustness experiments train the paper's setting, PETS with CADY's key null.
     import utils_cady_mbrl as U
 
     default = U.compose_recipe("cartpole", [])
@@ -64,7 +64,7 @@ def test_cartpole_ranks_its_candidates_by_default_and_the_robustness_runs_keep_t
     for name, overrides in train.items():
         cfg = U.compose_recipe("cartpole", list(overrides))
         assert cfg.planner.objective == "reward", name
-        assert cfg.model.get("ig_data", "absent") == ("absent" if cfg.model.name == "pets" else "all"), name
+        assert cfg.model.ig_data == (None if cfg.model.name == "pets" else "all"), name
 
 
 def test_structure_from_the_random_transitions_only(tmp_path):
@@ -73,7 +73,7 @@ def test_structure_from_the_random_transitions_only(tmp_path):
         cady_mbrl.train(config(tmp_path / which, "logger.backend=none", f"model.ig_data={which}"))
         probs[which] = RF.load_checkpoint(tmp_path / which / "checkpoint.pt")["f_d"]["structure.probs"]
     assert not torch.equal(probs["all"], probs["random"])  # trial 2 attributes 60 of its 85 transitions
-    with pytest.raises(config_check.ConfigError, match=r"model.ig_data: must be one of"):
+    with pytest.raises(config_schema.ConfigError, match=r"model.ig_data: must be one of"):
         cady_mbrl.train(config(tmp_path / "bad", "model.ig_data=some"))
 
 
@@ -334,8 +334,7 @@ def test_the_planner_propagates_what_the_config_says(tmp_path):
 
 
 def test_the_planner_correlates_its_noise_as_the_config_says(tmp_path):
-    """``planner.noise_correlation`` reaches either planner; absent, each keeps its own default."""
-    import config_check
+    """``planner.noise_correlation`` reaches either planner; null, each keeps its own default."""
     import utils_cady_mbrl as U
 
     for overrides, expected in [((), 0.0), (("+planner.noise_correlation=0.8",), 0.8),
@@ -344,8 +343,8 @@ def test_the_planner_correlates_its_noise_as_the_config_says(tmp_path):
         task = U.resolve_task(cfg)
         planner = U.make_planner(cfg, U.make_world_models(cfg, task)[1], task, task.make_env(seed=0).action_spec)
         assert planner.noise_correlation == expected
-    with pytest.raises(config_check.ConfigError, match=r"planner.noise_correlation: must be a finite number in \[0.0, 1.0\)"):
-        config_check.check_config(config(tmp_path, "+planner.noise_correlation=1.0"))
+    with pytest.raises(config_schema.ConfigError, match=r"planner.noise_correlation: noise_correlation must lie in \[0, 1\)"):
+        config_schema.checked(config(tmp_path, "planner.noise_correlation=1.0"))
 
 
 def test_the_planner_explores_the_variables_the_config_names(tmp_path):

@@ -1,6 +1,8 @@
 # Shared settings of the CADY model-based RL recipes. Task files (cartpole.yaml, pusher.yaml)
-# build on this one. Dimensions are never set here: they come from the env's specs.
+# build on this one. Dimensions are never set here: they come from the env's specs. The schema
+# (types, ranges, the keys a config may lack) is recipes/config_schema.py.
 defaults:
+  - recipe_schema      # RecipeConfig: Hydra refuses a wrong type or an unknown key while composing
   - fit: fast          # fit/fast.yaml meets the run-time targets; fit=paper is the paper's setting
   - model: cady        # model=pets for the PETS baseline
   - _self_
@@ -30,10 +32,10 @@ planner:
   exploration_variables: null  # the observation's variable names the bonus measures (null: all of them)
   propagation: sample  # what an imagined step moves to: sample (the model's sampled next state) | mean (its mean)
   min_std: 0.0
-  # noise_correlation (optional, +planner.noise_correlation=c): the sampling noise's lag-one correlation in
-  # [0, 1); absent, each planner's own default (CEM 0, MPPI 0.4). Pusher with CEM at 0.8: docs/recipes.md, session 19
+  noise_correlation: null  # the sampling noise's lag-one correlation in [0, 1); null: each planner's own
+                           # default (CEM 0, MPPI 0.4). Pusher with CEM: docs/recipes.md
   objective: reward    # what the planner scores: reward (the env's own) | a task's named objective (cartpole.yaml
-                       # plans on upright: docs/cartpole_ablation.md, session 10); returns logged are the env's
+                       # plans on upright: docs/cartpole_ablation.md); returns logged are the env's
 
 logger:
   backend: wandb       # wandb (offline unless WANDB_MODE says otherwise) | csv | tensorboard | none
@@ -41,6 +43,9 @@ logger:
   mode: offline        # wandb mode: works with no network and no API key
 
 hydra:
+  callbacks:
+    check_config:      # the config checked before Hydra creates the run folder
+      _target_: config_schema.CheckConfig
   run:
     dir: ${run_dir}    # Hydra's own files go into the run folder too
   output_subdir: hydra

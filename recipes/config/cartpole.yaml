@@ -11,10 +11,8 @@ task:
   preset: cartpole     # CADY: three hidden layers of width 3 (230 parameters)
 trials: 10
 planner:
-  objective: upright   # the survival reward x (1 - 0.1 (theta / 12 deg)^2): the env's 1 per step alive ties
-                       # 98% of the candidates once the pole balances, and the plan drifts the cart to the
-                       # track's end; ranked, the median is 200 from trial 1 with no fall on 10 seeds
-                       # (docs/cartpole_ablation.md, session 10). reward: the paper's (the env's own)
+  objective: upright   # the survival reward x (1 - 0.1 (theta / 12 deg)^2), which ranks the candidates that the
+                       # env's 1 per step alive ties (docs/cartpole_ablation.md). reward: the paper's (the env's own)
 model:
-  ig_data: random      # the structure attributed on trial 0's random-action transitions (the fits use all):
-                       # the ranked planner's calm episodes hide theta's effect; all: the paper's (PETS ignores it)
+  ig_data: random      # the structure attributed on trial 0's random-action transitions (the fits use all), where
+                       # theta's effect shows (docs/cartpole_ablation.md); all: the paper's (PETS ignores it)

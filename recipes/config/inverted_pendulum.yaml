@@ -12,8 +12,7 @@ task:
 trials: 10
 planner:
   objective: steady    # the survival reward minus saturating penalties on the angle, the cart's speed and its
-                       # position (SteadyObjective): on the env's flat reward the plan drifts the cart to the rail;
-                       # evaluation returns (the env's) about 2x higher for CADY and the fully wired model
-                       # (docs/tasks.md, session 12). reward: the env's own
+                       # position (SteadyObjective), so the plan keeps the cart off the rail (docs/tasks.md).
+                       # reward: the env's own
 eval:
   render: true

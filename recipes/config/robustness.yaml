@@ -41,7 +41,7 @@ perturbation:
       # per member), 100 candidates, 3 iterations. The paper's 20 x 500 x 5 costs ~5 s per action
       # on one CPU thread (a 200-step episode: ~16 min).
       pets: [model=pets, trials=8, planner.population=100, planner.particles=5, planner.iterations=3,
-             planner.objective=reward, ~model.ig_data]
+             planner.objective=reward, model.ig_data=null]
     pusher:
       # Both planners cheaper than the recipe's for Pusher (100 candidates, 3 iterations; PETS 5
       # particles): at 500 x 5 the CADY planner alone takes ~1-3.6 s per action on this machine.
@@ -104,7 +104,7 @@ reduced:
         cady: [model.mask_mode=sample, planner.objective=reward, model.ig_data=all, trials=1, task.random_steps=60,
                task.max_steps=25, planner.population=40, planner.horizon=5, planner.iterations=2, fit.epochs=2,
                model.ig_samples=200, model.ig_steps=8]
-        pets: [model=pets, model.preset=pets_s, planner.objective=reward, ~model.ig_data, trials=1, task.random_steps=60,
+        pets: [model=pets, model.preset=pets_s, planner.objective=reward, model.ig_data=null, trials=1, task.random_steps=60,
                task.max_steps=25, planner.population=40, planner.horizon=5, planner.iterations=2, planner.particles=2,
                fit.epochs=2]
   diff_drive:

@@ -7,8 +7,6 @@ lr_schedule: constant  # the paper's; cosine (the library's default from scratch
 tol: 1.0e-3            # the paper's early-stopping threshold on the epoch-loss change
 patience: 1            # the paper's rule: the first epoch below tol stops (library default: 5)
 weight_decay: 1.0e-3   # not in the paper: shrinks f^C's spurious attributions (AUROC)
-dynamics_weight_decay: 0.0   # f^D's own (null: weight_decay). The decay is there for f^C's attributions; under it
-                             # f^D's decoders cannot undo gates below 1 on real edges: InvertedPendulum 5 seeds
-                             # 780 against 554 with it; Cartpole, Pusher and FetchReach level (docs/tasks.md,
-                             # session 13)
+dynamics_weight_decay: 0.0   # f^D's own (null: weight_decay): the decay is there for f^C's attributions, and
+                             # under it f^D's decoders cannot undo gates below 1 on real edges (docs/tasks.md)
 every_steps: null       # also refit every this many env steps within a planner trial (mbrl-lib's PETS: 50); null: once per trial

@@ -1,5 +1,9 @@
 # @package _global_
 # PETS baseline (mbrl-lib's tutorial): 5 x 3 x 200 Gaussian ensemble, its training defaults.
+defaults:
+  - /schema/model/pets@model   # PETSModelConfig (recipes/config_schema.py)
+  - _self_
+
 model:
   name: pets
   preset: cartpole     # 5 members x 3 hidden layers of 200 (416,048 parameters on cartpole)
