@@ -19,11 +19,10 @@ ROOT = Path(__file__).resolve().parents[1]
 RECIPES = ROOT / "recipes"
 sys.path.insert(0, str(RECIPES))
 sys.path.insert(0, str(ROOT / "scripts"))
-sys.path.insert(0, str(ROOT / "benchmarks"))
 import cady_mbrl  # noqa: E402
-import config_check  # noqa: E402
+import config_schema  # noqa: E402
 import convert_checkpoint  # noqa: E402
-from faults import TINY, Killed, crafted, die_at, flip_bit, old_format, start_holder  # noqa: E402
+from fault_cases import TINY, Killed, crafted, die_at, flip_bit, old_format, start_holder  # noqa: E402
 import run_folder as RF  # noqa: E402
 import utils_cady_mbrl as U  # noqa: E402
 
@@ -49,7 +48,7 @@ def reference(tmp_path_factory):
 def test_docstring_examples():
     import checkpoint_file
 
-    for module in (RF, checkpoint_file, config_check):  # recipes/ is outside pytest's doctest paths
+    for module in (RF, checkpoint_file, config_schema):  # recipes/ is outside pytest's doctest paths
         assert doctest.testmod(module, optionflags=doctest.ELLIPSIS).failed == 0
 
 
@@ -126,7 +125,7 @@ def test_resume_refuses_other_settings_naming_each_and_writes_nothing(cut, tmp_p
 def test_a_run_from_before_a_key_existed_resumes_with_the_value_it_ran_with(cut, tmp_path):
     """A checkpoint written before ``planner.propagation`` and ``model.contribution_hidden_sizes``
     existed resumes under today's config where that config keeps their old behaviour
-    (``config_check.KEYS_ADDED_LATER``), and is refused, naming the key, where it does not."""
+    (``config_schema.keys_added_later``: the schema's defaults), and is refused, naming the key, where it does not."""
     for name, overrides in [("same", ()), ("other", ("planner.propagation=mean",))]:
         run_dir = copy_of(cut, tmp_path / name)
         state = RF.load_checkpoint(run_dir / "checkpoint.pt")
@@ -163,8 +162,8 @@ def test_the_keys_that_may_change_on_resume():
 
 
 # --- 4. one run per folder; unique temporary names -------------------------------------------
-# Two processes writing one checkpoint or metrics path: benchmarks/faults.py's smoke cases
-# (tests/test_faults.py), 300 writes and reads each.
+# Two processes writing one checkpoint or metrics path: the fault cases (tests/test_fault_cases.py),
+# 300 writes and reads each.
 def test_a_second_run_refuses_naming_folder_and_pid_and_a_dead_holder_is_taken_over(tmp_path):
     run_dir = tmp_path / "run"
     holder, pid = start_holder(run_dir)  # a forked process, without a second interpreter start-up
@@ -202,7 +201,7 @@ def test_a_damaged_checkpoint_is_named(tmp_path, damage):
 def test_resume_falls_back_to_the_previous_checkpoint(cut1, tmp_path, reference):
     run_dir = copy_of(cut1, tmp_path)
     assert RF.load_checkpoint(run_dir / "checkpoint.prev.pt")["trial"] == 0
-    flip_bit(run_dir / "checkpoint.pt")  # (a cut-off file takes the same path: faults.py runs both)
+    flip_bit(run_dir / "checkpoint.pt")  # (a cut-off file takes the same path: fault_cases.py runs both)
     with pytest.warns(RuntimeWarning, match=f"{run_dir / 'checkpoint.pt'} is damaged.*resuming from .*prev.pt \\(trial 0\\)"):
         rows = cady_mbrl.train(config(run_dir, "resume=true"))["rows"]
     assert scores(rows) == reference and metrics(run_dir) == reference
@@ -229,7 +228,7 @@ def is_checkpoint(path, *args, **kwargs):
 
 
 #: Where a run (here resumed after trial 1) dies in trial 2, besides the real SIGKILL below;
-#: faults.py also kills it in the fit, after the collection and with the temporary file written.
+#: fault_cases.py also kills it in the fit, after the collection and with the temporary file written.
 KILL_POINTS = {
     "after its metrics, before its checkpoint": lambda: die_at(U, "write_metrics", 1, after=True),
     "between keeping the previous checkpoint and the rename": lambda: die_at(
@@ -262,7 +261,7 @@ def _train_until_sigkill(cfg):
 
 
 def test_a_real_sigkill_mid_checkpoint_then_resume_equals_uninterrupted(cut1, tmp_path, reference):
-    """A forked child (no second interpreter start-up) killed by the kernel; faults.py does the
+    """A forked child (no second interpreter start-up) killed by the kernel; fault_cases.py does the
     same to the recipe's command line (``sigkill_mid_checkpoint``)."""
     run_dir = copy_of(cut1, tmp_path)
     child = multiprocessing.get_context("fork").Process(target=_train_until_sigkill, args=(config(run_dir, "resume=true"),))
@@ -275,25 +274,35 @@ def test_a_real_sigkill_mid_checkpoint_then_resume_equals_uninterrupted(cut1, tm
     assert not list(run_dir.glob(".*.tmp"))
 
 
-# --- 7. the config is checked before anything is written (faults.py --smoke runs the issue's cases)
+# --- 7. the config is checked before anything is written (fault_cases.py: more keys)
 @pytest.mark.parametrize("override, named", [
-    ("fit.epochs=2.0", "fit.epochs"), ("progress=1", "progress"), ("fit.lr=nan", "fit.lr"),
-    ("planner.elite_ratio=0.01", "planner.elite_ratio"), ("model.activation=gelu", "model.activation"),
-    ("planner.propagation=tsinf", "planner.propagation"), ("model.hidden_sizes=[2.5]", "model.hidden_sizes"),
-    ("model.contribution_hidden_sizes=[16,0]", "model.contribution_hidden_sizes"),
+    ("fit.lr=nan", "fit.lr"), ("planner.elite_ratio=0.01", "planner.elite_ratio"), ("model.activation=gelu", "model"),
+    ("planner.propagation=tsinf", "planner.propagation"), ("model.contribution_hidden_sizes=[16,0]", "model"),
     ("planner.exploration_weight=-1", "planner.exploration_weight"),
     ("planner.exploration_variables=[x,x]", "planner.exploration_variables"),
-    ("fit.lr_schedule=step", "fit.lr_schedule"),
+    ("fit.lr_schedule=step", "fit.lr_schedule"), ("+planner.foo=1", "planner.foo"),
 ])
 def test_a_bad_config_value_is_named_before_anything_is_written(tmp_path, override, named):
     run_dir = tmp_path / "run"
-    with pytest.raises(config_check.ConfigError, match=re.escape(f"(nothing was written):\n  {named}: ")):
+    with pytest.raises(config_schema.ConfigError, match=re.escape(f"(nothing was written):\n  {named}: ")):
         cady_mbrl.train(config(run_dir, override))
     assert not run_dir.exists()
 
 
+@pytest.mark.parametrize("override, named", [
+    ("fit.epochs=2.0", "fit.epochs"), ("progress=maybe", "progress"), ("model.hidden_sizes=[2.5]", "model.hidden_sizes[0]"),
+    ("planner.horizon=abc", "planner.horizon"), ("planner.foo=1", "planner.foo"),
+])
+def test_a_wrong_type_or_an_unknown_key_is_refused_while_composing(tmp_path, override, named):
+    from hydra.errors import ConfigCompositionException
+
+    with pytest.raises(ConfigCompositionException) as info:
+        config(tmp_path / "run", override)
+    assert f"full_key: {named}\n" in str(info.value.__cause__)
+
+
 def test_every_problem_is_listed_at_once():
-    with pytest.raises(config_check.ConfigError) as info:
+    with pytest.raises(config_schema.ConfigError) as info:
         cady_mbrl.train(config("/nonexistent/run", "seed=-1", "trials=-1", "planner.population=0"))
     assert [line.split(":")[0].strip() for line in str(info.value).splitlines()[1:]] == [
         "seed", "trials", "planner.population"]

@@ -1,18 +1,14 @@
-"""The fault cases of issue 14 on tiny settings: each must end in a clear error or in a recovery.
+"""The fault cases of the run folder, the recipe's config and the library's boundaries, on tiny
+settings: each must end in a clear error or in a recovery (``tests/test_fault_cases.py`` runs
+them, one test per case).
 
-    python benchmarks/faults.py            # every case (several tiny training runs: minutes on 2 cores)
-    python benchmarks/faults.py --smoke    # the cases that need no training run (seconds; tests run it)
-
-Prints one row per case (case, the bullet of the issue's "What broke", expected outcome, outcome,
-result) and, last, one JSON line ``{"cases": N, "clear_error": a, "recovered": b, "silent": s,
-"data_lost": d}``. ``clear_error``: refused with a message that names the culprit (a file, a key,
-a tensor, a PID); ``recovered``: the run or call goes on and gives what the fault-free one gives;
-``silent``: anything else (no error, or an unclear one); ``data_lost``: results that were on disk
-are gone. The exit status is 1 when a case's result is not the one it must give.
+A case returns ``(result, detail)``. ``clear_error``: refused with a message that names the
+culprit (a file, a key, a tensor, a PID); ``recovered``: the run or call goes on and gives what
+the fault-free one gives; ``silent``: anything else (no error, or an unclear one); ``data_lost``:
+results that were on disk are gone. ``smoke`` cases need no training run.
 """
 from __future__ import annotations
 
-import argparse
 import contextlib
 import functools
 import hashlib
@@ -26,7 +22,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 import textwrap
 import time
 import warnings
@@ -128,7 +123,7 @@ def old_format(path) -> None:
 @dataclass
 class Case:
     name: str
-    bullet: int  # of the issue's "What broke" (1-8)
+    group: int  # the numbered section below: 1 loading runs code ... 8 silent state changes
     expected: str
     run: Callable[["Workspace"], tuple[str, str]]
     smoke: bool
@@ -138,9 +133,9 @@ class Case:
 CASES: list[Case] = []
 
 
-def case(name: str, bullet: int, expected: str, *, smoke: bool = False, recovers: bool = False):
+def case(name: str, group: int, expected: str, *, smoke: bool = False, recovers: bool = False):
     def register(fn):
-        CASES.append(Case(name, bullet, expected, fn, smoke, "recovered" if recovers else "clear_error"))
+        CASES.append(Case(name, group, expected, fn, smoke, "recovered" if recovers else "clear_error"))
         return fn
 
     return register
@@ -152,7 +147,7 @@ def refused(call: Callable, error, pattern: str, *, then: Callable[[], str | Non
     try:
         call()
     except error as err:
-        message = " ".join(str(err).split())
+        message = " ".join(f"{err} {err.__cause__ or ''}".split())  # Hydra's composition errors name the key in the cause
         if not re.search(pattern, message):
             return "silent", f"unclear {type(err).__name__}: {message[:100]}"
         problem = then()
@@ -761,11 +756,13 @@ def zero_samples(ws):
 
 
 def _config_refused(ws, override: str, key: str):
-    import config_check
+    """Refused naming ``key``, by Hydra while composing (a wrong type) or by the recipe's check."""
+    import config_schema
+    from hydra.errors import ConfigCompositionException
 
     run_dir = ws.folder(override)
-    return refused(lambda: ws.train(ws.config(run_dir, override)), config_check.ConfigError,
-                   re.escape(f"(nothing was written): {key}: "),
+    return refused(lambda: ws.train(ws.config(run_dir, override)), (config_schema.ConfigError, ConfigCompositionException),
+                   re.escape(f"(nothing was written): {key}: ") + rf"|full_key: {re.escape(key)}\b",
                    then=lambda: f"{run_dir} was created" if run_dir.exists() else None)
 
 
@@ -830,47 +827,3 @@ def unfitted(ws):
     if len(found) == 1 and "never fitted" in str(found[0].message):
         return "clear_error", f"UnfittedModelWarning once in 3 calls: {str(found[0].message)[:70]}"
     return "silent", f"{len(found)} warnings"
-
-
-# --- the table ---------------------------------------------------------------------------------
-KINDS = ("clear_error", "recovered", "silent", "data_lost")
-
-
-def run_cases(smoke: bool, root: Path | None = None, *, out=sys.stdout) -> tuple[list[dict], dict]:
-    """Run the cases (the smoke subset with ``smoke``) under ``root``; print and return the rows and
-    the summary."""
-    import logging
-
-    logging.getLogger("torchrl").setLevel(logging.WARNING)
-    torch.set_num_threads(1)
-    cases = [c for c in CASES if c.smoke or not smoke]
-    with tempfile.TemporaryDirectory(prefix="faults_") as scratch:
-        ws = Workspace(Path(root or scratch))
-        rows = []
-        print(f"{'#':>2}  {'case':<75} {'bullet':>6}  {'expected':<56} {'result':<11} outcome", file=out)
-        for i, c in enumerate(cases, 1):
-            with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                try:
-                    kind, detail = c.run(ws)
-                except Exception as err:  # noqa: BLE001 - a case that crashes is a fault not handled
-                    kind, detail = "silent", f"the case itself raised {type(err).__name__}: {err}"
-            rows.append({"case": c.name, "bullet": c.bullet, "expected": c.expected, "result": kind, "outcome": detail})
-            print(f"{i:>2}  {c.name:<75} {c.bullet:>6}  {c.expected:<56} {kind:<11} {detail}", file=out, flush=True)
-    summary = {"cases": len(rows), **{k: sum(r["result"] == k for r in rows) for k in KINDS}}
-    print(json.dumps(summary), file=out)
-    return rows, summary
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--smoke", action="store_true", help="only the cases that need no training run")
-    parser.add_argument("--out", help="keep the cases' folders here (default: a temporary folder)")
-    args = parser.parse_args(argv)
-    rows, summary = run_cases(args.smoke, Path(args.out) if args.out else None)
-    expected = {c.name: c.kind for c in CASES}
-    return int(any(r["result"] != expected[r["case"]] for r in rows))
-
-
-if __name__ == "__main__":
-    sys.exit(main())
