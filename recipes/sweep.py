@@ -14,26 +14,31 @@ completed, skipped and failed runs, with the errors) into ``sweep_dir``.
 """
 from __future__ import annotations
 
-import itertools
-import json
 import os
-import re
-import socket
-import time
-import traceback
-import uuid
-from dataclasses import dataclass
-from pathlib import Path
 
-import hydra
-import numpy as np
-import ray
-from omegaconf import DictConfig, OmegaConf
+# Read by Ray when it is imported (cady_mbrl imports it too): the local Ray stays on 127.0.0.1 (ray_loopback.py).
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 
-import cady_mbrl
-import utils_cady_mbrl as U
-from ray_loopback import ray_session
-from run_folder import flatten
+import itertools  # noqa: E402
+import json  # noqa: E402
+import re  # noqa: E402
+import socket  # noqa: E402
+import time  # noqa: E402
+import traceback  # noqa: E402
+import uuid  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import hydra  # noqa: E402
+import numpy as np  # noqa: E402
+import ray  # noqa: E402
+from omegaconf import DictConfig, OmegaConf  # noqa: E402
+
+import cady_mbrl  # noqa: E402
+import config_schema  # noqa: E402
+import utils_cady_mbrl as U  # noqa: E402
+from ray_loopback import ray_session  # noqa: E402
+from run_folder import flatten  # noqa: E402
 
 
 # --- the grid ----------------------------------------------------------------------------------
@@ -90,7 +95,9 @@ def check_same_settings(run: Run) -> None:
     path = run.run_dir / "config.yaml"
     if not path.exists():
         return
-    before, now = flatten(OmegaConf.to_container(OmegaConf.load(path))), flatten(run.config)
+    # an older run's config.yaml lacks the keys added since: the schema fills in what it ran with
+    before = flatten(OmegaConf.to_container(config_schema.recipe_config(OmegaConf.load(path))))
+    now = flatten(run.config)
     differ = sorted(k for k in before.keys() | now.keys() if k != "resume" and before.get(k) != now.get(k))
     if differ:
         raise ValueError(f"{run.run_dir} holds a run with other settings ({', '.join(differ[:5])}): "

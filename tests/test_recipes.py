@@ -285,29 +285,29 @@ def test_final_episode_is_rendered_or_skipped_with_a_message(tmp_path, capsys, m
 
 def test_mask_mode_default_and_configs_written_before_the_option(tmp_path):
     import utils_cady_mbrl as U
-    from omegaconf import open_dict
+    from omegaconf import OmegaConf
 
     cfg = config(tmp_path)
     task = U.resolve_task(cfg)
     assert U.make_world_models(cfg, task)[1].mask_mode == "expected"  # the recipes' default, the class's
-    with open_dict(cfg):
-        del cfg.model["mask_mode"]  # a checkpoint's config from before the option: those runs sampled masks
-    assert U.make_world_models(cfg, task)[1].mask_mode == "sample"
+    old = OmegaConf.to_container(cfg, resolve=True)
+    del old["model"]["mask_mode"]  # a checkpoint's config from before the option: those runs sampled masks
+    assert U.make_world_models(config_schema.recipe_config(old), task)[1].mask_mode == "sample"
 
 
 def test_the_refits_keep_the_constant_rate_unless_the_config_says(tmp_path):
     """``fit.lr_schedule`` reaches every refit; the recipes' configs say ``constant`` (the
     library's default decays), and a config written before the key ran at a constant rate."""
     import utils_cady_mbrl as U
-    from omegaconf import open_dict
+    from omegaconf import OmegaConf
 
     assert U.fit_kwargs(config(tmp_path))[0]["lr_schedule"] == "constant"
     assert U.fit_kwargs(config(tmp_path, "fit=paper"))[0]["lr_schedule"] == "constant"
     cfg = config(tmp_path, "fit.lr_schedule=cosine")
     assert U.fit_kwargs(cfg)[0]["lr_schedule"] == "cosine"
-    with open_dict(cfg):
-        del cfg.fit["lr_schedule"]
-    assert U.fit_kwargs(cfg)[0]["lr_schedule"] == "constant"
+    old = OmegaConf.to_container(cfg, resolve=True)
+    del old["fit"]["lr_schedule"]
+    assert U.fit_kwargs(config_schema.recipe_config(old))[0]["lr_schedule"] == "constant"
 
 
 def test_contribution_widths_are_f_d_s_unless_given(tmp_path):

@@ -3,6 +3,7 @@ import csv
 import doctest
 import json
 import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -74,7 +75,31 @@ def test_a_worker_niceness_outside_0_to_19_is_refused_before_ray_starts(niceness
     assert not ray.is_initialized()
 
 
+def loopback_only() -> bool:
+    """Whether Ray in this process binds a local Ray to 127.0.0.1: it read the switch
+    (``ray_loopback.LOCAL_ONLY``) when it was imported."""
+    return ray.util.get_node_ip_address() == "127.0.0.1"
+
+
+def test_a_local_ray_is_refused_where_ray_was_imported_without_the_switch():
+    if loopback_only():
+        pytest.skip("this process imported Ray with the switch set")
+    with pytest.raises(RuntimeError, match="RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 in the environment before Ray is imported"):
+        with sweep.ray_session(num_cpus=1):
+            pass
+    assert not ray.is_initialized()
+
+
 def test_sweep_on_local_ray_retries_fails_and_resumes(tmp_path):
+    if not loopback_only():
+        # pytest imported Ray (through torchrl_cady) before this module could set the switch: run
+        # this test in an interpreter that imports the sweep recipe first, as its command line does
+        inner = (f"import sys; sys.path.insert(0, {str(RECIPES)!r}); import sweep, pytest; "
+                 f"sys.exit(pytest.main(['-q', '-x', '-p', 'no:cacheprovider', '--basetemp', {str(tmp_path / 'inner')!r}, "
+                 f"{__file__ + '::test_sweep_on_local_ray_retries_fails_and_resumes'!r}]))")
+        done = subprocess.run([sys.executable, "-c", inner], cwd=RECIPES.parent, capture_output=True, text=True, timeout=1200)
+        assert done.returncode == 0 and "1 passed" in done.stdout, done.stdout[-4000:] + done.stderr[-2000:]
+        return
     with sweep.ray_session(num_cpus=2):
         assert [n["NodeManagerAddress"] for n in ray.nodes()] == ["127.0.0.1"]
         assert ray.get_runtime_context().gcs_address.startswith("127.0.0.1:")
