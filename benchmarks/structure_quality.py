@@ -7,7 +7,7 @@
     python benchmarks/structure_quality.py agreement --systems cartpole trig8 --widths default --refits 5
     python benchmarks/structure_quality.py strength --systems cartpole diff_drive linear4 trig8 product12 --seeds 4
 
-Systems: the synthetic systems of ``tests/synthetic_systems.py`` (known sparse graphs, i.i.d.
+Systems: the synthetic systems of ``torchrl_cady.testing`` (known sparse graphs, i.i.d.
 uniform transitions), the registry's tasks with a true graph (cartpole, diff_drive) on
 random-action transitions, and ``cartpole_box``: Cartpole's true dynamics on states drawn
 uniformly from a box (:data:`CARTPOLE_BOX`) with uniform random actions, one step from each (no
@@ -55,19 +55,16 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import sys
 import time
 from pathlib import Path
 
 import torch
 from tensordict import TensorDict
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from synthetic_systems import SYSTEMS  # noqa: E402
-
-from torchrl_cady.causal import (CausalStructure, attributions_and_null, estimate_causal_structure,  # noqa: E402
-                                 shadow_names, with_shadow_inputs)
-from torchrl_cady.envs import get_task  # noqa: E402
+from torchrl_cady.causal import (CausalStructure, attributions_and_null, estimate_causal_structure, shadow_names,
+                                 with_shadow_inputs)
+from torchrl_cady.envs import get_task
+from torchrl_cady.testing import SYSTEMS
 from torchrl_cady.envs.cartpole import cartpole_dynamics  # noqa: E402
 from torchrl_cady.envs.diff_drive import diff_drive_dynamics  # noqa: E402
 from torchrl_cady.world_models import (CADY_PRESETS, LR_SCHEDULE, LR_SCHEDULES, CADYWorldModel,  # noqa: E402

@@ -4,7 +4,7 @@ from pathlib import Path
 import pytest
 import torch
 
-# The tests' helper modules (gym_episodes, synthetic_systems) import by name under --import-mode=importlib.
+# The tests' helper modules (gym_episodes, fault_cases) import by name under --import-mode=importlib.
 sys.path.insert(0, str(Path(__file__).parent))
 
 

@@ -158,10 +158,10 @@ def snapshot(folder: Path) -> dict:
     return {p: (p.stat().st_mtime_ns, p.stat().st_size) for p in folder.rglob("*") if p.is_file()}
 
 
-#: files of benchmarks/ tested in a file of their own: a helper module the benchmarks import, and
-#: faults.py, whose --smoke rows tests/test_faults.py asserts one by one
-HELPERS = {"seed_stats.py": "tests/test_seed_stats.py", "faults.py": "tests/test_faults.py",
-           "tasks.py": "tests/test_tasks_benchmark.py"}
+#: files of benchmarks/ tested in a file of their own: helper modules the benchmarks import, and
+#: pusher_runs.py, which reads a Pusher run's folder (tests/test_recipes.py trains a tiny one)
+HELPERS = {"seed_stats.py": "tests/test_seed_stats.py", "tasks.py": "tests/test_tasks_benchmark.py",
+           "pusher_runs.py": "tests/test_recipes.py"}
 
 
 def test_every_benchmark_has_a_smoke_test():

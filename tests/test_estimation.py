@@ -121,8 +121,8 @@ def test_members_average_attributions_of_their_mean_prediction():
 
 
 def synthetic_fit(name="linear4", transitions=2000, epochs=32, seed=0):
-    """f^C fitted on a synthetic system of ``tests/synthetic_systems.py`` (known graph, minor edges)."""
-    from synthetic_systems import SYSTEMS
+    """f^C fitted on a synthetic system of ``torchrl_cady.testing`` (known graph, minor edges)."""
+    from torchrl_cady.testing import SYSTEMS
 
     system = SYSTEMS[name]
     g = torch.Generator().manual_seed(seed)
@@ -219,7 +219,7 @@ def test_detection_probabilities_ignore_the_other_parents():
 def shadow_fit(name="linear4", transitions=2000, epochs=32, seed=0, copies=3):
     """f^C fitted with ``copies`` shadow inputs on a synthetic system, with the widths the plain
     class default gives that system (more inputs would widen it)."""
-    from synthetic_systems import SYSTEMS
+    from torchrl_cady.testing import SYSTEMS
 
     system = SYSTEMS[name]
     g = torch.Generator().manual_seed(seed)

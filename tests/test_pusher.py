@@ -150,19 +150,19 @@ def test_pusher_ceiling_refuses_a_noise_correlation_outside_0_1(value):
     assert parse_args(["--noise-correlation", "0.8"]).noise_correlation == 0.8
 
 
-def test_pusher_ceiling_plans_refits_only_with_refit_with():
+def test_pusher_runs_plans_refits_only_with_refit_with():
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    from pusher_ceiling import parse_args
+    from pusher_runs import parse_args
 
     with pytest.raises(ValueError, match=r"^--plan-seeds plans with the refitted models of --refit-with or in --hand"):
-        parse_args(["--plan-seeds", "1000002"])
-    with pytest.raises(ValueError, match=r"^--handover hands episodes between the f\^D of --runs"):
-        parse_args(["--runs", "r", "--handover", "30"])  # no seeds to start from
+        parse_args(["r", "--plan-seeds", "1000002"])
+    with pytest.raises(ValueError, match=r"^--handover hands episodes between the runs' f\^D"):
+        parse_args(["r", "--handover", "30"])  # no seeds to start from
     with pytest.raises(ValueError, match=r"^--handover must be an integer in"):
-        parse_args(["--runs", "r", "--plan-seeds", "3", "--handover", "-1"])
-    assert parse_args(["--runs", "r", "--plan-seeds", "3", "--handover", "30", "60"]).handover == [30, 60]
-    with pytest.raises(ValueError, match=r"^--refit-with refits the models of --runs"):
-        parse_args(["--refit-with", "a.pt", "b.pt"])  # nothing to refit: refused, not ignored
+        parse_args(["r", "--plan-seeds", "3", "--handover", "-1"])
+    assert parse_args(["r", "--plan-seeds", "3", "--handover", "30", "60"]).handover == [30, 60]
+    with pytest.raises(SystemExit):
+        parse_args(["--refit-with", "a.pt", "b.pt"])  # no run to refit: refused, not ignored
     with pytest.raises(ValueError, match=r"^--plan-seeds must be an integer in"):
         parse_args(["--runs", "r", "--refit-with", "a.pt", "b.pt", "--plan-seeds", "-1"])
     assert parse_args(["--runs", "r", "--refit-with", "a.pt", "b.pt", "--plan-seeds", "3", "4"]).plan_seeds == [3, 4]

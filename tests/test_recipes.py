@@ -146,15 +146,12 @@ def test_pusher_smoke(tmp_path, members):
 
 
 def pusher_ceiling_reads(run_dir, rows):
-    """benchmarks/pusher_ceiling.py on a tiny Pusher run: the training episodes' terms, the last
+    """benchmarks/pusher_runs.py on a tiny Pusher run: the training episodes' terms, the last
     f^D's open-loop errors and the refit with one more episode, all read from the run folder."""
     sys.path.insert(0, str(RECIPES.parent / "benchmarks"))
     import utils_cady_mbrl as U
-    from pusher_ceiling import RECIPE_PLANNER, handover, open_loop, refit_with, run_terms
+    from pusher_runs import handover, object_motion, open_loop, refit_with, run_terms
     from torchrl_cady.envs import get_task
-
-    planner = U.compose_recipe("pusher", []).planner
-    assert {key: planner[key] for key in RECIPE_PLANNER} == RECIPE_PLANNER  # the ceiling plans as the recipe
 
     figures = run_terms(run_dir, (1, 2))
     assert figures["return"] == pytest.approx([r["train/return"] for r in rows[1:]], abs=1e-4)
@@ -175,7 +172,6 @@ def pusher_ceiling_reads(run_dir, rows):
     tip = (loc[:, 14:17] - data["next"]["observation"][starts, 14:17]).norm(dim=-1).mean().item()
     assert errors["tip"][0] == pytest.approx(tip, rel=1e-5)
     # ... and the object's one-step motion: predict's mean displacement against a known one
-    from pusher_ceiling import object_motion
     obs, act = data["observation"][starts], data["action"][starts]
     assert object_motion(f_d, obs, act, obs) is None  # the object never moves
     after = obs.clone()

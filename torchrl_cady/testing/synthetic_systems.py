@@ -12,7 +12,8 @@ well above a fit's noise. A calibrated estimator must find them (p near ``1 - rh
 normalised map gives them a middling p. ``weak_edges`` (edges too small to identify) is empty for
 every system here.
 
-Benchmarks import this file through ``sys.path`` (``benchmarks/structure_quality.py``).
+Tests (``tests/test_estimation.py``) and benchmarks (``benchmarks/structure_quality.py``) import it
+from here.
 
 Example:
     >>> system = SYSTEMS["linear4"]
