@@ -164,5 +164,5 @@ def test_pusher_runs_plans_refits_only_with_refit_with():
     with pytest.raises(SystemExit):
         parse_args(["--refit-with", "a.pt", "b.pt"])  # no run to refit: refused, not ignored
     with pytest.raises(ValueError, match=r"^--plan-seeds must be an integer in"):
-        parse_args(["--runs", "r", "--refit-with", "a.pt", "b.pt", "--plan-seeds", "-1"])
-    assert parse_args(["--runs", "r", "--refit-with", "a.pt", "b.pt", "--plan-seeds", "3", "4"]).plan_seeds == [3, 4]
+        parse_args(["r", "--refit-with", "a.pt", "b.pt", "--plan-seeds", "-1"])
+    assert parse_args(["r", "--refit-with", "a.pt", "b.pt", "--plan-seeds", "3", "4"]).plan_seeds == [3, 4]
