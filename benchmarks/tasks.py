@@ -110,10 +110,11 @@ def final_evaluation(run_dir: str, episodes: int) -> float:
     import torch
     from omegaconf import OmegaConf
 
+    import config_schema
     import utils_cady_mbrl as U
     from evaluation import evaluation_episodes
 
-    cfg = OmegaConf.load(Path(run_dir) / "config.yaml")
+    cfg = config_schema.recipe_config(OmegaConf.load(Path(run_dir) / "config.yaml"))  # older runs: the keys added since filled in
     torch.set_num_threads(cfg.threads)
     task = U.resolve_task(cfg)
     _, f_d = U.make_world_models(cfg, task)

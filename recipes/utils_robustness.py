@@ -22,6 +22,7 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 from torchrl.envs import Compose, TransformedEnv
 
+import config_schema as S
 import run_folder as RF
 import utils_cady_mbrl as U
 import torchrl_cady.envs as envs
@@ -72,7 +73,7 @@ def load_trained(run_dir: Path, device: torch.device):
     """``(training config, task functions, f^D)`` of a finished recipe run, f^D in eval mode on
     ``device``; the config (the checkpoint's own) gets the CPU as device, where the real envs step."""
     ckpt = RF.load_checkpoint(run_dir / "checkpoint.pt")  # tensors and plain data only, digest checked
-    cfg = OmegaConf.create(ckpt["config"])
+    cfg = S.recipe_config(ckpt["config"])  # a config from before a key: the value those runs had
     cfg.device = "cpu"
     task = U.resolve_task(cfg)
     _, f_d = U.make_world_models(cfg, task)
