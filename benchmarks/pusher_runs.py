@@ -33,7 +33,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from pusher_ceiling import GOAL, OBJECT, TIP, SimulatorModel, episode, object_goal, object_goal_distance, terms
+from pusher_ceiling import OBJECT, TIP, SimulatorModel, episode, object_goal, object_goal_distance, terms
 from torchrl_cady import fit_cady
 from torchrl_cady.checks import check_number
 from torchrl_cady.envs.pusher import pusher_reward

@@ -65,7 +65,8 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
     rows, start_trial, wall_before, logger_state = [], 0, 0.0, None
 
     # None for a new run; refuses a folder holding another run, or a resume with other settings
-    ckpt = folder.open(OmegaConf.to_container(cfg, resolve=True), resume=cfg.resume, absent_means=S.keys_added_later(cfg.model.name))
+    ckpt = folder.open(OmegaConf.to_container(cfg, resolve=True), resume=cfg.resume,
+                       absent_means=S.keys_added_later(cfg.model.name))
     if ckpt is not None:
         if f_c is not None:
             f_c.load_state_dict(ckpt["f_c"])

@@ -1,38 +1,25 @@
 """The schema of the model-based RL recipe's config (``cady_mbrl.py``): Hydra structured configs.
 
-The dataclasses below are registered in Hydra's ConfigStore and sit first in the defaults lists
-of ``config/base.yaml`` (:class:`RecipeConfig`) and of ``config/model/*.yaml`` (one model node
-per ``model.name``), so Hydra refuses a wrong type (``planner.horizon=abc``) and an unknown key
-(``planner.foo=1``) while it composes. :func:`checked`, the one validation point, then refuses
-what types cannot say, before anything is written: a key added with ``+`` that the schema lacks,
-a value out of range (field ``metadata``: ``trials`` >= 0, a finite ``fit.lr`` > 0, ...), and,
-through the library's own checks (building the world models and the planner from the config),
-every model and planner setting. Hydra runs it after composing and before it creates the run
-folder (:class:`CheckConfig`, a Hydra callback named in ``base.yaml``); ``cady_mbrl.train`` runs
-it again for configs built in Python (sweeps, tests).
+Registered in Hydra's ConfigStore and first in the defaults lists of ``config/base.yaml`` and
+``config/model/*.yaml``, the dataclasses make Hydra refuse a wrong type and an unknown key while
+it composes. :func:`checked`, the one validation point, refuses the rest before anything is
+written: a key added with ``+`` that the schema lacks, a value out of its range (the fields'
+``metadata``), and every model and planner setting that the library refuses when it builds the
+world models and the planner. Hydra runs it before it creates the run folder
+(:class:`CheckConfig`); ``cady_mbrl.train`` runs it for configs built in Python.
 
-Keys added later: a field with a default is a key the recipe gained after runs were made without
-it, and its default is what those runs did. A config that lacks it (an old run folder's
-``config.yaml``, a checkpoint's config) loads with that value (:func:`recipe_config`), and a
-resume compares an absent key as that value (:func:`keys_added_later`). Fields without a default
-are set by every config.
+A field with a default is a key added after runs were made without it; its default is what
+those runs did: an older config loads with it (:func:`recipe_config`) and a resume compares an
+absent key as it (:func:`keys_added_later`).
 
 Example:
-    >>> config = {"seed": 0, "trials": -1, "device": "cpu", "threads": 1, "resume": False, "run_dir": "r",
-    ...           "progress": False, "collect_chunk": 25,
-    ...           "task": {"name": "cartpole", "random_steps": 60, "max_steps": 25},
-    ...           "planner": {"name": "cem", "population": 40, "horizon": 5, "iterations": 2, "particles": 1,
-    ...                       "elite_ratio": 0.1, "alpha": 0.1, "min_std": 0.0},
-    ...           "fit": {"epochs": 2, "batch_size": 8, "lr": float("nan"), "tol": 0.001, "patience": 1,
-    ...                   "weight_decay": 0.0},
-    ...           "model": {"name": "pets", "preset": "cartpole", "propagation": "tsinf"},
-    ...           "logger": {"backend": "none", "project": "p", "mode": "offline"}}
-    >>> checked(config)
+    >>> recipe_config({"model": {"name": "pets"}, "trials": "ten"})
     Traceback (most recent call last):
     ...
     config_schema.ConfigError: invalid config (nothing was written):
-      trials: must be an integer in [0, inf], got -1
-      fit.lr: must be a finite number in (0.0, inf], got nan
+      trials: Value 'ten' of type 'str' could not be converted to Integer
+    >>> keys_added_later("cady")["planner.propagation"]  # what runs did before the key existed
+    'sample'
 """
 from __future__ import annotations
 
@@ -58,12 +45,11 @@ class ConfigError(ValueError):
 
 
 def _rule(default=MISSING, **rule):
-    """A field whose value must pass ``rule``: ``check_number``'s range arguments, or ``choices``;
-    ``optional=True`` lets null through."""
+    """A field checked by ``rule``: check_number's range arguments or ``choices``; ``optional``: null passes."""
     return field(default=default, metadata=rule)
 
 
-def _at_least(low, default=MISSING, **rule):
+def _at_least(low, default=MISSING, **rule):  # an integer >= low
     return _rule(default, low=low, integer=True, **rule)
 
 
@@ -102,8 +88,7 @@ class PlannerConfig:
 
 @dataclass
 class FitConfig:
-    """Every refit's settings (``fit_world_model``'s keyword arguments), checked here: the library
-    checks them only when a fit starts, after the first trial has been written."""
+    """Every refit's settings, checked here: the library checks them when a fit starts, after trial 0 is written."""
 
     epochs: int = _at_least(1)
     batch_size: int = _at_least(1)
@@ -118,8 +103,7 @@ class FitConfig:
 
 @dataclass
 class CADYModelConfig:
-    """CADY's f^C and f^D; the model classes check their own settings when built (:func:`checked`),
-    the structure estimate's are checked here (the library checks them at the first estimate)."""
+    """CADY's f^C and f^D (their classes check their settings); the estimate's settings are checked here."""
 
     name: str = MISSING
     activation: str = MISSING
@@ -143,8 +127,7 @@ class PETSModelConfig:
     name: str = MISSING
     preset: str = MISSING
     propagation: str = MISSING
-    # CADY's keys that task configs set (cartpole.yaml, pusher.yaml), unused by PETS: such a task
-    # config composes with model=pets
+    # CADY's keys that task configs set (cartpole.yaml, pusher.yaml), unused by PETS
     ig_data: Optional[str] = None
     ig_samples: Optional[int] = None
 
@@ -227,39 +210,35 @@ def keys_added_later(model_name: str) -> dict:
 def _range_problems(node, prefix: str = "") -> list[str]:
     problems = []
     for f in dataclasses.fields(node):
-        key, value = f"{prefix}{f.name}", getattr(node, f.name)
+        key, value, rule = f"{prefix}{f.name}", getattr(node, f.name), dict(f.metadata)
         if dataclasses.is_dataclass(value):
             problems += _range_problems(value, f"{key}.")
-            continue
-        rule = dict(f.metadata)
-        if not rule or (value is None and rule.pop("optional", False)):
-            continue
-        rule.pop("optional", None)
-        choices = rule.pop("choices", None)
-        if choices is not None:
-            if value not in choices:
+        elif rule and not (rule.pop("optional", False) and value is None):
+            choices = rule.pop("choices", None)
+            if choices is not None and value not in choices:
                 problems.append(f"{key}: must be one of {list(choices)}, got {value!r}")
-            continue
-        try:
-            check_number(key, value, **rule)
-        except ValueError as error:
-            problems.append(str(error).replace(f"{key} must", f"{key}: must", 1))
+            elif choices is None:
+                try:
+                    check_number(key, value, **rule)
+                except ValueError as error:
+                    problems.append(str(error).replace(f"{key} must", f"{key}: must", 1))
     return problems
 
 
-def _device_problem(device: str) -> str | None:
+def _device_problems(device: str) -> list[str]:
     import torch
 
     try:
-        kind = torch.device(device).type
+        cuda = torch.device(device).type == "cuda"
     except (RuntimeError, ValueError):
-        return f"device: must be a device name such as cpu or cuda, got {device!r}"
-    if kind == "cuda" and not torch.cuda.is_available():
-        return f"device: {device!r} is not available on this machine (no CUDA device)"
-    return None
+        return [f"device: must be a device name such as cpu or cuda, got {device!r}"]
+    if cuda and not torch.cuda.is_available():
+        return [f"device: {device!r} is not available on this machine (no CUDA device)"]
+    return []
 
 
-_PLANNER_ARGUMENTS = {"exploration_dims": "exploration_variables", "elite": "elite_ratio"}  # the planner's argument -> the config's key
+#: The config's key of a planner argument that a library message names first, where they differ.
+_PLANNER_ARGUMENTS = {"exploration_dims": "exploration_variables", "elite": "elite_ratio"}
 
 
 def _library_problems(cfg: DictConfig, task) -> list[str]:
@@ -286,13 +265,12 @@ def _library_problems(cfg: DictConfig, task) -> list[str]:
 
 
 def checked(config) -> DictConfig:
-    """The recipe config ``config`` loaded onto the schema (:func:`recipe_config`) and checked:
-    every value in its range, and the world models and the planner built from it by the library
-    (which checks their settings); the task is resolved (an unknown one raises its own error).
-    Writes nothing.
+    """``config`` loaded onto the schema (:func:`recipe_config`), every value checked in its range
+    and by the library, which builds the world models and the planner from it; the task resolved
+    (an unknown one raises its own error). Writes nothing.
 
     Returns:
-        The typed config, with the keys an older config lacks filled in.
+        The typed config, the keys an older config lacks filled in.
 
     Raises:
         ConfigError: naming every invalid key, with its rule and its value.
@@ -301,13 +279,10 @@ def checked(config) -> DictConfig:
     problems = [f"{key}: missing" for key in sorted(OmegaConf.missing_keys(cfg))]
     if problems:
         raise _invalid(problems)
-    problems = _range_problems(OmegaConf.to_object(cfg))
-    device = _device_problem(cfg.device)
-    problems += [device] if device else []
+    problems = _range_problems(OmegaConf.to_object(cfg)) + _device_problems(cfg.device)
     import utils_cady_mbrl as U
 
-    task = U.resolve_task(cfg)
-    problems += _library_problems(cfg, task)
+    problems += _library_problems(cfg, U.resolve_task(cfg))
     if problems:
         raise _invalid(problems)
     return cfg
