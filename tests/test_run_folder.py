@@ -301,6 +301,18 @@ def test_a_wrong_type_or_an_unknown_key_is_refused_while_composing(tmp_path, ove
     assert f"full_key: {named}\n" in str(info.value.__cause__)
 
 
+def test_the_command_line_refuses_before_hydra_creates_the_run_folder(tmp_path):
+    """Hydra creates ``hydra.run.dir`` (the run folder) before the job starts: the recipe's Hydra
+    callback (``config_schema.CheckConfig``) refuses first."""
+    import subprocess
+
+    run_dir = tmp_path / "run"
+    done = subprocess.run([sys.executable, str(RECIPES / "cady_mbrl.py"), "planner.alpha=nan", f"run_dir={run_dir}"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 1 and "planner.alpha: alpha must be a finite number" in done.stderr, done.stderr[-2000:]
+    assert not run_dir.exists()
+
+
 def test_every_problem_is_listed_at_once():
     with pytest.raises(config_schema.ConfigError) as info:
         cady_mbrl.train(config("/nonexistent/run", "seed=-1", "trials=-1", "planner.population=0"))

@@ -62,6 +62,10 @@ def test_a_folder_with_other_settings_is_refused(tmp_path):
     runs[0].run_dir.mkdir(parents=True)
     (runs[0].run_dir / "config.yaml").write_text(OmegaConf.to_yaml({**runs[0].config, "resume": True}))
     sweep.check_same_settings(runs[0])  # resume differs between attempts: not a setting
+    before_the_key = {**runs[0].config, "planner": {k: v for k, v in runs[0].config["planner"].items()
+                                                    if k != "noise_correlation"}}
+    (runs[0].run_dir / "config.yaml").write_text(OmegaConf.to_yaml(before_the_key))
+    sweep.check_same_settings(runs[0])  # a run from before a key: the schema's default stands for it
     (runs[0].run_dir / "config.yaml").write_text(OmegaConf.to_yaml({**runs[0].config, "trials": 5}))
     with pytest.raises(ValueError, match="other settings"):
         sweep.check_same_settings(runs[0])
