@@ -158,10 +158,12 @@ def snapshot(folder: Path) -> dict:
     return {p: (p.stat().st_mtime_ns, p.stat().st_size) for p in folder.rglob("*") if p.is_file()}
 
 
-#: files of benchmarks/ tested in a file of their own: helper modules the benchmarks import, and
-#: pusher_runs.py, which reads a Pusher run's folder (tests/test_recipes.py trains a tiny one)
-HELPERS = {"seed_stats.py": "tests/test_seed_stats.py", "tasks.py": "tests/test_tasks_benchmark.py",
-           "pusher_runs.py": "tests/test_recipes.py"}
+#: files of benchmarks/ tested in a file of their own: helper modules the benchmarks import,
+#: pusher_runs.py, which reads a Pusher run's folder (tests/test_recipes.py trains a tiny one), the
+#: result records and the page built from them
+HELPERS = {"seed_stats.py": "tests/test_seed_stats.py", "pusher_runs.py": "tests/test_recipes.py",
+           "tasks.py": "tests/test_tasks_benchmark.py", "grid.py": "tests/test_grid.py",
+           "records.py": "tests/test_results_summary.py", "summary.py": "tests/test_results_summary.py"}
 
 
 def test_every_benchmark_has_a_smoke_test():

@@ -3,7 +3,6 @@ import csv
 import doctest
 import json
 import os
-import subprocess
 import sys
 from pathlib import Path
 
@@ -15,6 +14,7 @@ from omegaconf import OmegaConf
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 sys.path.insert(0, str(RECIPES))
 import sweep  # noqa: E402
+from local_ray import loopback_only, rerun  # noqa: E402
 
 TINY_RUN = [
     "trials=1", "task.random_steps=60", "task.max_steps=25", "planner.population=40", "planner.horizon=5",
@@ -79,12 +79,6 @@ def test_a_worker_niceness_outside_0_to_19_is_refused_before_ray_starts(niceness
     assert not ray.is_initialized()
 
 
-def loopback_only() -> bool:
-    """Whether Ray in this process binds a local Ray to 127.0.0.1: it read the switch
-    (``ray_loopback.LOCAL_ONLY``) when it was imported."""
-    return ray.util.get_node_ip_address() == "127.0.0.1"
-
-
 def test_a_local_ray_is_refused_where_ray_was_imported_without_the_switch():
     if loopback_only():
         pytest.skip("this process imported Ray with the switch set")
@@ -95,13 +89,8 @@ def test_a_local_ray_is_refused_where_ray_was_imported_without_the_switch():
 
 
 def test_sweep_on_local_ray_retries_fails_and_resumes(tmp_path):
-    if not loopback_only():
-        # pytest imported Ray (through torchrl_cady) before this module could set the switch: run
-        # this test in an interpreter that imports the sweep recipe first, as its command line does
-        inner = (f"import sys; sys.path.insert(0, {str(RECIPES)!r}); import sweep, pytest; "
-                 f"sys.exit(pytest.main(['-q', '-x', '-p', 'no:cacheprovider', '--basetemp', {str(tmp_path / 'inner')!r}, "
-                 f"{__file__ + '::test_sweep_on_local_ray_retries_fails_and_resumes'!r}]))")
-        done = subprocess.run([sys.executable, "-c", inner], cwd=RECIPES.parent, capture_output=True, text=True, timeout=1200)
+    if not loopback_only():  # Ray was imported without the switch (tests/local_ray.py)
+        done = rerun(f"{__file__}::test_sweep_on_local_ray_retries_fails_and_resumes", tmp_path / "inner")
         assert done.returncode == 0 and "1 passed" in done.stdout, done.stdout[-4000:] + done.stderr[-2000:]
         return
     with sweep.ray_session(num_cpus=2):
