@@ -41,7 +41,10 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import tasks as T  # beside this script: the recipe's models, composition and baselines
+# Read by Ray when it is imported: the local Ray of sweep.run_calls stays on 127.0.0.1 (recipes/ray_loopback.py).
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+
+import tasks as T  # noqa: E402  (beside this script: the recipe's models, composition and baselines)
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "docs" / "results" / "grid"

@@ -13,8 +13,9 @@ Results: docs/adaptation.md.
 """
 from __future__ import annotations
 
-import math
+import dataclasses
 import time
+from dataclasses import dataclass, field
 
 import torch
 from tensordict import TensorDictBase
@@ -23,42 +24,42 @@ from torchrl_cady.adaptation import ADAPT_FIT, ChangeDetector, adapt_cady
 from torchrl_cady.world_models import fit_world_model
 
 METHODS = ("reestimate", "finetune", "detect")
-#: The ``adapt`` settings that a run made before them had: adaptation off.
-ABSENT_MEANS = {"adapt.enabled": False, "adapt.method": "reestimate", "adapt.window": 30,
-                "adapt.false_alarm_rate": 1e-3, "adapt.drift": 0.5, "adapt.clip": 5.0, "adapt.block": 20,
-                "adapt.calibration_steps": 600, "adapt.epochs": ADAPT_FIT["epochs"], "adapt.lr": ADAPT_FIT["lr"],
-                "adapt.history_fraction": 0.0}
-_TRANSITION_KEYS = ("observation", "action", ("next", "observation"))
+
+
+def _rule(default, **rule):
+    """A field of :class:`AdaptConfig` whose value the recipe's schema checks against ``rule``."""
+    return field(default=default, metadata=rule)
+
+
+@dataclass
+class AdaptConfig:
+    """The ``adapt:`` block of the recipe's config schema (``config_schema.RecipeConfig``); a run
+    made before it had these defaults: adaptation off."""
+
+    enabled: bool = False
+    method: str = _rule("reestimate", choices=METHODS)
+    window: int = _rule(30, low=1, integer=True)
+    false_alarm_rate: float = _rule(1e-3, low=0.0, high=1.0, low_open=True, high_open=True)
+    drift: float = _rule(0.5, low=0.0)
+    clip: float = _rule(5.0, low=0.0, low_open=True)
+    block: int = _rule(20, low=1, integer=True)
+    calibration_steps: int = _rule(600, low=1, integer=True)
+    epochs: int = _rule(ADAPT_FIT["epochs"], low=1, integer=True)
+    lr: float = _rule(ADAPT_FIT["lr"], low=0.0, low_open=True)
+    history_fraction: float = _rule(0.0, low=0.0, high=1.0, high_open=True)
 
 
 def settings(cfg) -> dict:
-    """The ``adapt`` block as plain values (an older config's absent keys: :data:`ABSENT_MEANS`),
-    every value checked: a ``ValueError`` names each bad key."""
-    block = cfg.get("adapt") or {}
-    values = {key.split(".")[1]: block.get(key.split(".")[1], default) for key, default in ABSENT_MEANS.items()}
+    """The ``adapt`` block as plain values (an older config's absent keys: their defaults), with the
+    rules that span keys or the model checked; the schema checks each key on its own.
+
+    Raises:
+        ValueError: naming each key that breaks a rule.
+    """
+    values = dataclasses.asdict(AdaptConfig(**dict(cfg.get("adapt") or {})))
     problems = []
-
-    def bad(key, rule):
-        problems.append(f"adapt.{key}: {rule}, got {values[key]!r}")
-
-    number = lambda v: type(v) in (int, float) and math.isfinite(v)  # noqa: E731
-    if type(values["enabled"]) is not bool:
-        bad("enabled", "must be true or false")
-    if values["method"] not in METHODS:
-        bad("method", f"must be one of {list(METHODS)}")
-    for key in ("window", "block", "calibration_steps", "epochs"):
-        if type(values[key]) is not int or values[key] < 1:
-            bad(key, "must be an integer >= 1")
-    if not (number(values["false_alarm_rate"]) and 0 < values["false_alarm_rate"] < 1):
-        bad("false_alarm_rate", "must lie in (0, 1) (false alarms per step)")
-    if not (number(values["drift"]) and values["drift"] >= 0):
-        bad("drift", "must be a finite number >= 0")
-    if not (number(values["clip"]) and number(values["drift"]) and values["clip"] > values["drift"]):
-        bad("clip", "must be a finite number above adapt.drift")
-    if not (number(values["lr"]) and values["lr"] > 0):
-        bad("lr", "must be a finite number > 0")
-    if not (number(values["history_fraction"]) and 0 <= values["history_fraction"] < 1):
-        bad("history_fraction", "must lie in [0, 1)")
+    if values["clip"] <= values["drift"]:
+        problems.append(f"adapt.clip: must be above adapt.drift ({values['drift']!r}), got {values['clip']!r}")
     if values["enabled"] and values["method"] == "reestimate" and cfg.model.name != "cady":
         problems.append(f"adapt.method: reestimate needs CADY's f^C; model {cfg.model.name!r} adapts with "
                         "adapt.method=finetune")

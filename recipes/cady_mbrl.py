@@ -25,10 +25,10 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
 import adaptation as A
+import config_schema as S
 import run_folder as RF
 import utils_cady_mbrl as U
 import world_faults as F
-from config_check import KEYS_ADDED_LATER, check_config, setting
 from evaluation import evaluate_planner
 from torchrl_cady import fit_cady, fit_world_model
 from torchrl_cady.world_models import as_transitions, make_optimizer
@@ -48,12 +48,8 @@ def evaluate(model, data) -> dict:
 def train(cfg: DictConfig) -> dict:
     """Run (or resume) the recipe in ``cfg.run_dir``: the config checked before anything is
     written, the folder locked for the run's life (a second run there refuses)."""
-    check_config(cfg)
-    A.settings(cfg)  # the adapt block
-    # an unknown task, planning objective or exploration variable fails here too, before the folder exists
-    task = U.resolve_task(cfg)
-    task.objective(setting(cfg, "planner.objective"))
-    U.exploration_dims(setting(cfg, "planner.exploration_variables"), task)
+    cfg = S.checked(cfg)  # an unknown task, planning objective or exploration variable too, before the folder exists
+    A.settings(cfg)  # the adapt block's rules across its keys
     with RF.RunFolder(cfg.run_dir) as folder, F.noting_interruption(folder):
         return _train(cfg, folder)
 
@@ -72,7 +68,8 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
     rows, start_trial, wall_before, logger_state = [], 0, 0.0, None
 
     # None for a new run; refuses a folder holding another run, or a resume with other settings
-    ckpt = folder.open(OmegaConf.to_container(cfg, resolve=True), resume=cfg.resume, absent_means={**KEYS_ADDED_LATER, **A.ABSENT_MEANS})
+    ckpt = folder.open(OmegaConf.to_container(cfg, resolve=True), resume=cfg.resume,
+                       absent_means=S.keys_added_later(cfg.model.name))
     if ckpt is not None:
         if f_c is not None:
             f_c.load_state_dict(ckpt["f_c"])
@@ -99,21 +96,21 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
             return fit_d, None
         # CADY: fit f^C, estimate p from its attributions, then fit f^D
         # model.ig_data=random: attribute trial 0's random-action transitions only
-        attribute = buffer[: rows[0]["train/env_steps"]] if setting(cfg, "model.ig_data") == "random" else None
+        attribute = buffer[: rows[0]["train/env_steps"]] if cfg.model.ig_data == "random" else None
         result = fit_cady(f_c, f_d, buffer, fit=fit_kw, dynamics_fit=dynamics_fit, estimate=U.estimate_kwargs(cfg),
                           attribute=attribute, optimizers=(fits["c"], fits["d"]), generator=generator)
         fits["c"], fits["d"] = result.contribution.optimizer, result.dynamics.optimizer
         return result.dynamics, result.contribution.epochs
 
-    every = setting(cfg, "fit.every_steps")  # null: refit once per trial
+    every = cfg.fit.every_steps  # null: refit once per trial
     started = time.perf_counter()
     trials = tqdm(range(start_trial, cfg.trials + 1), desc=f"{cfg.task.name} trials", disable=not cfg.progress,
                   initial=start_trial, total=cfg.trials + 1)
     for trial in trials:
         # One explicit seeding point per trial: a resumed run replays exactly what it skipped.
-        U.seed_everything(cfg.seed * 1_000_003 + trial)
-        generator = torch.Generator().manual_seed(cfg.seed * 1_000_003 + trial)
-        env = F.make_env(task, device=cfg.device, seed=cfg.seed * 1_000_003 + trial)  # ends an episode at a fault
+        U.seed_everything(U.trial_seed(cfg.seed, trial))
+        generator = torch.Generator().manual_seed(U.trial_seed(cfg.seed, trial))
+        env = F.make_env(task, device=cfg.device, seed=U.trial_seed(cfg.seed, trial))  # ends an episode at a fault
         t0 = time.perf_counter()
         row = {"trial": trial}
         added = []  # steps the refits within the episode already put in the buffer (fit.every_steps)
@@ -127,7 +124,7 @@ def _train(cfg: DictConfig, folder: RF.RunFolder) -> dict:
             if epochs_c is not None:
                 row["model/fit_epochs_c"] = epochs_c
             if f_c is not None and truth is not None:
-                scored = U.structure_to_score(task, f_c, f_d, buffer, cfg, seed=cfg.seed * 1_000_003 + trial)
+                scored = U.structure_to_score(task, f_c, f_d, buffer, cfg, seed=U.trial_seed(cfg.seed, trial))
                 row["causal/auroc"] = scored.auroc(truth)
                 if task.weak_edges:  # true edges too small to identify (e.g. near upright)
                     row["causal/auroc_identifiable"] = scored.auroc(truth, task.identifiable_edges())

@@ -168,10 +168,10 @@ def snapshot(folder: Path) -> dict:
     return {p: (p.stat().st_mtime_ns, p.stat().st_size) for p in folder.rglob("*") if p.is_file()}
 
 
-#: files of benchmarks/ tested in a file of their own: a helper module the benchmarks import, and
-#: faults.py, whose --smoke rows tests/test_faults.py asserts one by one; the result records and the
-#: page built from them
-HELPERS = {"seed_stats.py": "tests/test_seed_stats.py", "faults.py": "tests/test_faults.py",
+#: files of benchmarks/ tested in a file of their own: helper modules the benchmarks import,
+#: pusher_runs.py, which reads a Pusher run's folder (tests/test_recipes.py trains a tiny one), the
+#: result records and the page built from them
+HELPERS = {"seed_stats.py": "tests/test_seed_stats.py", "pusher_runs.py": "tests/test_recipes.py",
            "tasks.py": "tests/test_tasks_benchmark.py", "grid.py": "tests/test_grid.py",
            "records.py": "tests/test_results_summary.py", "summary.py": "tests/test_results_summary.py"}
 

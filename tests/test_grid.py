@@ -12,6 +12,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT / "benchmarks"), str(ROOT / "recipes")]
 import grid  # noqa: E402
 import records  # noqa: E402
+from local_ray import loopback_only, rerun  # noqa: E402
 
 
 def cell(model, seed, name, returns=None, **extra):
@@ -89,6 +90,10 @@ def test_a_cell_written_with_other_settings_is_not_done(tmp_path):
 
 @pytest.mark.slow
 def test_smoke_every_task_and_model_then_a_rerun_runs_nothing(tmp_path, capsys):
+    if not loopback_only():  # Ray was imported without the switch (tests/local_ray.py)
+        done = rerun(f"{__file__}::test_smoke_every_task_and_model_then_a_rerun_runs_nothing", tmp_path / "inner")
+        assert done.returncode == 0 and "1 passed" in done.stdout, done.stdout[-4000:] + done.stderr[-2000:]
+        return
     folders = ["--runs", str(tmp_path / "runs"), "--data", str(tmp_path / "cells"),
                "--records-root", str(tmp_path / "records"), "--claims", str(tmp_path / "claims.md")]
     first = grid.main(["--smoke", "--jobs", "2", *folders])

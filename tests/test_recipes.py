@@ -12,7 +12,7 @@ from tensordict import TensorDict
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 sys.path.insert(0, str(RECIPES))
 import cady_mbrl  # noqa: E402
-import config_check  # noqa: E402
+import config_schema  # noqa: E402
 import run_folder as RF  # noqa: E402
 from evaluation import gl_backend  # noqa: E402
 
@@ -51,8 +51,8 @@ def test_an_unknown_planning_objective_is_refused_before_anything_is_written(tmp
 
 def test_cartpole_ranks_its_candidates_by_default_and_the_robustness_runs_keep_the_paper_setting():
     # Cartpole's recipe plans on the ranked objective and attributes trial 0's random transitions
-    # (docs/cartpole_ablation.md, session 10); other tasks keep the env's reward and every
-    # transition; the robustness experiments train the paper's setting, PETS without CADY's key.
+    # (docs/cartpole_ablation.md); other tasks keep the env's reward and every transition; the
+    # robustness experiments train the paper's setting, PETS with CADY's key null.
     import utils_cady_mbrl as U
 
     default = U.compose_recipe("cartpole", [])
@@ -64,7 +64,7 @@ def test_cartpole_ranks_its_candidates_by_default_and_the_robustness_runs_keep_t
     for name, overrides in train.items():
         cfg = U.compose_recipe("cartpole", list(overrides))
         assert cfg.planner.objective == "reward", name
-        assert cfg.model.get("ig_data", "absent") == ("absent" if cfg.model.name == "pets" else "all"), name
+        assert cfg.model.ig_data == (None if cfg.model.name == "pets" else "all"), name
 
 
 def test_structure_from_the_random_transitions_only(tmp_path):
@@ -73,7 +73,7 @@ def test_structure_from_the_random_transitions_only(tmp_path):
         cady_mbrl.train(config(tmp_path / which, "logger.backend=none", f"model.ig_data={which}"))
         probs[which] = RF.load_checkpoint(tmp_path / which / "checkpoint.pt")["f_d"]["structure.probs"]
     assert not torch.equal(probs["all"], probs["random"])  # trial 2 attributes 60 of its 85 transitions
-    with pytest.raises(config_check.ConfigError, match=r"model.ig_data: must be one of"):
+    with pytest.raises(config_schema.ConfigError, match=r"model.ig_data: must be one of"):
         cady_mbrl.train(config(tmp_path / "bad", "model.ig_data=some"))
 
 
@@ -146,15 +146,12 @@ def test_pusher_smoke(tmp_path, members):
 
 
 def pusher_ceiling_reads(run_dir, rows):
-    """benchmarks/pusher_ceiling.py on a tiny Pusher run: the training episodes' terms, the last
+    """benchmarks/pusher_runs.py on a tiny Pusher run: the training episodes' terms, the last
     f^D's open-loop errors and the refit with one more episode, all read from the run folder."""
     sys.path.insert(0, str(RECIPES.parent / "benchmarks"))
     import utils_cady_mbrl as U
-    from pusher_ceiling import RECIPE_PLANNER, handover, open_loop, refit_with, run_terms
+    from pusher_runs import handover, object_motion, open_loop, refit_with, run_terms
     from torchrl_cady.envs import get_task
-
-    planner = U.compose_recipe("pusher", []).planner
-    assert {key: planner[key] for key in RECIPE_PLANNER} == RECIPE_PLANNER  # the ceiling plans as the recipe
 
     figures = run_terms(run_dir, (1, 2))
     assert figures["return"] == pytest.approx([r["train/return"] for r in rows[1:]], abs=1e-4)
@@ -175,7 +172,6 @@ def pusher_ceiling_reads(run_dir, rows):
     tip = (loc[:, 14:17] - data["next"]["observation"][starts, 14:17]).norm(dim=-1).mean().item()
     assert errors["tip"][0] == pytest.approx(tip, rel=1e-5)
     # ... and the object's one-step motion: predict's mean displacement against a known one
-    from pusher_ceiling import object_motion
     obs, act = data["observation"][starts], data["action"][starts]
     assert object_motion(f_d, obs, act, obs) is None  # the object never moves
     after = obs.clone()
@@ -285,29 +281,29 @@ def test_final_episode_is_rendered_or_skipped_with_a_message(tmp_path, capsys, m
 
 def test_mask_mode_default_and_configs_written_before_the_option(tmp_path):
     import utils_cady_mbrl as U
-    from omegaconf import open_dict
+    from omegaconf import OmegaConf
 
     cfg = config(tmp_path)
     task = U.resolve_task(cfg)
     assert U.make_world_models(cfg, task)[1].mask_mode == "expected"  # the recipes' default, the class's
-    with open_dict(cfg):
-        del cfg.model["mask_mode"]  # a checkpoint's config from before the option: those runs sampled masks
-    assert U.make_world_models(cfg, task)[1].mask_mode == "sample"
+    old = OmegaConf.to_container(cfg, resolve=True)
+    del old["model"]["mask_mode"]  # a checkpoint's config from before the option: those runs sampled masks
+    assert U.make_world_models(config_schema.recipe_config(old), task)[1].mask_mode == "sample"
 
 
 def test_the_refits_keep_the_constant_rate_unless_the_config_says(tmp_path):
     """``fit.lr_schedule`` reaches every refit; the recipes' configs say ``constant`` (the
     library's default decays), and a config written before the key ran at a constant rate."""
     import utils_cady_mbrl as U
-    from omegaconf import open_dict
+    from omegaconf import OmegaConf
 
     assert U.fit_kwargs(config(tmp_path))[0]["lr_schedule"] == "constant"
     assert U.fit_kwargs(config(tmp_path, "fit=paper"))[0]["lr_schedule"] == "constant"
     cfg = config(tmp_path, "fit.lr_schedule=cosine")
     assert U.fit_kwargs(cfg)[0]["lr_schedule"] == "cosine"
-    with open_dict(cfg):
-        del cfg.fit["lr_schedule"]
-    assert U.fit_kwargs(cfg)[0]["lr_schedule"] == "constant"
+    old = OmegaConf.to_container(cfg, resolve=True)
+    del old["fit"]["lr_schedule"]
+    assert U.fit_kwargs(config_schema.recipe_config(old))[0]["lr_schedule"] == "constant"
 
 
 def test_contribution_widths_are_f_d_s_unless_given(tmp_path):
@@ -334,8 +330,7 @@ def test_the_planner_propagates_what_the_config_says(tmp_path):
 
 
 def test_the_planner_correlates_its_noise_as_the_config_says(tmp_path):
-    """``planner.noise_correlation`` reaches either planner; absent, each keeps its own default."""
-    import config_check
+    """``planner.noise_correlation`` reaches either planner; null, each keeps its own default."""
     import utils_cady_mbrl as U
 
     for overrides, expected in [((), 0.0), (("+planner.noise_correlation=0.8",), 0.8),
@@ -344,8 +339,8 @@ def test_the_planner_correlates_its_noise_as_the_config_says(tmp_path):
         task = U.resolve_task(cfg)
         planner = U.make_planner(cfg, U.make_world_models(cfg, task)[1], task, task.make_env(seed=0).action_spec)
         assert planner.noise_correlation == expected
-    with pytest.raises(config_check.ConfigError, match=r"planner.noise_correlation: must be a finite number in \[0.0, 1.0\)"):
-        config_check.check_config(config(tmp_path, "+planner.noise_correlation=1.0"))
+    with pytest.raises(config_schema.ConfigError, match=r"planner.noise_correlation: noise_correlation must lie in \[0, 1\)"):
+        config_schema.checked(config(tmp_path, "planner.noise_correlation=1.0"))
 
 
 def test_the_planner_explores_the_variables_the_config_names(tmp_path):
@@ -411,8 +406,9 @@ def test_adaptation_within_planner_trials_logs_its_alarms_and_refits(tmp_path, m
 
 
 @pytest.mark.parametrize("override, message", [
-    ("adapt.false_alarm_rate=1.5", r"adapt.false_alarm_rate: must lie in \(0, 1\)"),
-    ("adapt.window=0", "adapt.window: must be an integer >= 1"),
+    ("adapt.false_alarm_rate=1.5", r"adapt.false_alarm_rate: must be a finite number in \(0.0, 1.0\), got 1.5"),
+    ("adapt.window=0", r"adapt.window: must be an integer in \[1, inf\], got 0"),
+    ("adapt.clip=0.25", r"adapt.clip: must be above adapt.drift \(0.5\), got 0.25"),
     ("adapt.method=guess", "adapt.method: must be one of"),
 ])
 def test_bad_adapt_settings_are_refused_before_anything_is_written(tmp_path, override, message):

@@ -14,6 +14,7 @@ from omegaconf import OmegaConf
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 sys.path.insert(0, str(RECIPES))
 import sweep  # noqa: E402
+from local_ray import loopback_only, rerun  # noqa: E402
 
 TINY_RUN = [
     "trials=1", "task.random_steps=60", "task.max_steps=25", "planner.population=40", "planner.horizon=5",
@@ -61,6 +62,10 @@ def test_a_folder_with_other_settings_is_refused(tmp_path):
     runs[0].run_dir.mkdir(parents=True)
     (runs[0].run_dir / "config.yaml").write_text(OmegaConf.to_yaml({**runs[0].config, "resume": True}))
     sweep.check_same_settings(runs[0])  # resume differs between attempts: not a setting
+    before_the_key = {**runs[0].config, "planner": {k: v for k, v in runs[0].config["planner"].items()
+                                                    if k != "noise_correlation"}}
+    (runs[0].run_dir / "config.yaml").write_text(OmegaConf.to_yaml(before_the_key))
+    sweep.check_same_settings(runs[0])  # a run from before a key: the schema's default stands for it
     (runs[0].run_dir / "config.yaml").write_text(OmegaConf.to_yaml({**runs[0].config, "trials": 5}))
     with pytest.raises(ValueError, match="other settings"):
         sweep.check_same_settings(runs[0])
@@ -74,7 +79,20 @@ def test_a_worker_niceness_outside_0_to_19_is_refused_before_ray_starts(niceness
     assert not ray.is_initialized()
 
 
+def test_a_local_ray_is_refused_where_ray_was_imported_without_the_switch():
+    if loopback_only():
+        pytest.skip("this process imported Ray with the switch set")
+    with pytest.raises(RuntimeError, match="RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 in the environment before Ray is imported"):
+        with sweep.ray_session(num_cpus=1):
+            pass
+    assert not ray.is_initialized()
+
+
 def test_sweep_on_local_ray_retries_fails_and_resumes(tmp_path):
+    if not loopback_only():  # Ray was imported without the switch (tests/local_ray.py)
+        done = rerun(f"{__file__}::test_sweep_on_local_ray_retries_fails_and_resumes", tmp_path / "inner")
+        assert done.returncode == 0 and "1 passed" in done.stdout, done.stdout[-4000:] + done.stderr[-2000:]
+        return
     with sweep.ray_session(num_cpus=2):
         assert [n["NodeManagerAddress"] for n in ray.nodes()] == ["127.0.0.1"]
         assert ray.get_runtime_context().gcs_address.startswith("127.0.0.1:")
