@@ -37,7 +37,6 @@ def test_the_pattern_finds_what_it_must():
     assert not PATTERN.search("a training session, 12 seeds") and not PATTERN.search("no issues")
 
 
-@pytest.mark.xfail(strict=False, reason="pages being rewritten")
 def test_no_tracked_text_file_cites_a_session_or_an_issue_number():
     found = [f"{path.relative_to(ROOT)}:{text.count(chr(10), 0, m.start()) + 1}: {m.group(0)}"
              for path, text in tracked_text_files() for m in PATTERN.finditer(text)]
