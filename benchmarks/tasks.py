@@ -106,7 +106,7 @@ def run(task: str, model: str, seed: int, out: str, overrides: tuple[str, ...] =
 
 def final_evaluation(run_dir: str, episodes: int) -> float:
     """Mean return of ``episodes`` fixed-seed evaluation episodes with a finished run's last
-    planner (its f^D from the checkpoint, its config): the issue's after-the-last-trial score."""
+    planner (its f^D from the checkpoint, its config): its score after the last trial."""
     import torch
     from omegaconf import OmegaConf
 
