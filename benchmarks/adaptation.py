@@ -294,7 +294,7 @@ def main(argv=None) -> dict:
     parser = seed_parser(__doc__, out="runs/bench_adaptation", trials=3)
     parser.add_argument("--change-at", type=int, default=50)
     parser.add_argument("--max-steps", type=int, default=200)
-    parser.add_argument("--window", type=int, default=A.ABSENT_MEANS["adapt.window"])
+    parser.add_argument("--window", type=int, default=A.AdaptConfig.window)
     parser.add_argument("--unchanged", type=int, default=5, help="unchanged CADY episodes per seed (PETS: 1)")
     parser.add_argument("--lr-pets", type=float, default=1e-3, help="PETS's fine-tuning rate (its fits: 7.5e-4)")
     parser.add_argument("--figure", default=None, help="the episode figure (default OUT/adaptation_episode.png)")
@@ -310,7 +310,7 @@ def main(argv=None) -> dict:
         args.seeds, args.trials, args.change_at, args.max_steps, args.window, args.unchanged = 1, 1, 8, 20, 6, 1
         args.calibration_steps = 20
     out = Path(args.out or ("runs/bench_adaptation" if not args.smoke else tempfile.mkdtemp()))
-    args.detector = {key: A.ABSENT_MEANS[f"adapt.{key}"] for key in ("false_alarm_rate", "drift", "clip", "block")}
+    args.detector = {key: getattr(A.AdaptConfig, key) for key in ("false_alarm_rate", "drift", "clip", "block")}
     if args.smoke:
         args.detector["block"] = 5
     started, rows = time.perf_counter(), []

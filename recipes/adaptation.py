@@ -24,6 +24,7 @@ from torchrl_cady.adaptation import ADAPT_FIT, ChangeDetector, adapt_cady
 from torchrl_cady.world_models import fit_world_model
 
 METHODS = ("reestimate", "finetune", "detect")
+_TRANSITION_KEYS = ("observation", "action", ("next", "observation"))
 
 
 def _rule(default, **rule):
