@@ -220,18 +220,14 @@ def today() -> str:
 
 @functools.lru_cache(maxsize=None)
 def _recipe_config(name: str) -> dict:
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
     from omegaconf import OmegaConf
+
+    import tasks  # noqa: F401  (beside this module: puts the recipes on the path)
+    import utils_cady_mbrl as U  # composes with the recipe's schema registered
 
     if not (CONFIG_DIR / f"{name}.yaml").exists():
         raise RecordError(f"depends_on names the recipe config {name!r}, which recipes/config/ lacks")
-    if GlobalHydra.instance().is_initialized():
-        cfg = compose(config_name=name)
-    else:
-        with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base=None):
-            cfg = compose(config_name=name)
-    return OmegaConf.to_container(cfg, resolve=False)
+    return OmegaConf.to_container(U.compose_recipe(name), resolve=False)
 
 
 def _library_callable(name: str):

@@ -89,10 +89,9 @@ def plannable_tasks() -> list[str]:
 
 
 def compose(task: str, overrides):
-    from hydra import compose as hydra_compose, initialize_config_dir
+    import utils_cady_mbrl as U  # composes with the recipe's schema registered
 
-    with initialize_config_dir(config_dir=str(RECIPES / "config"), version_base=None):
-        return hydra_compose(config_name=task, overrides=list(overrides))
+    return U.compose_recipe(task, overrides)
 
 
 def run(task: str, model: str, seed: int, out: str, overrides: tuple[str, ...] = ()) -> dict:
