@@ -126,11 +126,11 @@ class Cells:
         row = {"task": unit.task, "model": model or unit.model, "seed": unit.seed, "cell": cell,
                "settings": settings, "settings_digest": settings_digest(settings), "code_version": code_version(),
                "date": time.strftime("%Y-%m-%d", time.gmtime()), **result}
+        from checkpoint_file import atomic_write_text  # the recipes' atomic writer
+
         path = self.path(unit, cell, model)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(row, indent=1, sort_keys=True) + "\n")
-        os.replace(tmp, path)
+        atomic_write_text(json.dumps(row, indent=1, sort_keys=True) + "\n", path)
         return row
 
     def all(self) -> list[dict]:
@@ -242,16 +242,19 @@ def defaults(task_name: str) -> dict:
 
 def save_model(run_dir: Path, path: Path) -> None:
     """The run's last f^D and its resolved config, tensors and plain data (``torch.load(weights_only=True)`` reads it)."""
+    import io
+
     import torch
     from omegaconf import OmegaConf
 
     import run_folder
+    from checkpoint_file import atomic_write_bytes
 
     ckpt = run_folder.load_checkpoint(run_dir / "checkpoint.pt")
     config = OmegaConf.to_container(OmegaConf.create(ckpt["config"]), resolve=True)
-    tmp = path.with_suffix(".tmp")
-    torch.save({"config": config, "f_d": ckpt["f_d"]}, tmp)
-    os.replace(tmp, path)
+    buffer = io.BytesIO()
+    torch.save({"config": config, "f_d": ckpt["f_d"]}, buffer)
+    atomic_write_bytes(buffer.getvalue(), path)
 
 
 def load_model(path: Path):
